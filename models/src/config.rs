@@ -1,0 +1,439 @@
+//! NEAT network and controller configuration, with the official defaults.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Errors from loading or validating a [`NeatConfig`].
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Io {
+        /// The file that failed.
+        path: String,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or named an unknown field; the message names the key.
+    #[error("config {origin}: {message}")]
+    Parse {
+        /// File name or `<string>`.
+        origin: String,
+        /// Parser message, naming the offending key and position.
+        message: String,
+    },
+    /// A field holds a value the model cannot use.
+    #[error("config field `{field}` = {value}: {reason}")]
+    Invalid {
+        /// Dotted path of the field, e.g. `controller.turn.n`.
+        field: &'static str,
+        /// The value found, as text.
+        value: String,
+        /// Why it is refused.
+        reason: &'static str,
+    },
+}
+
+/// Gains and window length of one official-style PID controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidGains {
+    /// Proportional gain.
+    pub kp: f32,
+    /// Integral gain (applied to the window mean of the errors).
+    pub ki: f32,
+    /// Derivative gain (applied to the last error difference).
+    pub kd: f32,
+    /// Length of the error window, in control steps.
+    pub n: usize,
+}
+
+/// Constants of the official NEAT `control_pid` law.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Distance around which the aim point is searched, metres.
+    pub aim_dist_m: f32,
+    /// Angle disagreement (units of 90 degrees) above which the target point is used.
+    pub angle_thresh: f32,
+    /// Target-point forward distance below which the outlier rule applies, metres.
+    pub dist_thresh_m: f32,
+    /// Lateral (steering) PID.
+    pub turn: PidGains,
+    /// Longitudinal (speed) PID.
+    pub speed: PidGains,
+    /// Factor on the desired speed while a red light is detected.
+    pub red_light_mult: f32,
+    /// Upper limit of the throttle command.
+    pub max_throttle: f32,
+    /// Desired speed below which the brake is applied, m/s.
+    pub brake_speed_mps: f32,
+    /// Ratio speed / desired speed above which the brake is applied.
+    pub brake_ratio: f32,
+    /// Upper clip of the speed error fed to the speed PID, m/s.
+    pub clip_delta_mps: f32,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            aim_dist_m: 4.0,
+            angle_thresh: 0.3,
+            dist_thresh_m: 10.0,
+            turn: PidGains {
+                kp: 0.75,
+                ki: 0.75,
+                kd: 0.3,
+                n: 40,
+            },
+            speed: PidGains {
+                kp: 5.0,
+                ki: 0.5,
+                kd: 1.0,
+                n: 40,
+            },
+            red_light_mult: 0.0,
+            max_throttle: 0.75,
+            brake_speed_mps: 0.4,
+            brake_ratio: 1.1,
+            clip_delta_mps: 0.25,
+        }
+    }
+}
+
+/// The NEAT network configuration (official `GlobalConfig` defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NeatConfig {
+    /// Number of cameras: 3 (front, left -60 deg, right +60 deg) or 1 (front).
+    pub num_camera: usize,
+    /// Input time steps per camera.
+    pub seq_len: usize,
+    /// Future waypoints predicted.
+    pub pred_len: usize,
+    /// Image downscale factor before the crop.
+    pub scale: u32,
+    /// Side of the square centre crop fed to the encoder, pixels.
+    pub crop_px: u32,
+    /// BEV resolution, metres per pixel (official 1/5.5).
+    pub resolution_m_per_px: f32,
+    /// Width/height of the BEV scene, pixels.
+    pub axis_px: f32,
+    /// Offset of the ego origin along BEV y, pixels.
+    pub offset_px: f32,
+    /// Semantic classes: unlabeled, obstacle, road, red light, green light.
+    pub num_class: usize,
+    /// Vertical anchors of the encoder's average pool.
+    pub vert_anchors: usize,
+    /// Horizontal anchors of the encoder's average pool.
+    pub horz_anchors: usize,
+    /// Transformer blocks.
+    pub n_layer: usize,
+    /// Token width.
+    pub n_embd: usize,
+    /// Attention heads.
+    pub n_head: usize,
+    /// MLP expansion factor of each transformer block.
+    pub block_exp: usize,
+    /// Recurrent attention iterations of the field (unrolled in ONNX).
+    pub attention_iters: usize,
+    /// Hidden width of the field's ResNet blocks.
+    pub onet_hidden_size: usize,
+    /// ResNet blocks per field branch.
+    pub onet_blocks: usize,
+    /// Plan grid points per side.
+    pub plan_points: usize,
+    /// Fraction of the BEV axis covered by the plan grid.
+    pub plan_scale: f32,
+    /// Refinement passes of the plan grid per frame.
+    pub plan_iters: usize,
+    /// Light grid samples to the right of the vehicle.
+    pub light_x_steps: usize,
+    /// Light grid samples in front of the vehicle.
+    pub light_y_steps: usize,
+    /// Class index meaning "red light" in the occupancy output.
+    pub red_light_class: usize,
+    /// Controller constants.
+    pub controller: ControllerConfig,
+}
+
+impl Default for NeatConfig {
+    fn default() -> Self {
+        Self {
+            num_camera: 3,
+            seq_len: 1,
+            pred_len: 4,
+            scale: 1,
+            crop_px: 256,
+            resolution_m_per_px: 1.0 / 5.5,
+            axis_px: 256.0,
+            offset_px: 128.0,
+            num_class: 5,
+            vert_anchors: 8,
+            horz_anchors: 8,
+            n_layer: 2,
+            n_embd: 512,
+            n_head: 4,
+            block_exp: 4,
+            attention_iters: 2,
+            onet_hidden_size: 128,
+            onet_blocks: 5,
+            plan_points: 1,
+            plan_scale: 0.1,
+            plan_iters: 1,
+            light_x_steps: 16,
+            light_y_steps: 32,
+            red_light_class: 3,
+            controller: ControllerConfig::default(),
+        }
+    }
+}
+
+fn invalid(field: &'static str, value: impl ToString, reason: &'static str) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        value: value.to_string(),
+        reason,
+    }
+}
+
+fn positive_finite(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be finite and > 0"))
+    }
+}
+
+fn finite(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be finite"))
+    }
+}
+
+impl NeatConfig {
+    /// Parses a TOML document; missing fields take the official defaults.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads and validates a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Checks every field the exporter and runtime depend on.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.num_camera == 1 || self.num_camera == 3) {
+            return Err(invalid("num_camera", self.num_camera, "must be 1 or 3"));
+        }
+        if self.seq_len == 0 || self.seq_len > 4 {
+            return Err(invalid("seq_len", self.seq_len, "must be in 1..=4"));
+        }
+        if self.pred_len < 2 || self.pred_len > crate::decode::MAX_PRED_LEN {
+            return Err(invalid("pred_len", self.pred_len, "must be in 2..=8"));
+        }
+        if self.scale == 0 {
+            return Err(invalid("scale", self.scale, "must be >= 1"));
+        }
+        if self.crop_px == 0 || self.crop_px % 32 != 0 {
+            return Err(invalid(
+                "crop_px",
+                self.crop_px,
+                "must be a positive multiple of 32",
+            ));
+        }
+        positive_finite("resolution_m_per_px", self.resolution_m_per_px)?;
+        positive_finite("axis_px", self.axis_px)?;
+        finite("offset_px", self.offset_px)?;
+        if self.num_class <= self.red_light_class {
+            return Err(invalid(
+                "num_class",
+                self.num_class,
+                "must exceed red_light_class",
+            ));
+        }
+        if self.vert_anchors == 0 || self.vert_anchors > (self.crop_px / 32) as usize {
+            return Err(invalid(
+                "vert_anchors",
+                self.vert_anchors,
+                "must be in 1..=crop_px/32",
+            ));
+        }
+        if self.horz_anchors == 0 || self.horz_anchors > (self.crop_px / 32) as usize {
+            return Err(invalid(
+                "horz_anchors",
+                self.horz_anchors,
+                "must be in 1..=crop_px/32",
+            ));
+        }
+        if self.n_embd != 512 {
+            return Err(invalid(
+                "n_embd",
+                self.n_embd,
+                "must be 512 (ResNet-34 layer4 width)",
+            ));
+        }
+        if self.n_head == 0 || self.n_embd % self.n_head != 0 {
+            return Err(invalid("n_head", self.n_head, "must divide n_embd"));
+        }
+        if self.block_exp == 0 {
+            return Err(invalid("block_exp", self.block_exp, "must be >= 1"));
+        }
+        if self.attention_iters == 0 || self.attention_iters > 8 {
+            return Err(invalid(
+                "attention_iters",
+                self.attention_iters,
+                "must be in 1..=8",
+            ));
+        }
+        if self.onet_hidden_size == 0 {
+            return Err(invalid(
+                "onet_hidden_size",
+                self.onet_hidden_size,
+                "must be >= 1",
+            ));
+        }
+        if self.onet_blocks == 0 {
+            return Err(invalid("onet_blocks", self.onet_blocks, "must be >= 1"));
+        }
+        if self.plan_points == 0 || self.plan_points > 16 {
+            return Err(invalid(
+                "plan_points",
+                self.plan_points,
+                "must be in 1..=16",
+            ));
+        }
+        positive_finite("plan_scale", self.plan_scale)?;
+        if self.plan_iters == 0 || self.plan_iters > 8 {
+            return Err(invalid("plan_iters", self.plan_iters, "must be in 1..=8"));
+        }
+        if self.light_x_steps == 0 {
+            return Err(invalid("light_x_steps", self.light_x_steps, "must be >= 1"));
+        }
+        if self.light_y_steps == 0 {
+            return Err(invalid("light_y_steps", self.light_y_steps, "must be >= 1"));
+        }
+        self.validate_controller()
+    }
+
+    fn validate_controller(&self) -> Result<(), ConfigError> {
+        let c = &self.controller;
+        positive_finite("controller.aim_dist_m", c.aim_dist_m)?;
+        finite("controller.angle_thresh", c.angle_thresh)?;
+        finite("controller.dist_thresh_m", c.dist_thresh_m)?;
+        for (field, g) in [("controller.turn", &c.turn), ("controller.speed", &c.speed)] {
+            for v in [g.kp, g.ki, g.kd] {
+                if !v.is_finite() {
+                    return Err(invalid(field, v, "gains must be finite"));
+                }
+            }
+            if g.n < 2 || g.n > 256 {
+                return Err(invalid(field, g.n, "window n must be in 2..=256"));
+            }
+        }
+        if !(0.0..=1.0).contains(&c.red_light_mult) {
+            return Err(invalid(
+                "controller.red_light_mult",
+                c.red_light_mult,
+                "must be in [0, 1]",
+            ));
+        }
+        if !(c.max_throttle > 0.0 && c.max_throttle <= 1.0) {
+            return Err(invalid(
+                "controller.max_throttle",
+                c.max_throttle,
+                "must be in (0, 1]",
+            ));
+        }
+        finite("controller.brake_speed_mps", c.brake_speed_mps)?;
+        positive_finite("controller.brake_ratio", c.brake_ratio)?;
+        positive_finite("controller.clip_delta_mps", c.clip_delta_mps)?;
+        Ok(())
+    }
+
+    /// Tokens per camera image (`vert_anchors * horz_anchors`).
+    pub fn anchors(&self) -> usize {
+        self.vert_anchors * self.horz_anchors
+    }
+
+    /// Total tokens the encoder emits (`num_camera * seq_len * anchors`).
+    pub fn num_tokens(&self) -> usize {
+        self.num_camera * self.seq_len * self.anchors()
+    }
+
+    /// Images fed to the encoder per frame (`num_camera * seq_len`).
+    pub fn num_images(&self) -> usize {
+        self.num_camera * self.seq_len
+    }
+
+    /// Time steps covered by the plan grid (`seq_len + pred_len`).
+    pub fn tot_len(&self) -> usize {
+        self.seq_len + self.pred_len
+    }
+
+    /// Queries in the plan grid (`plan_points^2 * tot_len`).
+    pub fn plan_queries(&self) -> usize {
+        self.plan_points * self.plan_points * self.tot_len()
+    }
+
+    /// Queries in the light grid (`light_x_steps * light_y_steps`).
+    pub fn light_queries(&self) -> usize {
+        self.light_x_steps * self.light_y_steps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_official_and_valid() {
+        let c = NeatConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.num_tokens(), 192);
+        assert_eq!(c.plan_queries(), 5);
+        assert_eq!(c.light_queries(), 512);
+        assert_eq!(c.controller.turn.n, 40);
+    }
+
+    #[test]
+    fn toml_overrides_and_defaults() {
+        let c = NeatConfig::from_toml_str(
+            "attention_iters = 3\n[controller]\nmax_throttle = 0.5\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.attention_iters, 3);
+        assert_eq!(c.controller.max_throttle, 0.5);
+        assert_eq!(c.crop_px, 256);
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let e = NeatConfig::from_toml_str("atention_iters = 3\n", "t").unwrap_err();
+        assert!(e.to_string().contains("atention_iters"), "{e}");
+    }
+
+    #[test]
+    fn invalid_values_name_the_field() {
+        let e = NeatConfig::from_toml_str("attention_iters = 0\n", "t").unwrap_err();
+        assert!(e.to_string().contains("`attention_iters`"), "{e}");
+        let e = NeatConfig::from_toml_str("[controller.turn]\nkp=1.0\nki=0.0\nkd=0.0\nn=1\n", "t")
+            .unwrap_err();
+        assert!(e.to_string().contains("controller.turn"), "{e}");
+        let e = NeatConfig::from_toml_str("resolution_m_per_px = nan\n", "t").unwrap_err();
+        assert!(e.to_string().contains("resolution_m_per_px"), "{e}");
+    }
+}

@@ -1,0 +1,19 @@
+//! The NEAT model contract shared by the exporter and the runtime.
+//!
+//! Everything both sides must agree on lives here: the network configuration
+//! ([`NeatConfig`]), the bird's-eye-view (BEV) coordinate conventions ([`bev`]),
+//! the official query grids ([`grid`]), the decoding of network outputs into
+//! waypoints and a red-light count ([`decode`]), the ONNX input/output contract
+//! ([`contract`]) and the manifest written next to exported graphs ([`manifest`]).
+
+pub mod bev;
+pub mod config;
+pub mod contract;
+pub mod decode;
+pub mod grid;
+pub mod manifest;
+
+pub use config::{ConfigError, ControllerConfig, NeatConfig, PidGains};
+pub use contract::{ModelContract, TensorSpec};
+pub use decode::{Waypoints, MAX_PRED_LEN};
+pub use manifest::{Manifest, ManifestError};

@@ -1,0 +1,13 @@
+//! Subcommands of `neat-rt`, one module each.
+
+pub mod bench;
+pub mod bev;
+pub mod can;
+pub mod control;
+pub mod demo;
+pub mod export;
+pub mod infer;
+pub mod log;
+pub mod plant;
+pub mod report;
+pub mod run;

@@ -1,0 +1,64 @@
+//! `neat-rt`: the NEAT driving network on vehicle compute.
+//!
+//! One binary, one subcommand per job; each subcommand lives in `src/cli/`.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+/// NEAT on vehicle compute: export, inference, control, CAN, runtime, HIL, benchmarks.
+#[derive(Parser)]
+#[command(name = "neat-rt", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Export NEAT to ONNX (encoder.onnx, field.onnx, manifest.json).
+    Export(cli::export::Args),
+    /// Run one frame (or a recorded drive) through the model and print the result.
+    Infer(cli::infer::Args),
+    /// Draw the BEV semantic map, offset flow and attention maps as PNGs.
+    Bev(cli::bev::Args),
+    /// Run the control law over a JSONL file of steps.
+    Control(cli::control::Args),
+    /// Send, decode or monitor CAN frames by DBC message name.
+    Can(cli::can::Args),
+    /// Run the real-time runtime.
+    Run(cli::run::Args),
+    /// The main job: runtime against the simulated vehicle on an embedded default.
+    Demo(cli::demo::Args),
+    /// Run the vehicle plant model on a CAN interface (HIL benches).
+    Plant(cli::plant::Args),
+    /// Worst-case timing harness.
+    Bench(cli::bench::Args),
+    /// Decode binary real-time logs.
+    Log(cli::log::Args),
+    /// Draw PNG plots from a telemetry file.
+    Report(cli::report::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Export(a) => cli::export::run(a),
+        Command::Infer(a) => cli::infer::run(a),
+        Command::Bev(a) => cli::bev::run(a),
+        Command::Control(a) => cli::control::run(a),
+        Command::Can(a) => cli::can::run(a),
+        Command::Run(a) => cli::run::run(a),
+        Command::Demo(a) => cli::demo::run(a),
+        Command::Plant(a) => cli::plant::run(a),
+        Command::Bench(a) => cli::bench::run(a),
+        Command::Log(a) => cli::log::run(a),
+        Command::Report(a) => cli::report::run(a),
+    }
+}

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Runs every test of neat-rt: the cargo workspace tests here, then the vcan
+# hardware-in-the-loop tests (inside a QEMU guest when this kernel has no vcan).
+# Installs what it needs (Debian packages) on a fresh machine.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need_pkgs=()
+for p in can-utils; do dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p"); done
+if ((${#need_pkgs[@]})); then
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q >/dev/null && apt-get install -y -q --no-install-recommends "${need_pkgs[@]}" >/dev/null
+fi
+
+echo "== cargo test --workspace"
+cargo test --workspace --locked 2>&1
+
+if [[ -x tests/vm/run.sh ]]; then
+  echo "== vcan tests"
+  tests/vm/run.sh
+fi
