@@ -326,30 +326,82 @@ def load_official_checkpoints(enc, dec, encoder_pth, decoder_pth) -> None:
     load_state(dec, torch.load(decoder_pth, map_location="cpu", weights_only=True), str(decoder_pth))
 
 
-def random_init(enc: NeatEncoder, dec: NeatDecoder, seed: int) -> None:
-    """Development weights (used only while no exporter weights exist): every
-    tensor random and no layer degenerate (CBN convs and fc_1 non-zero, BN
-    statistics non-trivial). Not the exporter's seeded init."""
+def _unit(gen: torch.Generator, shape) -> torch.Tensor:
+    """Uniform in [-1, 1)."""
+    return torch.rand(shape, generator=gen) * 2 - 1
+
+
+def dev_init(enc: NeatEncoder, dec: NeatDecoder, seed: int) -> None:
+    """Development weights (the recipe proposed to the exporter for its seeded
+    init; the golden fixtures use the exporter's own weights). Every layer is
+    non-degenerate (CBN convs and fc_1 non-zero, BN statistics non-trivial) and
+    activations stay O(1), so float32 rounding stays far below the 1e-4 golden
+    tolerance. U(a) below means uniform in [-a, a); fan_in = in_ch * kh * kw."""
     gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for module in (enc, dec):
             for name, t in module.state_dict().items():
                 if t.dtype != torch.float32:
                     continue
-                fan_in = t[0].numel() if t.dim() > 1 else 1
-                if name.endswith("running_var"):
-                    t.copy_(0.5 + torch.rand(t.shape, generator=gen))
-                elif name.endswith("running_mean"):
-                    t.copy_(0.1 * torch.randn(t.shape, generator=gen))
-                elif name.endswith("conv_gamma.bias") or (
-                    name.endswith(".weight") and t.dim() == 1
-                ):
-                    t.copy_(1.0 + 0.1 * torch.randn(t.shape, generator=gen))
-                elif t.dim() == 1:
-                    t.copy_(0.05 * torch.randn(t.shape, generator=gen))
-                else:
-                    std = 0.02 if name == "pos_emb" else 1.0 / math.sqrt(fan_in)
-                    t.copy_(std * torch.randn(t.shape, generator=gen))
+                t.copy_(_dev_value(name, t, gen))
+
+
+# Scale factors of the development recipe (see dev_init).
+DEV_SCALES = {
+    "fc_p": 2.0 / 128.0,  # queries and target are BEV pixels, |v| up to ~200
+    "cbn": 0.3,  # gamma / beta vary ~0.3 with the conditioning code
+    "fc_1": 0.5,
+    "fc_att": 3.0,  # attention logits std ~1.5
+    "fc_occ": 3.0,
+    "fc_off": 3.0,  # offsets of a few BEV pixels
+}
+
+
+def _dev_value(name: str, t: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    sc = DEV_SCALES
+    u = _unit(gen, t.shape)
+    fan_in = t[0].numel() if t.dim() > 1 else 1
+    leaf = name.rsplit(".", 1)[-1]
+    if leaf == "running_mean":
+        return 0.1 * u
+    if leaf == "running_var":
+        return 1.0 + 0.5 * u  # [0.5, 1.5)
+    if leaf == "num_batches_tracked":
+        return t
+    if name.startswith("img_emb."):
+        if name == "img_emb.features.conv1.weight":
+            # inputs are ImageNet-normalised 0..255 values (|x| up to ~1100)
+            return u * (3.0 ** 0.5) / (fan_in ** 0.5 * 400.0)
+        if t.dim() == 4:
+            return u * (6.0 / fan_in) ** 0.5  # He-uniform
+        if leaf == "weight" and ".bn2." in name:
+            return 0.3 + 0.1 * u  # damp each residual branch
+        if leaf == "weight" and t.dim() == 1:
+            return 1.0 + 0.1 * u
+        if leaf == "bias" and t.dim() == 1:
+            return 0.05 * u
+        return 0.01 * u  # unused fc head
+    if name == "pos_emb":
+        return 0.1 * u
+    if name == "vel_emb.weight":
+        return 0.1 * u
+    if ".ln" in name or name.startswith("ln_f."):
+        return (1.0 + 0.1 * u) if leaf == "weight" else 0.1 * u
+    if leaf == "bias" and name.endswith("conv_gamma.bias"):
+        return 1.0 + 0.1 * u
+    if leaf == "bias":
+        return {"fc_att": 0.5, "fc_occ": 0.5, "fc_off": 1.0}.get(name.split(".")[0], 0.1) * u
+    # weights of linear / 1x1 conv layers
+    if name == "fc_p.weight":
+        return u * sc["fc_p"]
+    if "conv_gamma" in name or "conv_beta" in name:
+        return u * sc["cbn"] * (3.0 / fan_in) ** 0.5
+    if name.endswith("fc_1.weight"):
+        return u * sc["fc_1"] * (3.0 / fan_in) ** 0.5
+    for head in ("fc_att", "fc_occ", "fc_off"):
+        if name == head + ".weight":
+            return u * sc[head] * (3.0 / fan_in) ** 0.5
+    return u * (3.0 / fan_in) ** 0.5  # std 1/sqrt(fan_in)
 
 
 # ----------------------------------------------------------------------------
@@ -422,7 +474,7 @@ def plan(dec, cfg, target_m, tokens, passes: int):
     Returns (means [B, tot_len, 2] m, refined grid [B, Q, 3], red-light count).
     The grid is built fresh (the official agent reuses and so accumulates it
     across frames; per frame this is its first-frame behaviour)."""
-    grid = plan_grid(cfg).repeat(target_m.shape[0], 1, 1)
+    grid = plan_grid(cfg).to(tokens.dtype).repeat(target_m.shape[0], 1, 1)
     for _ in range(passes):
         _, off, _ = decode(dec, cfg, grid, target_m, tokens)
         grid[:, :, :2] += off[-1].transpose(1, 2)
@@ -430,20 +482,23 @@ def plan(dec, cfg, target_m, tokens, passes: int):
     g = grid.reshape(grid.shape[0], pp, -1, 3)
     means = g[:, :, :, :2].mean(1) * cfg.resolution_m_per_px
     means[:, :, 1] -= cfg.offset_px * cfg.resolution_m_per_px
-    occ, _, _ = decode(dec, cfg, light_grid(cfg), target_m, tokens)
+    occ, _, _ = decode(dec, cfg, light_grid(cfg).to(tokens.dtype), target_m, tokens)
     red = int((torch.argmax(occ[-1], dim=1) == cfg.red_light_class).sum())
     return means, grid, red
 
 
 @torch.no_grad()
-def run_frame(enc, dec, cfg, crops_u8: np.ndarray, velocity_mps: float, target_m, plan_passes=(1, 2)):
+def run_frame(enc, dec, cfg, crops_u8: np.ndarray, velocity_mps: float, target_m, plan_passes=(1, 2),
+              dtype=torch.float32):
     """One frame: encoder, the field on the official query set (plan grid then
-    light grid), and ``plan`` for each requested number of passes."""
-    images = torch.from_numpy(crops_u8).to(torch.float32)[None]  # [1, S, 3, H, W]
-    vel = torch.tensor([velocity_mps], dtype=torch.float32)
-    tgt = torch.tensor([list(target_m)], dtype=torch.float32)
+    light grid), and ``plan`` for each requested number of passes. ``dtype``
+    float64 (with modules converted by ``.double()``) gives an error yardstick
+    for the float32 path; inputs are rounded to float32 first either way."""
+    images = torch.from_numpy(crops_u8).to(torch.float32)[None].to(dtype)  # [1, S, 3, H, W]
+    vel = torch.tensor([velocity_mps], dtype=torch.float32).to(dtype)
+    tgt = torch.tensor([list(target_m)], dtype=torch.float32).to(dtype)
     tokens = enc(images, vel)
-    queries = torch.cat((plan_grid(cfg), light_grid(cfg)), dim=1)
+    queries = torch.cat((plan_grid(cfg), light_grid(cfg)), dim=1).to(dtype)
     occ, off, att = decode(dec, cfg, queries, tgt.clone(), tokens)
     result = {
         "features": tokens,
