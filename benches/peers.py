@@ -1,0 +1,257 @@
+#!/usr/bin/env python3
+"""Peer timings for NEAT per frame: PyTorch eager and onnxruntime, same weights,
+same inputs, same thread counts as `neat-rt bench`.
+
+A frame is the encoder (3 camera crops + speed -> 192 tokens) plus the field on
+the official 517 queries (5 plan + 512 light) with the recurrent attention loop
+(`--attention-iters`, default 2). The onnxruntime peer runs a torch.onnx export
+of the independent reference (export/reference/neat_reference.py) loaded with
+the same weights: encoder.onnx and field.onnx with the neat-rt I/O contract
+names, written to `--onnx-dir` so tract can be timed on the very same graphs.
+
+Weights: `--weights W.safetensors` (what `neat-rt export --seed N --save-weights W`
+writes) or, without the exporter, `--dev-seed N` (Python-side recipe).
+
+    python3 benches/peers.py --weights W.safetensors --frames 100 --threads 1 2 \
+        --json benches/results/peers.json [--neat-rt-model DIR]
+
+With `--neat-rt-model DIR` it also runs `cargo run --release -- bench --model DIR
+--frames N --threads T --json` and prints the ratio table (ours / peer).
+Nothing here asserts a time; it measures and reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "export" / "reference"))
+import neat_reference as ref  # noqa: E402
+
+
+class _Field(torch.nn.Module):
+    """features, target_point [1,2] m, queries [1,Q,3] -> final-iteration outputs."""
+
+    def __init__(self, dec: ref.NeatDecoder, cfg: ref.NeatRefConfig) -> None:
+        super().__init__()
+        self.dec, self.cfg = dec, cfg
+
+    def forward(self, features, target_point, queries):
+        occ, off, att = ref.decode(self.dec, self.cfg, queries, target_point.clone(), features)
+        return occ[-1], off[-1], att[-1]
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def summary_ms(samples_s: list[float]) -> dict:
+    ms = sorted(s * 1e3 for s in samples_s)
+    return {"min": ms[0], "p50": statistics.median(ms), "max": ms[-1], "mean": statistics.fmean(ms), "n": len(ms)}
+
+
+def export_onnx(enc, field, inputs: dict, out_dir: Path) -> tuple[Path, Path]:
+    """torch.onnx export of both graphs (TorchScript exporter, opset 17)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    enc_path, field_path = out_dir / "encoder.onnx", out_dir / "field.onnx"
+    with torch.no_grad():
+        feats = enc(inputs["images"], inputs["velocity"])
+        torch.onnx.export(enc, (inputs["images"], inputs["velocity"]), str(enc_path),
+                          input_names=["images", "velocity"], output_names=["features"],
+                          opset_version=17, dynamo=False)
+        torch.onnx.export(field, (feats, inputs["target_point"], inputs["queries"]), str(field_path),
+                          input_names=["features", "target_point", "queries"],
+                          output_names=["occupancy", "offsets", "attention"],
+                          dynamic_axes={"queries": {1: "Q"}, "occupancy": {2: "Q"},
+                                        "offsets": {2: "Q"}, "attention": {2: "Q"}},
+                          opset_version=17, dynamo=False)
+    return enc_path, field_path
+
+
+def time_torch(enc, field, inputs, threads: int, frames: int, warmup: int) -> dict:
+    torch.set_num_threads(threads)
+    enc_s, field_s, frame_s = [], [], []
+    with torch.inference_mode():
+        for i in range(warmup + frames):
+            t0 = time.perf_counter()
+            feats = enc(inputs["images"], inputs["velocity"])
+            t1 = time.perf_counter()
+            field(feats, inputs["target_point"], inputs["queries"])
+            t2 = time.perf_counter()
+            if i >= warmup:
+                enc_s.append(t1 - t0), field_s.append(t2 - t1), frame_s.append(t2 - t0)
+    return {"encoder_ms": summary_ms(enc_s), "field_ms": summary_ms(field_s), "frame_ms": summary_ms(frame_s)}
+
+
+def time_ort(enc_path, field_path, inputs, threads: int, frames: int, warmup: int, expect=None) -> dict:
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    enc_sess = ort.InferenceSession(str(enc_path), so, providers=["CPUExecutionProvider"])
+    field_sess = ort.InferenceSession(str(field_path), so, providers=["CPUExecutionProvider"])
+    feed_e = {"images": inputs["images"].numpy(), "velocity": inputs["velocity"].numpy()}
+    tp, q = inputs["target_point"].numpy(), inputs["queries"].numpy()
+    enc_s, field_s, frame_s = [], [], []
+    out = None
+    for i in range(warmup + frames):
+        t0 = time.perf_counter()
+        (feats,) = enc_sess.run(None, feed_e)
+        t1 = time.perf_counter()
+        out = field_sess.run(None, {"features": feats, "target_point": tp, "queries": q})
+        t2 = time.perf_counter()
+        if i >= warmup:
+            enc_s.append(t1 - t0), field_s.append(t2 - t1), frame_s.append(t2 - t0)
+    res = {"encoder_ms": summary_ms(enc_s), "field_ms": summary_ms(field_s), "frame_ms": summary_ms(frame_s)}
+    if expect is not None:  # the exported graphs must compute what eager computes
+        res["max_abs_diff_vs_torch"] = {
+            "features": float(np.abs(feats - expect["features"]).max()),
+            "occupancy": float(np.abs(out[0] - expect["occupancy"]).max()),
+            "offsets": float(np.abs(out[1] - expect["offsets"]).max()),
+            "attention": float(np.abs(out[2] - expect["attention"]).max()),
+        }
+    return res
+
+
+def run_neat_rt(model: Path, frames: int, threads: int) -> dict | None:
+    cmd = ["cargo", "run", "--release", "--quiet", "--", "bench", "--model", str(model),
+           "--frames", str(frames), "--threads", str(threads), "--json"]
+    try:
+        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True)
+    except (subprocess.CalledProcessError, FileNotFoundError) as e:
+        print(f"neat-rt bench unavailable ({' '.join(cmd)}): {getattr(e, 'stderr', e)}"[:800], file=sys.stderr)
+        return None
+    for line in reversed(p.stdout.splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            return json.loads(line)
+    print("neat-rt bench printed no JSON object", file=sys.stderr)
+    return None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--weights", type=Path)
+    g.add_argument("--dev-seed", type=int)
+    ap.add_argument("--frames", type=int, default=50)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--attention-iters", type=int, default=2)
+    ap.add_argument("--inputs", type=Path, default=ROOT / "tests/fixtures/inputs.json")
+    ap.add_argument("--onnx-dir", type=Path, default=Path("/tmp/neat-peers-onnx"))
+    ap.add_argument("--json", type=Path, help="write the results here (atomically)")
+    ap.add_argument("--neat-rt-model", type=Path, help="also run `neat-rt bench` on this model dir")
+    ap.add_argument("--skip", nargs="*", default=[], choices=["torch", "onnxruntime"])
+    args = ap.parse_args()
+
+    cfg = ref.NeatRefConfig(attention_iters=args.attention_iters)
+    enc, dec = ref.build(cfg)
+    if args.weights:
+        ref.load_safetensors(enc, dec, args.weights)
+    else:
+        ref.dev_init(enc, dec, args.dev_seed)
+    field = _Field(dec, cfg).eval()
+    spec = json.loads(args.inputs.read_text())
+    crops = ref.load_crops([args.inputs.parent / p for p in spec["images"]], cfg)
+    inputs = {
+        "images": torch.from_numpy(crops).float()[None],
+        "velocity": torch.tensor([spec["velocity_mps"]], dtype=torch.float32),
+        "target_point": torch.tensor([spec["target_point_m"]], dtype=torch.float32),
+        "queries": torch.cat((ref.plan_grid(cfg), ref.light_grid(cfg)), dim=1),
+    }
+    with torch.no_grad():
+        feats = enc(inputs["images"], inputs["velocity"])
+        occ, off, att = field(feats, inputs["target_point"], inputs["queries"])
+    expect = {"features": feats.numpy(), "occupancy": occ.numpy(), "offsets": off.numpy(), "attention": att.numpy()}
+
+    result = {
+        "machine": {"cpu_model": cpu_model(), "logical_cpus": os.cpu_count(), "platform": platform.platform()},
+        "versions": {"torch": torch.__version__, "python": platform.python_version()},
+        "frames": args.frames, "warmup": args.warmup, "attention_iters": args.attention_iters,
+        "queries": int(inputs["queries"].shape[1]),
+        "weights": str(args.weights) if args.weights else f"dev-seed {args.dev_seed}",
+        "peers": {},
+    }
+    enc_path = field_path = None
+    if "onnxruntime" not in args.skip:
+        import onnxruntime
+
+        result["versions"]["onnxruntime"] = onnxruntime.__version__
+        enc_path, field_path = export_onnx(enc, field, inputs, args.onnx_dir)
+        result["onnx"] = {"encoder": str(enc_path), "field": str(field_path)}
+    for threads in args.threads:
+        if "torch" not in args.skip:
+            r = time_torch(enc, field, inputs, threads, args.frames, args.warmup)
+            result["peers"].setdefault("pytorch_eager", {})[str(threads)] = r
+            print(f"pytorch eager  T={threads}: frame p50 {r['frame_ms']['p50']:.1f} ms "
+                  f"(encoder {r['encoder_ms']['p50']:.1f}, field {r['field_ms']['p50']:.1f})", flush=True)
+        if enc_path is not None:
+            r = time_ort(enc_path, field_path, inputs, threads, args.frames, args.warmup, expect)
+            result["peers"].setdefault("onnxruntime", {})[str(threads)] = r
+            print(f"onnxruntime    T={threads}: frame p50 {r['frame_ms']['p50']:.1f} ms "
+                  f"(encoder {r['encoder_ms']['p50']:.1f}, field {r['field_ms']['p50']:.1f}); "
+                  f"max|diff| vs eager {r['max_abs_diff_vs_torch']}", flush=True)
+        if args.neat_rt_model:
+            ours = run_neat_rt(args.neat_rt_model, args.frames, threads)
+            if ours is not None:
+                result["peers"].setdefault("neat_rt", {})[str(threads)] = ours
+
+    if "neat_rt" in result["peers"]:
+        rows = []
+        for threads in args.threads:
+            ours = result["peers"]["neat_rt"].get(str(threads))
+            if not ours:
+                continue
+            for peer in ("onnxruntime", "pytorch_eager"):
+                p = result["peers"].get(peer, {}).get(str(threads))
+                if not p:
+                    continue
+                for stage in ("encoder_ms", "field_ms", "frame_ms"):
+                    if stage in ours and "p50" in ours[stage]:
+                        rows.append((threads, peer, stage, ours[stage]["p50"], p[stage]["p50"],
+                                     ours[stage]["max"], p[stage]["max"]))
+        result["ratios"] = [
+            {"threads": t, "peer": pe, "stage": st, "ours_p50": a, "peer_p50": b, "ratio_p50": a / b,
+             "ours_max": c, "peer_max": d, "ratio_max": c / d}
+            for t, pe, st, a, b, c, d in rows
+        ]
+        print("\n| threads | peer | stage | ours p50 ms | peer p50 ms | ours/peer p50 | ours/peer max |")
+        print("|---|---|---|---|---|---|---|")
+        for r in result["ratios"]:
+            print(f"| {r['threads']} | {r['peer']} | {r['stage']} | {r['ours_p50']:.1f} | "
+                  f"{r['peer_p50']:.1f} | {r['ratio_p50']:.2f} | {r['ratio_max']:.2f} |")
+
+    text = json.dumps(result, indent=1)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_name(args.json.name + ".tmp")
+        tmp.write_text(text + "\n")
+        os.replace(tmp, args.json)
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
