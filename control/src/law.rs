@@ -1,0 +1,714 @@
+//! The official NEAT `control_pid` law and the agent's post-processing, in
+//! fixed point.
+//!
+//! Steps (official order): flip `y` of waypoints and target (forward
+//! positive); desired speed = sum of consecutive waypoint distances
+//! `* 2 / num_pairs`; aim = waypoint `i` whose segment midpoint norm is
+//! nearest to `aim_dist` (first on ties); `aim_last` = last segment; angles
+//! `degrees(pi/2 - atan2(y, x)) / 90` for aim, last segment and target; use
+//! the target angle if `|angle_target| < |angle|` or
+//! (`|angle_target - angle_last| > angle_thresh` and `target_y <
+//! dist_thresh`); steer = turn PID, clipped to `[-1, 1]`; red light scales
+//! the desired speed by `red_light_mult`; brake if `desired < brake_speed`
+//! or `speed / desired > brake_ratio`; `delta = clip(desired - speed, 0,
+//! clip_delta)`; throttle = speed PID, clipped to `[0, max_throttle]`, 0 when
+//! braking. Post-processing (agent): `brake < 0.05 -> 0`, `throttle > brake
+//! -> brake = 0`.
+//!
+//! Division by the desired speed is replaced by an exact cross-multiplied
+//! comparison (`speed > ratio * desired` for `desired > 0`); for a desired
+//! speed of exactly 0 the ratio rule brakes iff `speed > 0`, which is what
+//! IEEE division gives (`+inf > ratio`, `0/0 = NaN` is false, `-inf` false).
+//!
+//! Error bounds against the exact law on the *float* inputs (Q16 LSB
+//! `u = 2^-16 ≈ 1.53e-5`; every bound is for in-range inputs):
+//! - each input is rounded to nearest: within `u/2`;
+//! - a waypoint distance: `sqrt(2) u` from the rounded inputs plus `u/2`
+//!   from the correctly rounded square root ([`crate::fx`]);
+//! - desired speed: `2 (sqrt(2) + 1/2) u + u/2 ≈ 4.33 u ≈ 6.6e-5` m/s;
+//!   `delta` adds the speed rounding: `≈ 7.4e-5` m/s;
+//! - an angle of a waypoint at distance `r` m: `sqrt(2) u / (pi r)` from the
+//!   input rounding, `5e-9` from the CORDIC and `u/2` from the output
+//!   rounding: `≈ 6.9e-6 / r + 7.7e-6` (units of 90 degrees);
+//! - PID: `|out error| <= (|kp| + |ki| + 2 |kd|) * input error + u`, so with
+//!   the official gains `|steer error| <= 2.1 * angle error` and
+//!   `|throttle error| <= 7.5 * delta error ≈ 5.7e-4`.
+//!
+//! Discrete decisions (aim selection, target fallback, brake) are exact on
+//! the Q16 values; they can differ from a float implementation only for
+//! inputs within the above bounds of a threshold.
+
+use crate::fx::{self, Conv, Q16};
+use crate::pid::{PidConfigIssue, PidController, PidOptions};
+use neat_models::{ControllerConfig, MAX_PRED_LEN};
+
+/// Coordinate axis of a 2-D input, for error messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Axis {
+    /// Lateral, metres (index 0).
+    X,
+    /// Longitudinal, metres, forward negative (index 1).
+    Y,
+}
+
+/// The input field a problem was found in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputField {
+    /// `waypoints[index][axis]`.
+    Waypoint {
+        /// Waypoint index.
+        index: usize,
+        /// Coordinate.
+        axis: Axis,
+    },
+    /// `speed_mps`.
+    Speed,
+    /// `target[axis]`.
+    Target {
+        /// Coordinate.
+        axis: Axis,
+    },
+}
+
+impl core::fmt::Display for InputField {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let ax = |a: &Axis| if *a == Axis::X { 0 } else { 1 };
+        match self {
+            Self::Waypoint { index, axis } => write!(f, "waypoints[{index}][{}]", ax(axis)),
+            Self::Speed => write!(f, "speed"),
+            Self::Target { axis } => write!(f, "target[{}]", ax(axis)),
+        }
+    }
+}
+
+/// Errors of the control law; none of them allocates.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    /// An input value is NaN or infinite; the controller state is unchanged.
+    #[error("control input `{field}` is not finite ({value})")]
+    NonFinite {
+        /// The offending field.
+        field: InputField,
+        /// The value found.
+        value: f32,
+    },
+    /// The number of waypoints is outside `2..=MAX_PRED_LEN`.
+    #[error("control input `waypoints` has {found} points, expected 2..={max}")]
+    WaypointCount {
+        /// Number of waypoints given.
+        found: usize,
+        /// Largest supported count.
+        max: usize,
+    },
+    /// A controller setting cannot be used as given (from `try_new`).
+    #[error("controller setting `{field}`: {reason}")]
+    Config {
+        /// The setting, e.g. `controller.turn.kp`.
+        field: &'static str,
+        /// Why it is refused.
+        reason: &'static str,
+    },
+}
+
+bitflags::bitflags! {
+    /// Conditions reported with a control output (saturations, held integrators).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+    pub struct ControlFlags: u16 {
+        /// A waypoint coordinate lay outside the Q16 range and was saturated.
+        const WAYPOINT_SATURATED = 1 << 0;
+        /// The speed lay outside the Q16 range and was saturated.
+        const SPEED_SATURATED = 1 << 1;
+        /// A target coordinate lay outside the Q16 range and was saturated.
+        const TARGET_SATURATED = 1 << 2;
+        /// The desired speed exceeded the Q16 range and was saturated.
+        const DESIRED_SPEED_SATURATED = 1 << 3;
+        /// A PID output sum exceeded the Q16 range and was saturated.
+        const PID_SATURATED = 1 << 4;
+        /// The turn PID integrator was held (freeze or anti-windup).
+        const TURN_INTEGRATOR_HELD = 1 << 5;
+        /// The speed PID integrator was held (freeze or anti-windup).
+        const SPEED_INTEGRATOR_HELD = 1 << 6;
+        /// `new` replaced a controller setting it could not use (see `config_issue`).
+        const CONFIG_ADJUSTED = 1 << 7;
+    }
+}
+
+/// Optional behaviour beyond the official controller; `Default` is official.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControllerOptions {
+    /// Options of the lateral (turn) PID.
+    pub turn: PidOptions,
+    /// Options of the longitudinal (speed) PID.
+    pub speed: PidOptions,
+}
+
+impl ControllerOptions {
+    /// Anti-windup on both PIDs, clamped to the law's own clips
+    /// (steer `[-1, 1]`, throttle `[0, max_throttle]`).
+    pub fn anti_windup_at_law_clips(cfg: &ControllerConfig) -> Self {
+        Self {
+            turn: PidOptions {
+                output_limits: Some([-1.0, 1.0]),
+                anti_windup: true,
+            },
+            speed: PidOptions {
+                output_limits: Some([0.0, cfg.max_throttle]),
+                anti_windup: true,
+            },
+        }
+    }
+}
+
+/// One control step's input, official conventions (metres, ego frame,
+/// `x` right, `y` forward negative).
+#[derive(Debug, Clone, Copy)]
+pub struct ControlInput<'a> {
+    /// Future waypoints (`plan` output after `seq_len`), 2..=8 points.
+    /// `neat_models::Waypoints` derefs to this slice.
+    pub waypoints_m: &'a [[f32; 2]],
+    /// Measured vehicle speed, m/s.
+    pub speed_mps: f32,
+    /// Route target point `[x, y]`, metres.
+    pub target_m: [f32; 2],
+    /// Red light detected (official: red-light query count > 0).
+    pub red_light: bool,
+}
+
+/// Raw Q16 values of one step (bit-exact across platforms).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ControlRaw {
+    /// Steering command in `[-1, 1]`.
+    pub steer: Q16,
+    /// Throttle command in `[0, max_throttle]`.
+    pub throttle: Q16,
+    /// Brake command, 0 or 1.
+    pub brake: Q16,
+    /// Desired speed, m/s.
+    pub desired_speed: Q16,
+    /// Angle of the aim point, units of 90 degrees.
+    pub angle: Q16,
+    /// Angle of the last waypoint segment.
+    pub angle_last: Q16,
+    /// Angle of the target point.
+    pub angle_target: Q16,
+    /// Angle fed to the turn PID.
+    pub angle_final: Q16,
+    /// Speed error fed to the speed PID, m/s.
+    pub delta: Q16,
+    /// Aim point `[x, y]` (flipped frame, forward positive), metres.
+    pub aim: [Q16; 2],
+}
+
+/// The official metadata of one step, as floats.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControlMetadata {
+    /// Desired speed, m/s.
+    pub desired_speed: f32,
+    /// Angle of the aim point, units of 90 degrees.
+    pub angle: f32,
+    /// Angle of the last waypoint segment.
+    pub angle_last: f32,
+    /// Angle of the target point.
+    pub angle_target: f32,
+    /// Angle fed to the turn PID.
+    pub angle_final: f32,
+    /// Speed error fed to the speed PID, m/s.
+    pub delta: f32,
+    /// Aim point `[x, y]` (flipped frame, forward positive), metres.
+    pub aim: [f32; 2],
+    /// Whether the target point was used for steering.
+    pub used_target: bool,
+}
+
+/// One step's commands, metadata, raw values and flags.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControlOutput {
+    /// Steering command in `[-1, 1]`.
+    pub steer: f32,
+    /// Throttle command in `[0, max_throttle]`.
+    pub throttle: f32,
+    /// Brake command, 0.0 or 1.0 (after the agent's post-processing).
+    pub brake: f32,
+    /// Official metadata as floats.
+    pub metadata: ControlMetadata,
+    /// The same values as raw Q16.
+    pub raw: ControlRaw,
+    /// Saturations and held integrators of this step.
+    pub flags: ControlFlags,
+}
+
+/// Controller constants converted to raw Q16 once.
+#[derive(Debug, Clone, Copy)]
+struct LawConsts {
+    aim_dist2: i64,
+    angle_thresh: i64,
+    dist_thresh: i64,
+    red_light_mult: i64,
+    max_throttle: i64,
+    brake_speed: i64,
+    brake_ratio: i64,
+    clip_delta: i64,
+}
+
+/// The NEAT controller: control law plus turn and speed PIDs, in fixed point.
+/// No allocation after `new`; `step` is O(pred_len + window-independent).
+#[derive(Debug, Clone)]
+pub struct NeatController {
+    consts: LawConsts,
+    turn: PidController,
+    speed: PidController,
+    config_issue: Option<(&'static str, &'static str)>,
+}
+
+fn law_const(field: &'static str, v: f32, issue: &mut Option<(&'static str, &'static str)>) -> i64 {
+    match fx::conv_f32(v) {
+        Conv::Exact(r) => r as i64,
+        Conv::Saturated(r) => {
+            issue.get_or_insert((field, "outside the Q16 range +-32767.99"));
+            r as i64
+        }
+        Conv::NonFinite => {
+            issue.get_or_insert((field, "must be finite"));
+            0
+        }
+    }
+}
+
+fn pid_issue(prefix: &'static str, i: PidConfigIssue) -> (&'static str, &'static str) {
+    let (f, reason) = i.describe();
+    let field = match (prefix, f) {
+        ("turn", "kp") => "controller.turn.kp",
+        ("turn", "ki") => "controller.turn.ki",
+        ("turn", "kd") => "controller.turn.kd",
+        ("turn", "n") => "controller.turn.n",
+        ("turn", _) => "options.turn.output_limits",
+        (_, "kp") => "controller.speed.kp",
+        (_, "ki") => "controller.speed.ki",
+        (_, "kd") => "controller.speed.kd",
+        (_, "n") => "controller.speed.n",
+        _ => "options.speed.output_limits",
+    };
+    (field, reason)
+}
+
+/// Brings one input float into raw Q16, naming the field on failure.
+#[inline]
+fn input(
+    v: f32,
+    field: InputField,
+    flag: ControlFlags,
+    flags: &mut ControlFlags,
+) -> Result<i32, ControlError> {
+    match fx::conv_f32(v) {
+        Conv::Exact(r) => Ok(r),
+        Conv::Saturated(r) => {
+            *flags |= flag;
+            Ok(r)
+        }
+        Conv::NonFinite => Err(ControlError::NonFinite { field, value: v }),
+    }
+}
+
+impl NeatController {
+    /// Builds the controller from the official constants; never fails and
+    /// never allocates. Settings it cannot use are replaced (see
+    /// [`NeatController::config_issue`]) and every output then carries
+    /// [`ControlFlags::CONFIG_ADJUSTED`]. Use [`NeatController::try_new`] to refuse them.
+    pub fn new(cfg: &ControllerConfig, opts: ControllerOptions) -> Self {
+        let mut issue = None;
+        let consts = LawConsts {
+            aim_dist2: 2 * law_const("controller.aim_dist_m", cfg.aim_dist_m, &mut issue),
+            angle_thresh: law_const("controller.angle_thresh", cfg.angle_thresh, &mut issue),
+            dist_thresh: law_const("controller.dist_thresh_m", cfg.dist_thresh_m, &mut issue),
+            red_light_mult: law_const("controller.red_light_mult", cfg.red_light_mult, &mut issue),
+            max_throttle: law_const("controller.max_throttle", cfg.max_throttle, &mut issue),
+            brake_speed: law_const(
+                "controller.brake_speed_mps",
+                cfg.brake_speed_mps,
+                &mut issue,
+            ),
+            brake_ratio: law_const("controller.brake_ratio", cfg.brake_ratio, &mut issue),
+            clip_delta: law_const("controller.clip_delta_mps", cfg.clip_delta_mps, &mut issue),
+        };
+        let turn = PidController::new(&cfg.turn, opts.turn);
+        let speed = PidController::new(&cfg.speed, opts.speed);
+        if issue.is_none() {
+            issue = turn.config_issue().map(|i| pid_issue("turn", i));
+        }
+        if issue.is_none() {
+            issue = speed.config_issue().map(|i| pid_issue("speed", i));
+        }
+        Self {
+            consts,
+            turn,
+            speed,
+            config_issue: issue,
+        }
+    }
+
+    /// Like [`NeatController::new`], but refuses any setting `new` would replace.
+    pub fn try_new(cfg: &ControllerConfig, opts: ControllerOptions) -> Result<Self, ControlError> {
+        let c = Self::new(cfg, opts);
+        match c.config_issue {
+            Some((field, reason)) => Err(ControlError::Config { field, reason }),
+            None => Ok(c),
+        }
+    }
+
+    /// The first setting `new` replaced, as `(field, reason)`, if any.
+    pub fn config_issue(&self) -> Option<(&'static str, &'static str)> {
+        self.config_issue
+    }
+
+    /// Clears both PID histories (windows of zeros), as a fresh official
+    /// controller. The freeze setting is kept.
+    pub fn reset(&mut self) {
+        self.turn.reset();
+        self.speed.reset();
+    }
+
+    /// Holds both PID integrators while `true` (supervisor safe stop).
+    pub fn set_integrators_frozen(&mut self, frozen: bool) {
+        self.turn.set_frozen(frozen);
+        self.speed.set_frozen(frozen);
+    }
+
+    /// Whether the integrators are frozen.
+    pub fn integrators_frozen(&self) -> bool {
+        self.turn.is_frozen()
+    }
+
+    /// One control step. Validates every input before touching any state:
+    /// an error leaves the controller unchanged. No allocation.
+    pub fn step(&mut self, inp: &ControlInput<'_>) -> Result<ControlOutput, ControlError> {
+        let c = self.consts;
+        let mut flags = if self.config_issue.is_some() {
+            ControlFlags::CONFIG_ADJUSTED
+        } else {
+            ControlFlags::empty()
+        };
+        let count = inp.waypoints_m.len();
+        if !(2..=MAX_PRED_LEN).contains(&count) {
+            return Err(ControlError::WaypointCount {
+                found: count,
+                max: MAX_PRED_LEN,
+            });
+        }
+        // Convert and flip y (forward positive). Symmetric saturation makes
+        // the negation overflow-free.
+        let mut wp = [[0i64; 2]; MAX_PRED_LEN];
+        for (index, (w, src)) in wp.iter_mut().zip(inp.waypoints_m).enumerate() {
+            let f = ControlFlags::WAYPOINT_SATURATED;
+            let x = input(
+                src[0],
+                InputField::Waypoint {
+                    index,
+                    axis: Axis::X,
+                },
+                f,
+                &mut flags,
+            )?;
+            let y = input(
+                src[1],
+                InputField::Waypoint {
+                    index,
+                    axis: Axis::Y,
+                },
+                f,
+                &mut flags,
+            )?;
+            *w = [x as i64, -(y as i64)];
+        }
+        let speed = input(
+            inp.speed_mps,
+            InputField::Speed,
+            ControlFlags::SPEED_SATURATED,
+            &mut flags,
+        )? as i64;
+        let tf = ControlFlags::TARGET_SATURATED;
+        let tx = input(
+            inp.target_m[0],
+            InputField::Target { axis: Axis::X },
+            tf,
+            &mut flags,
+        )? as i64;
+        let ty = -(input(
+            inp.target_m[1],
+            InputField::Target { axis: Axis::Y },
+            tf,
+            &mut flags,
+        )? as i64);
+        let wp = &wp[..count];
+        let pairs = (count - 1) as i64;
+
+        // Desired speed and aim point. Midpoint norms are kept doubled
+        // (norm of the sum) so no precision is lost to the halving.
+        let mut dist_sum = 0i64;
+        let mut best2 = 100_000 * 2 * fx::ONE_RAW;
+        let mut aim = wp[0];
+        for i in 0..count - 1 {
+            let (a, b) = (wp[i], wp[i + 1]);
+            dist_sum += fx::hypot_round(b[0] - a[0], b[1] - a[1]);
+            let norm2 = fx::hypot_round(b[0] + a[0], b[1] + a[1]);
+            if (c.aim_dist2 - best2).abs() > (c.aim_dist2 - norm2).abs() {
+                aim = a;
+                best2 = norm2;
+            }
+        }
+        let mut desired = fx::div_round(2 * dist_sum, pairs);
+        let last = [
+            wp[count - 1][0] - wp[count - 2][0],
+            wp[count - 1][1] - wp[count - 2][1],
+        ];
+        if inp.red_light {
+            desired = fx::mul_q16(desired, c.red_light_mult);
+        }
+        let (desired32, ds_sat) = fx::sat_i32(desired);
+        if ds_sat {
+            flags |= ControlFlags::DESIRED_SPEED_SATURATED;
+        }
+        let desired = desired32 as i64;
+
+        let angle = fx::angle_q16(aim[1], aim[0]) as i64;
+        let angle_last = fx::angle_q16(last[1], last[0]) as i64;
+        let angle_target = fx::angle_q16(ty, tx) as i64;
+        let used_target = angle_target.abs() < angle.abs()
+            || ((angle_target - angle_last).abs() > c.angle_thresh && ty < c.dist_thresh);
+        let angle_final = if used_target { angle_target } else { angle };
+
+        let t = self.turn.step(Q16::from_bits(angle_final as i32));
+        let steer = (t.output.to_bits() as i64).clamp(-fx::ONE_RAW, fx::ONE_RAW);
+
+        // speed / desired > ratio, without dividing (exact on the Q16 values).
+        let lhs = speed as i128 * fx::ONE_RAW as i128;
+        let rhs = c.brake_ratio as i128 * desired as i128;
+        let ratio_brake = match desired.signum() {
+            1 => lhs > rhs,
+            -1 => lhs < rhs,
+            _ => speed > 0,
+        };
+        let braking = desired < c.brake_speed || ratio_brake;
+
+        let delta = (desired - speed).clamp(0, c.clip_delta.max(0));
+        let s = self.speed.step(Q16::from_bits(delta as i32));
+        let mut throttle = (s.output.to_bits() as i64).clamp(0, c.max_throttle.max(0));
+        if braking {
+            throttle = 0;
+        }
+
+        // Agent post-processing.
+        let mut brake = if braking { fx::ONE_RAW } else { 0 };
+        if brake < BRAKE_MIN_RAW {
+            brake = 0;
+        }
+        if throttle > brake {
+            brake = 0;
+        }
+
+        flags.set(ControlFlags::PID_SATURATED, t.saturated || s.saturated);
+        flags.set(ControlFlags::TURN_INTEGRATOR_HELD, t.integrator_held);
+        flags.set(ControlFlags::SPEED_INTEGRATOR_HELD, s.integrator_held);
+
+        let q = |v: i64| Q16::from_bits(v as i32);
+        let raw = ControlRaw {
+            steer: q(steer),
+            throttle: q(throttle),
+            brake: q(brake),
+            desired_speed: q(desired),
+            angle: q(angle),
+            angle_last: q(angle_last),
+            angle_target: q(angle_target),
+            angle_final: q(angle_final),
+            delta: q(delta),
+            aim: [q(aim[0]), q(aim[1])],
+        };
+        let f = |v: Q16| fx::to_f32(v.to_bits());
+        Ok(ControlOutput {
+            steer: f(raw.steer),
+            throttle: f(raw.throttle),
+            brake: f(raw.brake),
+            metadata: ControlMetadata {
+                desired_speed: f(raw.desired_speed),
+                angle: f(raw.angle),
+                angle_last: f(raw.angle_last),
+                angle_target: f(raw.angle_target),
+                angle_final: f(raw.angle_final),
+                delta: f(raw.delta),
+                aim: [f(raw.aim[0]), f(raw.aim[1])],
+                used_target,
+            },
+            raw,
+            flags,
+        })
+    }
+}
+
+/// The agent's brake threshold 0.05 in raw Q16 (round(0.05 * 2^16)).
+const BRAKE_MIN_RAW: i64 = 3277;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ctl() -> NeatController {
+        NeatController::new(&ControllerConfig::default(), ControllerOptions::default())
+    }
+
+    fn inp(wps: &[[f32; 2]], speed: f32, target: [f32; 2]) -> ControlInput<'_> {
+        ControlInput {
+            waypoints_m: wps,
+            speed_mps: speed,
+            target_m: target,
+            red_light: false,
+        }
+    }
+
+    const STRAIGHT: [[f32; 2]; 4] = [[0.0, -1.0], [0.0, -2.0], [0.0, -3.0], [0.0, -4.0]];
+
+    #[test]
+    fn straight_ahead_drives_without_steering() {
+        let mut c = ctl();
+        let o = c.step(&inp(&STRAIGHT, 1.0, [0.0, -20.0])).unwrap();
+        assert_eq!(o.raw.steer, Q16::ZERO);
+        // 3 pairs of 1 m: desired = 3 * 1 * 2 / 3 = 2 m/s.
+        assert_eq!(o.raw.desired_speed, Q16::from_num(2));
+        assert_eq!(o.raw.delta, Q16::from_num(0.25));
+        // 5 * 0.25 + 0.5 * 0.25/40 + 1 * 0.25 = 1.503.. -> clipped to 0.75.
+        assert_eq!(o.throttle, 0.75);
+        assert_eq!(o.brake, 0.0);
+        // Aim: midpoint norms 1.5, 2.5, 3.5; nearest to 4 is 3.5 -> waypoint 2.
+        assert_eq!(o.metadata.aim, [0.0, 3.0]);
+    }
+
+    #[test]
+    fn brake_rules_and_zero_desired_speed() {
+        let mut c = ctl();
+        let still = [[0.0f32, 0.0]; 4];
+        let o = c.step(&inp(&still, 0.0, [0.0, -20.0])).unwrap();
+        assert_eq!((o.brake, o.throttle), (1.0, 0.0));
+        assert_eq!(o.raw.desired_speed, Q16::ZERO);
+        // Going faster than 1.1 * desired brakes.
+        let o = c.step(&inp(&STRAIGHT, 2.3, [0.0, -20.0])).unwrap();
+        assert_eq!(o.brake, 1.0);
+        let o = c.step(&inp(&STRAIGHT, 2.1, [0.0, -20.0])).unwrap();
+        assert_eq!(o.brake, 0.0);
+        // Zero desired speed with brake_speed <= 0: the ratio rule brakes iff speed > 0.
+        let cfg = ControllerConfig {
+            brake_speed_mps: -1.0,
+            ..ControllerConfig::default()
+        };
+        let mut c = NeatController::new(&cfg, ControllerOptions::default());
+        assert_eq!(c.step(&inp(&still, 0.5, [0.0, -20.0])).unwrap().brake, 1.0);
+        assert_eq!(c.step(&inp(&still, 0.0, [0.0, -20.0])).unwrap().brake, 0.0);
+        assert_eq!(c.step(&inp(&still, -0.5, [0.0, -20.0])).unwrap().brake, 0.0);
+    }
+
+    #[test]
+    fn red_light_stops() {
+        let mut c = ctl();
+        let mut i = inp(&STRAIGHT, 1.0, [0.0, -20.0]);
+        i.red_light = true;
+        let o = c.step(&i).unwrap();
+        assert_eq!(o.raw.desired_speed, Q16::ZERO);
+        assert_eq!((o.brake, o.throttle), (1.0, 0.0));
+    }
+
+    #[test]
+    fn target_fallback_rule() {
+        let mut c = ctl();
+        // Waypoints curve right, target straight ahead: |angle_target| < |angle|.
+        let wps = [[1.0f32, -1.0], [2.0, -2.0], [3.0, -3.0], [4.0, -4.0]];
+        let o = c.step(&inp(&wps, 1.0, [0.0, -20.0])).unwrap();
+        assert!(o.metadata.used_target);
+        assert_eq!(o.raw.angle_final, o.raw.angle_target);
+        // Target far to the right beyond dist_thresh ahead: no fallback.
+        let mut c = ctl();
+        let o = c.step(&inp(&STRAIGHT, 1.0, [30.0, -15.0])).unwrap();
+        assert!(!o.metadata.used_target);
+        // Same target, closer than dist_thresh ahead and angle disagrees: fallback.
+        let o = c.step(&inp(&STRAIGHT, 1.0, [30.0, -5.0])).unwrap();
+        assert!(o.metadata.used_target);
+        assert!(o.steer > 0.0);
+    }
+
+    #[test]
+    fn non_finite_is_refused_and_state_kept() {
+        let mut c = ctl();
+        let mut reference = ctl();
+        let mut bad = STRAIGHT;
+        bad[2][1] = f32::NAN;
+        let e = c.step(&inp(&bad, 1.0, [0.0, -20.0])).unwrap_err();
+        assert!(e.to_string().contains("waypoints[2][1]"), "{e}");
+        let e = c
+            .step(&inp(&STRAIGHT, f32::INFINITY, [0.0, -20.0]))
+            .unwrap_err();
+        assert!(e.to_string().contains("`speed`"), "{e}");
+        let e = c
+            .step(&inp(&STRAIGHT, 1.0, [0.0, f32::NEG_INFINITY]))
+            .unwrap_err();
+        assert!(e.to_string().contains("target[1]"), "{e}");
+        let e = c.step(&inp(&STRAIGHT[..1], 1.0, [0.0, -20.0])).unwrap_err();
+        assert!(e.to_string().contains("waypoints"), "{e}");
+        for _ in 0..3 {
+            let a = c.step(&inp(&STRAIGHT, 1.0, [3.0, -20.0])).unwrap();
+            let b = reference.step(&inp(&STRAIGHT, 1.0, [3.0, -20.0])).unwrap();
+            assert_eq!(a, b);
+        }
+    }
+
+    #[test]
+    fn out_of_range_saturates_and_is_flagged() {
+        let mut c = ctl();
+        let mut far = STRAIGHT;
+        far[3] = [0.0, -1e6];
+        let o = c.step(&inp(&far, 1e9, [1e7, -20.0])).unwrap();
+        assert!(o.flags.contains(ControlFlags::WAYPOINT_SATURATED));
+        assert!(o.flags.contains(ControlFlags::SPEED_SATURATED));
+        assert!(o.flags.contains(ControlFlags::TARGET_SATURATED));
+        assert_eq!(o.brake, 1.0);
+        let o = c.step(&inp(&STRAIGHT, 1.0, [0.0, -20.0])).unwrap();
+        assert!(o.flags.is_empty(), "{:?}", o.flags);
+    }
+
+    #[test]
+    fn bad_config_is_reported_or_refused() {
+        let cfg = ControllerConfig {
+            brake_ratio: f32::NAN,
+            ..ControllerConfig::default()
+        };
+        let e = NeatController::try_new(&cfg, ControllerOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("controller.brake_ratio"), "{e}");
+        let mut c = NeatController::new(&cfg, ControllerOptions::default());
+        let o = c.step(&inp(&STRAIGHT, 1.0, [0.0, -20.0])).unwrap();
+        assert!(o.flags.contains(ControlFlags::CONFIG_ADJUSTED));
+        let mut cfg = ControllerConfig::default();
+        cfg.speed.n = 0;
+        let e = NeatController::try_new(&cfg, ControllerOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("controller.speed.n"), "{e}");
+        assert!(NeatController::try_new(
+            &ControllerConfig::default(),
+            ControllerOptions::default()
+        )
+        .is_ok());
+    }
+
+    #[test]
+    fn freeze_and_reset() {
+        let mut c = ctl();
+        let wps = [[1.0f32, -1.0], [2.0, -2.0], [3.0, -3.0], [4.0, -4.0]];
+        let first = c.step(&inp(&wps, 1.0, [5.0, -5.0])).unwrap();
+        c.set_integrators_frozen(true);
+        let o = c.step(&inp(&wps, 1.0, [5.0, -5.0])).unwrap();
+        assert!(o.flags.contains(ControlFlags::TURN_INTEGRATOR_HELD));
+        assert!(o.flags.contains(ControlFlags::SPEED_INTEGRATOR_HELD));
+        c.set_integrators_frozen(false);
+        c.reset();
+        let again = c.step(&inp(&wps, 1.0, [5.0, -5.0])).unwrap();
+        assert_eq!(first, again);
+    }
+
+    #[test]
+    fn brake_threshold_constant() {
+        assert_eq!(BRAKE_MIN_RAW, Q16::from_num(0.05f64).to_bits() as i64);
+    }
+}
