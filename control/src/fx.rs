@@ -204,20 +204,15 @@ pub fn atan2_qt(y: i64, x: i64) -> i64 {
             z = -(1 << QT_FRAC_BITS);
         }
     }
+    // Branch-free rotations (the direction is data-dependent, so a branch
+    // would mispredict about half the time): `s` is 0 for y >= 0, -1 for
+    // y < 0, and `(v ^ s) - s` negates `v` when `s == -1`.
     for (i, a) in ATAN_TABLE_QT40.iter().enumerate() {
-        if y == 0 {
-            break;
-        }
+        let s = y >> 63;
         let (dx, dy) = (y >> i, x >> i);
-        if y > 0 {
-            x += dx;
-            y -= dy;
-            z += a;
-        } else {
-            x -= dx;
-            y += dy;
-            z -= a;
-        }
+        x += (dx ^ s) - s;
+        y -= (dy ^ s) - s;
+        z += (a ^ s) - s;
     }
     z
 }
