@@ -1,1 +1,40 @@
-//! placeholder, replaced by the crate's issue
+//! The NEAT CAN bus contract.
+//!
+//! `can/neat.dbc` is the single source of truth; [`spec`] mirrors it as
+//! constant tables (checked against the DBC by `tests/dbc_contract.rs`).
+//!
+//! | ID | message | sender | cycle | content |
+//! |---|---|---|---|---|
+//! | 0x0A0 | `NEAT_DriverHeartbeat` | VEHICLE | 20 ms | engage request, brake/steering/accelerator override |
+//! | 0x0B0 | `NEAT_VehicleSpeed` | VEHICLE | 20 ms | speed m/s, yaw rate rad/s |
+//! | 0x120 | `NEAT_Actuation` | NEAT | 50 ms | steer, throttle, brake, runtime state |
+//! | 0x200 | `NEAT_RouteTarget` | VEHICLE | 100 ms | target point x, y m (NEAT ego frame) |
+//! | 0x310 | `NEAT_RuntimeStatus` | NEAT | 100 ms | state, fault bits, deadline misses, perception age/latency |
+//!
+//! Every message carries an E2E CRC (byte 0) and a 4-bit alive counter
+//! (byte 1, low nibble): [`e2e`]. Encoding, decoding and E2E checks
+//! ([`codec`], [`e2e`]) are allocation-free and never format, for the control
+//! tick. Transports: [`bus::VirtualBus`] (in-process), [`socketcan_bus`]
+//! (Linux SocketCAN on tokio), and candump logs ([`candump`]).
+
+pub mod bus;
+pub mod candump;
+pub mod codec;
+pub mod crc;
+pub mod e2e;
+pub mod error;
+pub mod frame;
+pub mod socketcan_bus;
+pub mod spec;
+
+pub use bus::{CanRx, CanTx, VirtualBus, VirtualRx, VirtualTx};
+pub use codec::{
+    decode, decode_any, encode, Actuation, AnyMessage, DriverHeartbeat, Message, RouteTarget,
+    RuntimeState, RuntimeStatus, SignalValues, VehicleSpeed,
+};
+pub use e2e::{
+    CheckStatus, E2eConfig, E2eCounters, E2eReceiver, E2eSender, FaultCause, Health, Inbox,
+};
+pub use error::CanError;
+pub use frame::{BusErrorFrame, CanFrame, CanId, IdFilter, RxEvent};
+pub use spec::{MessageSpec, Node, SignalSpec, MESSAGES};

@@ -1,0 +1,324 @@
+//! candump log files (`candump -l` format: `(seconds.micros) iface ID#DATA`).
+//!
+//! Reading and the line spelling come from the `socketcan` crate's `dump`
+//! module (the can-utils grammar: 3 hex digits standard, 8 extended or error
+//! frame, `R` remote, `##` CAN FD); this module maps its records onto our
+//! frame types and turns every bad line into a typed error naming the line.
+//! Logs are a tooling path (recording, replay, inspection with can-utils),
+//! not the control tick, so they may allocate.
+
+use crate::frame::{CanFrame, CanId, RxEvent};
+use crate::CanError;
+use socketcan::dump::CanDumpRecord;
+use socketcan::{CanAnyFrame, EmbeddedFrame, Frame};
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+/// SocketCAN `CAN_ERR_FLAG`: marks an error frame's identifier.
+const CAN_ERR_FLAG: u32 = 0x2000_0000;
+
+/// One line of a candump log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogRecord {
+    /// Timestamp, microseconds (candump writes wall-clock time).
+    pub t_us: u64,
+    /// Interface name.
+    pub iface: String,
+    /// The frame or error frame.
+    pub event: RxEvent,
+}
+
+impl LogRecord {
+    /// The line in `candump -l` spelling (no newline).
+    pub fn to_line(&self) -> Result<String, CanError> {
+        let frame = match self.event {
+            RxEvent::Frame(f) => {
+                let id: socketcan::Id = match f.id {
+                    CanId::Standard(v) => socketcan::StandardId::new(v)
+                        .ok_or(CanError::InvalidId {
+                            raw: u32::from(v),
+                            bits: 11,
+                        })?
+                        .into(),
+                    CanId::Extended(v) => socketcan::ExtendedId::new(v)
+                        .ok_or(CanError::InvalidId { raw: v, bits: 29 })?
+                        .into(),
+                };
+                let d = socketcan::CanDataFrame::new(id, f.payload()).ok_or(CanError::TooLong {
+                    len: f.payload().len(),
+                })?;
+                CanAnyFrame::Normal(d)
+            }
+            RxEvent::Error(e) => {
+                let ef = socketcan::CanErrorFrame::new_error(e.class & !CAN_ERR_FLAG, &e.data)
+                    .map_err(|_| CanError::InvalidId {
+                        raw: e.class,
+                        bits: 29,
+                    })?;
+                CanAnyFrame::Error(ef)
+            }
+        };
+        Ok(CanDumpRecord {
+            t_us: self.t_us,
+            device: self.iface.clone(),
+            frame,
+            direction: None,
+        }
+        .to_string())
+    }
+}
+
+fn id_of(f: &impl Frame) -> CanId {
+    if f.is_extended() {
+        CanId::Extended(f.raw_id())
+    } else {
+        CanId::Standard(f.raw_id() as u16)
+    }
+}
+
+/// Parses one log line (1-based `line` number for errors).
+pub fn parse_line(text: &str, line: usize) -> Result<LogRecord, CanError> {
+    let bad = |reason: String| CanError::LogParse { line, reason };
+    let mut rdr = socketcan::dump::Reader::from_reader(text.as_bytes());
+    let rec = match rdr.next_record() {
+        Ok(Some(r)) => r,
+        Ok(None) => return Err(bad("empty line".into())),
+        Err(e) => return Err(bad(format!("{e} in `{}`", text.trim_end()))),
+    };
+    let event = match rec.frame {
+        CanAnyFrame::Normal(d) => {
+            let mut data = [0u8; 8];
+            let p = d.data();
+            data[..p.len()].copy_from_slice(p);
+            RxEvent::Frame(CanFrame {
+                id: id_of(&d),
+                len: p.len() as u8,
+                data,
+            })
+        }
+        CanAnyFrame::Error(e) => {
+            let mut data = [0u8; 8];
+            let p = e.data();
+            let n = p.len().min(8);
+            data[..n].copy_from_slice(&p[..n]);
+            RxEvent::Error(crate::frame::BusErrorFrame {
+                class: e.error_bits(),
+                data,
+            })
+        }
+        CanAnyFrame::Remote(r) => {
+            return Err(bad(format!(
+                "remote frame {} is not part of the contract",
+                id_of(&r)
+            )))
+        }
+        CanAnyFrame::Fd(f) => {
+            return Err(bad(format!(
+                "CAN FD frame {} is not part of the contract",
+                id_of(&f)
+            )))
+        }
+    };
+    Ok(LogRecord {
+        t_us: rec.t_us,
+        iface: rec.device,
+        event,
+    })
+}
+
+/// Reads a whole candump log; blank lines are skipped, the first bad line
+/// is an error naming it.
+pub fn read_log(reader: impl BufRead) -> Result<Vec<LogRecord>, CanError> {
+    let mut out = Vec::new();
+    for (i, line) in reader.lines().enumerate() {
+        let line = line.map_err(|e| CanError::LogParse {
+            line: i + 1,
+            reason: e.to_string(),
+        })?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        out.push(parse_line(&line, i + 1)?);
+    }
+    Ok(out)
+}
+
+/// Reads a candump log file.
+pub fn read_log_file(path: &Path) -> Result<Vec<LogRecord>, CanError> {
+    let f = std::fs::File::open(path).map_err(|e| CanError::LogIo {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    read_log(std::io::BufReader::new(f))
+}
+
+/// Writes records as a candump log, atomically (temp file, then rename).
+pub fn write_log_file(path: &Path, records: &[LogRecord]) -> Result<(), CanError> {
+    let mut text = String::new();
+    for r in records {
+        text.push_str(&r.to_line()?);
+        text.push('\n');
+    }
+    neat_models::manifest::write_atomic(path, text.as_bytes()).map_err(|e| CanError::LogIo {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+/// Streams records into a candump log: lines go to a temp file next to the
+/// target, and [`CandumpWriter::finish`] syncs and renames it into place, so
+/// a reader never sees a half-written log under the final name.
+#[derive(Debug)]
+pub struct CandumpWriter {
+    out: std::io::BufWriter<std::fs::File>,
+    tmp: PathBuf,
+    path: PathBuf,
+}
+
+impl CandumpWriter {
+    /// Starts a log that will appear at `path` on `finish`.
+    pub fn create(path: &Path) -> Result<Self, CanError> {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+        let f = std::fs::File::create(&tmp).map_err(|e| CanError::LogIo {
+            path: tmp.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        Ok(Self {
+            out: std::io::BufWriter::new(f),
+            tmp,
+            path: path.to_path_buf(),
+        })
+    }
+
+    fn io(&self, e: std::io::Error) -> CanError {
+        CanError::LogIo {
+            path: self.path.display().to_string(),
+            reason: e.to_string(),
+        }
+    }
+
+    /// Appends one record.
+    pub fn write(&mut self, rec: &LogRecord) -> Result<(), CanError> {
+        let line = rec.to_line()?;
+        writeln!(self.out, "{line}").map_err(|e| self.io(e))
+    }
+
+    /// Flushes, syncs and renames the log into place.
+    pub fn finish(self) -> Result<(), CanError> {
+        let Self { out, tmp, path } = self;
+        let io = |e: std::io::Error| CanError::LogIo {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        };
+        let f = out.into_inner().map_err(|e| io(e.into_error()))?;
+        f.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, &path).map_err(io)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::BusErrorFrame;
+
+    #[test]
+    fn parses_candump_l_lines() {
+        let log = "(1436509052.249713) vcan0 120#7B203CF688130000\n\
+                   \n\
+                   (1436509052.250000) can1 12345678#DEAD\n\
+                   (1436509053.000001) vcan0 0B0#\n\
+                   (1436509053.000002) vcan0 20000040#0000000000000000\n";
+        let r = read_log(log.as_bytes()).unwrap();
+        assert_eq!(r.len(), 4);
+        assert_eq!(r[0].t_us, 1_436_509_052_249_713);
+        assert_eq!(r[0].iface, "vcan0");
+        let RxEvent::Frame(f) = r[0].event else {
+            panic!()
+        };
+        assert_eq!(f.id, CanId::Standard(0x120));
+        assert_eq!(f.payload(), [0x7B, 0x20, 0x3C, 0xF6, 0x88, 0x13, 0, 0]);
+        let RxEvent::Frame(f) = r[1].event else {
+            panic!()
+        };
+        assert_eq!(
+            (f.id, f.payload()),
+            (CanId::Extended(0x1234_5678), &[0xDE, 0xAD][..])
+        );
+        let RxEvent::Frame(f) = r[2].event else {
+            panic!()
+        };
+        assert_eq!(f.len, 0);
+        assert_eq!(
+            r[3].event,
+            RxEvent::Error(BusErrorFrame {
+                class: 0x40,
+                data: [0; 8]
+            })
+        );
+    }
+
+    #[test]
+    fn bad_lines_name_the_line() {
+        for (bad, what) in [
+            ("(1.000000) vcan0 120#7B2\n", "odd hex"),
+            ("1.000000 vcan0 120#00\n", "no parentheses"),
+            ("(1.000000) vcan0 800#00\n", "11-bit overflow"),
+            ("(1.000000) vcan0 120#R\n", "remote"),
+            ("(1.000000) vcan0 120##0112233\n", "fd"),
+            ("(1.000000) vcan0 120#001122334455667788\n", "9 bytes"),
+        ] {
+            let text = format!("(0.000001) vcan0 0B0#00\n{bad}");
+            let e = read_log(text.as_bytes()).unwrap_err();
+            assert!(
+                matches!(e, CanError::LogParse { line: 2, .. }),
+                "{what}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn lines_round_trip() {
+        let recs = [
+            LogRecord {
+                t_us: 12_000_345,
+                iface: "vcan0".into(),
+                event: RxEvent::Frame(CanFrame::new(CanId::Standard(0x0A0), &[0xAB, 1]).unwrap()),
+            },
+            LogRecord {
+                t_us: 1,
+                iface: "can1".into(),
+                event: RxEvent::Frame(CanFrame::new(CanId::Extended(0x0A0), &[]).unwrap()),
+            },
+            LogRecord {
+                t_us: 2,
+                iface: "can1".into(),
+                event: RxEvent::Error(BusErrorFrame {
+                    class: 0x4,
+                    data: [0, 4, 0, 0, 0, 0, 0, 0],
+                }),
+            },
+        ];
+        assert_eq!(recs[0].to_line().unwrap(), "(12.000345) vcan0 0A0#AB01");
+        assert_eq!(recs[1].to_line().unwrap(), "(0.000001) can1 000000A0#");
+        assert_eq!(
+            recs[2].to_line().unwrap(),
+            "(0.000002) can1 20000004#0004000000000000"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.log");
+        write_log_file(&p, &recs).unwrap();
+        assert_eq!(read_log_file(&p).unwrap(), recs);
+        let p2 = dir.path().join("y.log");
+        let mut w = CandumpWriter::create(&p2).unwrap();
+        for r in &recs {
+            w.write(r).unwrap();
+        }
+        assert!(!p2.exists(), "log must appear only on finish");
+        w.finish().unwrap();
+        assert_eq!(read_log_file(&p2).unwrap(), recs);
+    }
+}

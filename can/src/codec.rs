@@ -1,0 +1,705 @@
+//! Encoding and decoding of the contract's messages.
+//!
+//! Everything here is allocation-free and never formats: the control tick
+//! calls it. A frame is checked in this order: identifier (unknown, or
+//! extended/standard mix-up), DLC, E2E CRC, then every data signal against
+//! its DBC range and value table. Alive counters are checked by
+//! [`crate::e2e::E2eReceiver`], which owns the per-message state.
+
+use crate::crc::e2e_crc;
+use crate::frame::{CanFrame, CanId};
+use crate::spec::{
+    message_for_id, MessageSpec, SignalRole, ACTUATION, DRIVER_HEARTBEAT, ROUTE_TARGET,
+    RUNTIME_STATUS, VEHICLE_SPEED,
+};
+use crate::CanError;
+
+/// Most signals any contract message has (for fixed-size value arrays).
+pub const MAX_SIGNALS: usize = 8;
+
+/// State of the NEAT runtime, as sent in actuation and status frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum RuntimeState {
+    /// Starting up, no command yet.
+    #[default]
+    Init = 0,
+    /// Healthy, waiting for the driver's engage request.
+    Standby = 1,
+    /// Driving: actuation commands are to be executed.
+    Engaged = 2,
+    /// Bringing the vehicle to a controlled stop after a fault or disengage.
+    SafeStop = 3,
+    /// Latched fault; the vehicle must not follow commands.
+    Fault = 4,
+}
+
+impl RuntimeState {
+    /// From the raw DBC value.
+    pub const fn from_raw(raw: u8) -> Option<Self> {
+        match raw {
+            0 => Some(Self::Init),
+            1 => Some(Self::Standby),
+            2 => Some(Self::Engaged),
+            3 => Some(Self::SafeStop),
+            4 => Some(Self::Fault),
+            _ => None,
+        }
+    }
+
+    /// The DBC value-table label.
+    pub const fn label(self) -> &'static str {
+        match self {
+            Self::Init => "Init",
+            Self::Standby => "Standby",
+            Self::Engaged => "Engaged",
+            Self::SafeStop => "SafeStop",
+            Self::Fault => "Fault",
+        }
+    }
+}
+
+/// `NEAT_Actuation`: the command of one control tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Actuation {
+    /// Steering, -1 (full left) .. 1 (full right).
+    pub steer: f32,
+    /// Throttle, 0 .. 1.
+    pub throttle: f32,
+    /// Brake, 0 .. 1.
+    pub brake: f32,
+    /// Runtime state when the command was computed.
+    pub state: RuntimeState,
+}
+
+/// `NEAT_RuntimeStatus`: runtime health at 10 Hz.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RuntimeStatus {
+    /// Current runtime state.
+    pub state: RuntimeState,
+    /// Active fault bits (meaning owned by `neat-runtime`'s `Faults`).
+    pub fault_bits: u16,
+    /// Deadline misses since start (saturates at 4095 on the wire).
+    pub deadline_misses: u32,
+    /// Age of the perception result used, ms (saturates at 1023).
+    pub perception_age_ms: u32,
+    /// Latency of the last perception result, ms (saturates at 1023).
+    pub perception_latency_ms: u32,
+}
+
+/// `NEAT_VehicleSpeed`: speed and yaw rate from the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct VehicleSpeed {
+    /// Longitudinal speed, m/s, 0 .. 100.
+    pub speed_mps: f32,
+    /// Yaw rate, rad/s, counter-clockwise positive, -3 .. 3.
+    pub yaw_rate_radps: f32,
+}
+
+/// `NEAT_RouteTarget`: next route point in the NEAT ego frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RouteTarget {
+    /// x, metres, positive to the right.
+    pub x_m: f32,
+    /// y, metres, forward negative (official NEAT agent convention).
+    pub y_m: f32,
+}
+
+/// `NEAT_DriverHeartbeat`: driver intent and overrides.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DriverHeartbeat {
+    /// The driver requests autonomous driving.
+    pub engage_request: bool,
+    /// The driver presses the brake pedal.
+    pub brake_pedal_override: bool,
+    /// The driver applies steering torque.
+    pub steering_override: bool,
+    /// The driver presses the accelerator pedal.
+    pub accelerator_override: bool,
+}
+
+impl DriverHeartbeat {
+    /// True if any driver override is active.
+    pub const fn any_override(&self) -> bool {
+        self.brake_pedal_override || self.steering_override || self.accelerator_override
+    }
+}
+
+/// A typed contract message: how its data signals map to the payload.
+pub trait Message: Sized + Copy {
+    /// The message's row of the contract tables.
+    const SPEC: &'static MessageSpec;
+    /// Writes the data signals (not CRC or counter) into the payload word,
+    /// range-checking each value.
+    fn write_signals(&self, word: u64) -> Result<u64, CanError>;
+    /// Reads and range-checks the data signals from the payload word.
+    fn read_signals(word: u64) -> Result<Self, CanError>;
+}
+
+#[inline]
+fn put(spec: &'static MessageSpec, idx: usize, word: u64, value: f64) -> Result<u64, CanError> {
+    let s = &spec.signals[idx];
+    Ok(s.insert_raw(word, s.to_raw(value)?))
+}
+
+#[inline]
+fn get(spec: &'static MessageSpec, idx: usize, word: u64) -> Result<f64, CanError> {
+    spec.signals[idx].decode(word)
+}
+
+#[inline]
+fn get_state(spec: &'static MessageSpec, idx: usize, word: u64) -> Result<RuntimeState, CanError> {
+    let s = &spec.signals[idx];
+    let raw = s.extract_raw(word);
+    RuntimeState::from_raw(raw as u8).ok_or(CanError::InvalidEnum {
+        signal: s.name,
+        raw: raw as u64,
+    })
+}
+
+#[inline]
+fn saturate(v: u32, max: u32) -> f64 {
+    f64::from(v.min(max))
+}
+
+impl Message for Actuation {
+    const SPEC: &'static MessageSpec = &ACTUATION;
+    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
+        let w = put(Self::SPEC, 2, w, self.state as u8 as f64)?;
+        let w = put(Self::SPEC, 3, w, f64::from(self.steer))?;
+        let w = put(Self::SPEC, 4, w, f64::from(self.throttle))?;
+        put(Self::SPEC, 5, w, f64::from(self.brake))
+    }
+    fn read_signals(w: u64) -> Result<Self, CanError> {
+        Ok(Self {
+            state: get_state(Self::SPEC, 2, w)?,
+            steer: get(Self::SPEC, 3, w)? as f32,
+            throttle: get(Self::SPEC, 4, w)? as f32,
+            brake: get(Self::SPEC, 5, w)? as f32,
+        })
+    }
+}
+
+impl Message for RuntimeStatus {
+    const SPEC: &'static MessageSpec = &RUNTIME_STATUS;
+    /// Counters and times saturate at their field maximum instead of failing.
+    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
+        let w = put(Self::SPEC, 2, w, self.state as u8 as f64)?;
+        let w = put(Self::SPEC, 3, w, f64::from(self.fault_bits))?;
+        let w = put(Self::SPEC, 4, w, saturate(self.deadline_misses, 4095))?;
+        let w = put(Self::SPEC, 5, w, saturate(self.perception_age_ms, 1023))?;
+        put(Self::SPEC, 6, w, saturate(self.perception_latency_ms, 1023))
+    }
+    fn read_signals(w: u64) -> Result<Self, CanError> {
+        Ok(Self {
+            state: get_state(Self::SPEC, 2, w)?,
+            fault_bits: get(Self::SPEC, 3, w)? as u16,
+            deadline_misses: get(Self::SPEC, 4, w)? as u32,
+            perception_age_ms: get(Self::SPEC, 5, w)? as u32,
+            perception_latency_ms: get(Self::SPEC, 6, w)? as u32,
+        })
+    }
+}
+
+impl Message for VehicleSpeed {
+    const SPEC: &'static MessageSpec = &VEHICLE_SPEED;
+    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
+        let w = put(Self::SPEC, 2, w, f64::from(self.speed_mps))?;
+        put(Self::SPEC, 3, w, f64::from(self.yaw_rate_radps))
+    }
+    fn read_signals(w: u64) -> Result<Self, CanError> {
+        Ok(Self {
+            speed_mps: get(Self::SPEC, 2, w)? as f32,
+            yaw_rate_radps: get(Self::SPEC, 3, w)? as f32,
+        })
+    }
+}
+
+impl Message for RouteTarget {
+    const SPEC: &'static MessageSpec = &ROUTE_TARGET;
+    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
+        let w = put(Self::SPEC, 2, w, f64::from(self.x_m))?;
+        put(Self::SPEC, 3, w, f64::from(self.y_m))
+    }
+    fn read_signals(w: u64) -> Result<Self, CanError> {
+        Ok(Self {
+            x_m: get(Self::SPEC, 2, w)? as f32,
+            y_m: get(Self::SPEC, 3, w)? as f32,
+        })
+    }
+}
+
+impl Message for DriverHeartbeat {
+    const SPEC: &'static MessageSpec = &DRIVER_HEARTBEAT;
+    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
+        let w = put(Self::SPEC, 2, w, f64::from(u8::from(self.engage_request)))?;
+        let w = put(
+            Self::SPEC,
+            3,
+            w,
+            f64::from(u8::from(self.brake_pedal_override)),
+        )?;
+        let w = put(
+            Self::SPEC,
+            4,
+            w,
+            f64::from(u8::from(self.steering_override)),
+        )?;
+        put(
+            Self::SPEC,
+            5,
+            w,
+            f64::from(u8::from(self.accelerator_override)),
+        )
+    }
+    fn read_signals(w: u64) -> Result<Self, CanError> {
+        Ok(Self {
+            engage_request: get(Self::SPEC, 2, w)? != 0.0,
+            brake_pedal_override: get(Self::SPEC, 3, w)? != 0.0,
+            steering_override: get(Self::SPEC, 4, w)? != 0.0,
+            accelerator_override: get(Self::SPEC, 5, w)? != 0.0,
+        })
+    }
+}
+
+/// Finishes a payload word into a protected frame: sets the alive counter
+/// (low nibble of byte 1) and the E2E CRC (byte 0).
+pub fn seal(spec: &MessageSpec, word: u64, counter: u8) -> CanFrame {
+    let word = spec
+        .counter_signal()
+        .insert_raw(word, i64::from(counter & 0x0F));
+    let mut data = word.to_le_bytes();
+    let len = usize::from(spec.dlc);
+    data[len..].fill(0);
+    data[0] = e2e_crc(spec.data_id, &data[..len]);
+    CanFrame {
+        id: spec.can_id(),
+        len: spec.dlc,
+        data,
+    }
+}
+
+/// Encodes a typed message with the given alive counter (0..=15, higher
+/// bits ignored). Prefer [`crate::e2e::E2eSender`], which counts for you.
+pub fn encode<M: Message>(msg: &M, counter: u8) -> Result<CanFrame, CanError> {
+    let word = msg.write_signals(0)?;
+    Ok(seal(M::SPEC, word, counter))
+}
+
+/// Checks identifier format, DLC and E2E CRC of a frame against `spec`,
+/// without looking at the counter. Returns the payload word.
+pub fn check_frame(spec: &'static MessageSpec, frame: &CanFrame) -> Result<u64, CanError> {
+    match frame.id {
+        CanId::Standard(id) if id == spec.id => {}
+        CanId::Extended(id) if id == u32::from(spec.id) => {
+            return Err(CanError::IdFormatMismatch {
+                message: spec.name,
+                id: frame.id,
+            })
+        }
+        id => return Err(CanError::UnknownId { id }),
+    }
+    if frame.len != spec.dlc {
+        return Err(CanError::WrongDlc {
+            message: spec.name,
+            expected: spec.dlc,
+            got: frame.len,
+        });
+    }
+    let len = usize::from(spec.dlc);
+    let computed = e2e_crc(spec.data_id, &frame.data[..len]);
+    if computed != frame.data[0] {
+        return Err(CanError::CrcMismatch {
+            message: spec.name,
+            received: frame.data[0],
+            computed,
+        });
+    }
+    let mut bytes = [0u8; 8];
+    bytes[..len].copy_from_slice(&frame.data[..len]);
+    Ok(u64::from_le_bytes(bytes))
+}
+
+/// The alive counter of a payload word.
+pub fn counter_of(spec: &MessageSpec, word: u64) -> u8 {
+    spec.counter_signal().extract_raw(word) as u8
+}
+
+/// Checks and decodes a frame as message `M` (no counter check). Returns the
+/// message and its alive counter.
+pub fn decode<M: Message>(frame: &CanFrame) -> Result<(M, u8), CanError> {
+    let word = check_frame(M::SPEC, frame)?;
+    Ok((M::read_signals(word)?, counter_of(M::SPEC, word)))
+}
+
+/// Any contract message, decoded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AnyMessage {
+    /// `NEAT_DriverHeartbeat`.
+    DriverHeartbeat(DriverHeartbeat),
+    /// `NEAT_VehicleSpeed`.
+    VehicleSpeed(VehicleSpeed),
+    /// `NEAT_Actuation`.
+    Actuation(Actuation),
+    /// `NEAT_RouteTarget`.
+    RouteTarget(RouteTarget),
+    /// `NEAT_RuntimeStatus`.
+    RuntimeStatus(RuntimeStatus),
+}
+
+/// Identifies and decodes any contract frame (no counter check). Returns the
+/// message and its alive counter.
+pub fn decode_any(frame: &CanFrame) -> Result<(AnyMessage, u8), CanError> {
+    let spec = message_for_id(frame.id)?;
+    let word = check_frame(spec, frame)?;
+    let c = counter_of(spec, word);
+    let m = match spec.id {
+        0x0A0 => AnyMessage::DriverHeartbeat(DriverHeartbeat::read_signals(word)?),
+        0x0B0 => AnyMessage::VehicleSpeed(VehicleSpeed::read_signals(word)?),
+        0x120 => AnyMessage::Actuation(Actuation::read_signals(word)?),
+        0x200 => AnyMessage::RouteTarget(RouteTarget::read_signals(word)?),
+        _ => AnyMessage::RuntimeStatus(RuntimeStatus::read_signals(word)?),
+    };
+    Ok((m, c))
+}
+
+/// Physical values of every signal of a message, in DBC order (generic view
+/// for tools: index `i` belongs to `spec.signals[i]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SignalValues {
+    /// The message.
+    pub spec: &'static MessageSpec,
+    /// Values; entries past `spec.signals.len()` are 0.
+    pub values: [f64; MAX_SIGNALS],
+}
+
+impl SignalValues {
+    /// All data signals zero (the counter and CRC are filled in on encode).
+    pub fn zeroed(spec: &'static MessageSpec) -> Self {
+        Self {
+            spec,
+            values: [0.0; MAX_SIGNALS],
+        }
+    }
+
+    /// Iterates (signal, physical value) pairs.
+    pub fn iter(&self) -> impl Iterator<Item = (&'static crate::spec::SignalSpec, f64)> + '_ {
+        self.spec.signals.iter().zip(self.values)
+    }
+
+    /// Encodes the data signals generically (range-checked) and seals the
+    /// frame with `counter` and the CRC.
+    pub fn encode(&self, counter: u8) -> Result<CanFrame, CanError> {
+        let mut word = 0u64;
+        for (s, v) in self.iter() {
+            if s.role == SignalRole::Data {
+                if !s.values.is_empty() && !s.values.iter().any(|&(r, _)| r as f64 == v) {
+                    return Err(CanError::InvalidEnum {
+                        signal: s.name,
+                        raw: v as u64,
+                    });
+                }
+                word = s.insert_raw(word, s.to_raw(v)?);
+            }
+        }
+        Ok(seal(self.spec, word, counter))
+    }
+
+    /// Checks (ID, DLC, CRC) and decodes any contract frame generically,
+    /// including the CRC and counter values.
+    pub fn decode(frame: &CanFrame) -> Result<Self, CanError> {
+        let spec = message_for_id(frame.id)?;
+        let word = check_frame(spec, frame)?;
+        let mut out = Self::zeroed(spec);
+        for (i, s) in spec.signals.iter().enumerate() {
+            out.values[i] = match s.role {
+                SignalRole::Data => s.decode(word)?,
+                _ => s.physical(s.extract_raw(word)),
+            };
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::MESSAGES;
+
+    fn close(a: f32, b: f32, step: f32) -> bool {
+        (a - b).abs() <= step / 2.0 + 1e-6
+    }
+
+    #[test]
+    fn actuation_round_trip() {
+        for (steer, thr, brk, st) in [
+            (-1.0, 0.0, 1.0, RuntimeState::SafeStop),
+            (1.0, 1.0, 0.0, RuntimeState::Engaged),
+            (0.12345, 0.333, 0.0001, RuntimeState::Standby),
+            (0.0, 0.0, 0.0, RuntimeState::Init),
+        ] {
+            let m = Actuation {
+                steer,
+                throttle: thr,
+                brake: brk,
+                state: st,
+            };
+            let f = encode(&m, 5).unwrap();
+            assert_eq!(f.id, CanId::Standard(0x120));
+            let (d, c) = decode::<Actuation>(&f).unwrap();
+            assert_eq!(c, 5);
+            assert_eq!(d.state, st);
+            assert!(
+                close(d.steer, steer, 1e-4)
+                    && close(d.throttle, thr, 1e-4)
+                    && close(d.brake, brk, 1e-4),
+                "{d:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn status_round_trip_and_saturation() {
+        let m = RuntimeStatus {
+            state: RuntimeState::Fault,
+            fault_bits: 0xBEEF,
+            deadline_misses: 4095,
+            perception_age_ms: 1023,
+            perception_latency_ms: 0,
+        };
+        let (d, _) = decode::<RuntimeStatus>(&encode(&m, 0).unwrap()).unwrap();
+        assert_eq!(d, m);
+        let big = RuntimeStatus {
+            deadline_misses: 1_000_000,
+            perception_age_ms: 5000,
+            perception_latency_ms: 99_999,
+            ..m
+        };
+        let (d, _) = decode::<RuntimeStatus>(&encode(&big, 0).unwrap()).unwrap();
+        assert_eq!(
+            (
+                d.deadline_misses,
+                d.perception_age_ms,
+                d.perception_latency_ms
+            ),
+            (4095, 1023, 1023)
+        );
+    }
+
+    #[test]
+    fn speed_route_heartbeat_round_trip() {
+        let v = VehicleSpeed {
+            speed_mps: 27.78,
+            yaw_rate_radps: -2.9999,
+        };
+        let (d, _) = decode::<VehicleSpeed>(&encode(&v, 1).unwrap()).unwrap();
+        assert!(
+            close(d.speed_mps, v.speed_mps, 0.01)
+                && close(d.yaw_rate_radps, v.yaw_rate_radps, 1e-4)
+        );
+        let r = RouteTarget {
+            x_m: -300.0,
+            y_m: 299.99,
+        };
+        let (d, _) = decode::<RouteTarget>(&encode(&r, 2).unwrap()).unwrap();
+        assert!(close(d.x_m, r.x_m, 0.01) && close(d.y_m, r.y_m, 0.01));
+        for bits in 0..16u8 {
+            let h = DriverHeartbeat {
+                engage_request: bits & 1 != 0,
+                brake_pedal_override: bits & 2 != 0,
+                steering_override: bits & 4 != 0,
+                accelerator_override: bits & 8 != 0,
+            };
+            let (d, _) = decode::<DriverHeartbeat>(&encode(&h, bits).unwrap()).unwrap();
+            assert_eq!(d, h);
+            assert_eq!(d.any_override(), bits & 0b1110 != 0);
+        }
+    }
+
+    #[test]
+    fn range_checks_on_encode() {
+        let e = encode(
+            &Actuation {
+                steer: 1.01,
+                ..Default::default()
+            },
+            0,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                CanError::OutOfRange {
+                    signal: "ACT_Steer",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let e = encode(
+            &Actuation {
+                throttle: -0.1,
+                ..Default::default()
+            },
+            0,
+        )
+        .unwrap_err();
+        assert!(matches!(
+            e,
+            CanError::OutOfRange {
+                signal: "ACT_Throttle",
+                ..
+            }
+        ));
+        let e = encode(
+            &Actuation {
+                brake: f32::NAN,
+                ..Default::default()
+            },
+            0,
+        )
+        .unwrap_err();
+        assert_eq!(
+            e,
+            CanError::NotFinite {
+                signal: "ACT_Brake"
+            }
+        );
+        let e = encode(
+            &VehicleSpeed {
+                speed_mps: 100.5,
+                yaw_rate_radps: 0.0,
+            },
+            0,
+        )
+        .unwrap_err();
+        assert!(matches!(
+            e,
+            CanError::OutOfRange {
+                signal: "VSP_Speed",
+                ..
+            }
+        ));
+        let e = encode(
+            &RouteTarget {
+                x_m: 0.0,
+                y_m: f32::INFINITY,
+            },
+            0,
+        )
+        .unwrap_err();
+        assert_eq!(
+            e,
+            CanError::NotFinite {
+                signal: "RTG_TargetY"
+            }
+        );
+    }
+
+    #[test]
+    fn range_checks_on_decode() {
+        // A correctly sealed frame whose steer raw value is 12000 (1.2).
+        let word = ACTUATION.signals[3].insert_raw(0, 12000);
+        let f = seal(&ACTUATION, word, 0);
+        let e = decode::<Actuation>(&f).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                CanError::OutOfRange {
+                    signal: "ACT_Steer",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        // Runtime state 9 is not in the value table.
+        let word = ACTUATION.signals[2].insert_raw(0, 9);
+        let e = decode::<Actuation>(&seal(&ACTUATION, word, 0)).unwrap_err();
+        assert_eq!(
+            e,
+            CanError::InvalidEnum {
+                signal: "ACT_RuntimeState",
+                raw: 9
+            }
+        );
+    }
+
+    #[test]
+    fn frame_level_faults() {
+        let good = encode(&VehicleSpeed::default(), 0).unwrap();
+        let mut f = good;
+        f.len = 7;
+        assert_eq!(
+            decode::<VehicleSpeed>(&f).unwrap_err(),
+            CanError::WrongDlc {
+                message: "NEAT_VehicleSpeed",
+                expected: 8,
+                got: 7
+            }
+        );
+        let mut f = good;
+        f.id = CanId::Extended(0x0B0);
+        assert!(matches!(
+            decode_any(&f).unwrap_err(),
+            CanError::IdFormatMismatch { .. }
+        ));
+        assert!(matches!(
+            decode::<VehicleSpeed>(&f).unwrap_err(),
+            CanError::IdFormatMismatch { .. }
+        ));
+        let mut f = good;
+        f.id = CanId::Standard(0x123);
+        assert_eq!(
+            decode_any(&f).unwrap_err(),
+            CanError::UnknownId {
+                id: CanId::Standard(0x123)
+            }
+        );
+        let mut f = good;
+        f.data[3] ^= 0x10;
+        assert!(matches!(
+            decode::<VehicleSpeed>(&f).unwrap_err(),
+            CanError::CrcMismatch { .. }
+        ));
+        // A frame of another message, even with a valid CRC, is not this one.
+        let other = encode(&RouteTarget::default(), 0).unwrap();
+        assert!(matches!(
+            decode::<VehicleSpeed>(&other).unwrap_err(),
+            CanError::UnknownId { .. }
+        ));
+    }
+
+    #[test]
+    fn generic_values_match_typed_encoding() {
+        let m = Actuation {
+            steer: -0.5,
+            throttle: 0.25,
+            brake: 0.0,
+            state: RuntimeState::Engaged,
+        };
+        let typed = encode(&m, 9).unwrap();
+        let mut v = SignalValues::zeroed(&ACTUATION);
+        v.values[2] = 2.0;
+        v.values[3] = -0.5;
+        v.values[4] = 0.25;
+        assert_eq!(v.encode(9).unwrap(), typed);
+        let back = SignalValues::decode(&typed).unwrap();
+        assert_eq!(back.values[1], 9.0);
+        assert_eq!(back.values[0], f64::from(typed.data[0]));
+        for spec in MESSAGES {
+            let f = SignalValues::zeroed(spec).encode(3).unwrap();
+            assert_eq!(SignalValues::decode(&f).unwrap().spec.name, spec.name);
+            assert!(decode_any(&f).is_ok());
+        }
+    }
+
+    #[test]
+    fn counter_lives_in_low_nibble_of_byte1() {
+        for c in 0..16u8 {
+            let f = encode(&DriverHeartbeat::default(), c).unwrap();
+            assert_eq!(f.data[1] & 0x0F, c);
+        }
+        // Bits above 4 are ignored, not carried into the next field.
+        let f = encode(&Actuation::default(), 0x1F).unwrap();
+        assert_eq!(f.data[1], 0x0F);
+    }
+}

@@ -1,0 +1,211 @@
+//! Plain, `Copy` CAN frame types, independent of the transport.
+
+use crate::CanError;
+
+/// Largest 11-bit identifier.
+pub const SFF_MAX: u32 = 0x7FF;
+/// Largest 29-bit identifier.
+pub const EFF_MAX: u32 = 0x1FFF_FFFF;
+
+/// A CAN identifier: standard (11-bit) or extended (29-bit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum CanId {
+    /// 11-bit identifier.
+    Standard(u16),
+    /// 29-bit identifier.
+    Extended(u32),
+}
+
+impl CanId {
+    /// A standard identifier, checked to fit 11 bits.
+    pub const fn standard(raw: u32) -> Result<Self, CanError> {
+        if raw <= SFF_MAX {
+            Ok(CanId::Standard(raw as u16))
+        } else {
+            Err(CanError::InvalidId { raw, bits: 11 })
+        }
+    }
+
+    /// An extended identifier, checked to fit 29 bits.
+    pub const fn extended(raw: u32) -> Result<Self, CanError> {
+        if raw <= EFF_MAX {
+            Ok(CanId::Extended(raw))
+        } else {
+            Err(CanError::InvalidId { raw, bits: 29 })
+        }
+    }
+
+    /// The identifier's number, whichever format.
+    pub const fn raw(self) -> u32 {
+        match self {
+            CanId::Standard(v) => v as u32,
+            CanId::Extended(v) => v,
+        }
+    }
+
+    /// True for a 29-bit identifier.
+    pub const fn is_extended(self) -> bool {
+        matches!(self, CanId::Extended(_))
+    }
+}
+
+impl std::fmt::Display for CanId {
+    /// candump spelling: 3 hex digits standard, 8 hex digits extended.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CanId::Standard(v) => write!(f, "{v:03X}"),
+            CanId::Extended(v) => write!(f, "{v:08X}"),
+        }
+    }
+}
+
+/// A classical CAN data frame (at most 8 bytes). `Copy`, 16 bytes, no heap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct CanFrame {
+    /// Identifier.
+    pub id: CanId,
+    /// Data length, 0..=8.
+    pub len: u8,
+    /// Data bytes; bytes past `len` are zero.
+    pub data: [u8; 8],
+}
+
+impl CanFrame {
+    /// A frame from an identifier and up to 8 data bytes.
+    pub fn new(id: CanId, bytes: &[u8]) -> Result<Self, CanError> {
+        if bytes.len() > 8 {
+            return Err(CanError::TooLong { len: bytes.len() });
+        }
+        let mut data = [0u8; 8];
+        data[..bytes.len()].copy_from_slice(bytes);
+        Ok(Self {
+            id,
+            len: bytes.len() as u8,
+            data,
+        })
+    }
+
+    /// The valid data bytes.
+    pub fn payload(&self) -> &[u8] {
+        &self.data[..usize::from(self.len.min(8))]
+    }
+}
+
+impl std::fmt::Display for CanFrame {
+    /// candump/cansend spelling `ID#DATA`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}#", self.id)?;
+        for b in self.payload() {
+            write!(f, "{b:02X}")?;
+        }
+        Ok(())
+    }
+}
+
+/// An error frame reported by the CAN controller (SocketCAN `CAN_ERR_FLAG`).
+///
+/// `class` is the error class from the identifier (`CAN_ERR_*` bits of
+/// `linux/can/error.h`: 0x1 TX timeout, 0x2 lost arbitration, 0x4 controller
+/// problem, 0x8 protocol violation, 0x10 transceiver, 0x20 no ACK, 0x40 bus
+/// off, 0x80 bus error, 0x100 restarted), `data` the detail bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct BusErrorFrame {
+    /// Error class bits (identifier without `CAN_ERR_FLAG`).
+    pub class: u32,
+    /// Detail bytes.
+    pub data: [u8; 8],
+}
+
+impl BusErrorFrame {
+    /// Error class: the controller went bus-off.
+    pub const BUS_OFF: u32 = 0x40;
+    /// Error class: the controller was restarted.
+    pub const RESTARTED: u32 = 0x100;
+
+    /// True when the controller reports bus-off.
+    pub const fn is_bus_off(&self) -> bool {
+        self.class & Self::BUS_OFF != 0
+    }
+}
+
+impl std::fmt::Display for BusErrorFrame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        const NAMES: [&str; 10] = [
+            "tx-timeout",
+            "lost-arbitration",
+            "controller",
+            "protocol",
+            "transceiver",
+            "no-ack",
+            "bus-off",
+            "bus-error",
+            "restarted",
+            "counters",
+        ];
+        write!(f, "class {:#x}", self.class)?;
+        for (i, n) in NAMES.iter().enumerate() {
+            if self.class & (1 << i) != 0 {
+                write!(f, " {n}")?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What a receive path yields: a data frame or a controller error frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RxEvent {
+    /// A data frame.
+    Frame(CanFrame),
+    /// An error frame (surfaced, never dropped silently).
+    Error(BusErrorFrame),
+}
+
+/// A kernel-style acceptance filter: a frame passes if
+/// `frame_raw & mask == id & mask`, where `frame_raw` includes
+/// [`IdFilter::EXTENDED_FLAG`] for extended frames (the SocketCAN rule).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IdFilter {
+    /// Identifier to match (with `EXTENDED_FLAG` for extended IDs).
+    pub id: u32,
+    /// Bits of the identifier that must match.
+    pub mask: u32,
+}
+
+impl IdFilter {
+    /// Flag bit marking extended identifiers (SocketCAN `CAN_EFF_FLAG`).
+    pub const EXTENDED_FLAG: u32 = 0x8000_0000;
+
+    /// Passes exactly one standard identifier, and an extended frame whose
+    /// 29-bit number equals it (so a standard/extended mix-up by the sender
+    /// reaches the decoder and is reported, instead of vanishing).
+    pub const fn standard_and_mixups(id: u16) -> Self {
+        Self {
+            id: id as u32,
+            mask: EFF_MAX,
+        }
+    }
+
+    /// Passes exactly one identifier in exactly its format.
+    pub const fn exact(id: CanId) -> Self {
+        match id {
+            CanId::Standard(v) => Self {
+                id: v as u32,
+                mask: Self::EXTENDED_FLAG | SFF_MAX,
+            },
+            CanId::Extended(v) => Self {
+                id: v | Self::EXTENDED_FLAG,
+                mask: Self::EXTENDED_FLAG | EFF_MAX,
+            },
+        }
+    }
+
+    /// True if the filter passes `id`.
+    pub const fn matches(&self, id: CanId) -> bool {
+        let raw = match id {
+            CanId::Standard(v) => v as u32,
+            CanId::Extended(v) => v | Self::EXTENDED_FLAG,
+        };
+        raw & self.mask == self.id & self.mask
+    }
+}

@@ -1,0 +1,338 @@
+//! SocketCAN transport (Linux) on the `socketcan` crate, for tokio.
+//!
+//! - Kernel acceptance filters for the identifiers the node reads, so foreign
+//!   traffic never wakes the runtime.
+//! - Error frames enabled (all error classes) and surfaced as
+//!   [`RxEvent::Error`].
+//! - When the interface goes down or disappears, the receive half reports
+//!   [`CanError::InterfaceDown`] once, then reopens the socket with
+//!   exponential back-off until the interface is up again; the transmit half
+//!   fails fast with `InterfaceDown` and retries opening on later sends once
+//!   its back-off has elapsed, so the control tick never waits.
+
+use crate::bus::{CanRx, CanTx};
+use crate::frame::{BusErrorFrame, CanFrame, CanId, IdFilter, RxEvent};
+use crate::CanError;
+use socketcan::{EmbeddedFrame, Frame, Socket, SocketOptions};
+use std::io;
+use std::time::{Duration, Instant};
+use tokio::io::unix::AsyncFd;
+use tokio::io::Interest;
+
+/// How to open a SocketCAN interface.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SocketCanConfig {
+    /// Interface name, e.g. `can0` or `vcan0`.
+    pub iface: String,
+    /// Kernel acceptance filters of the receive half; empty accepts all.
+    pub filters: Vec<IdFilter>,
+    /// Deliver error frames (all classes) to the receive half.
+    pub error_frames: bool,
+    /// First reconnect delay.
+    pub backoff_min: Duration,
+    /// Longest reconnect delay.
+    pub backoff_max: Duration,
+}
+
+impl SocketCanConfig {
+    /// Accept-all configuration with error frames and 10 ms .. 1 s back-off.
+    pub fn new(iface: &str) -> Self {
+        Self {
+            iface: iface.to_string(),
+            filters: Vec::new(),
+            error_frames: true,
+            backoff_min: Duration::from_millis(10),
+            backoff_max: Duration::from_secs(1),
+        }
+    }
+
+    /// The same with kernel filters for exactly the given messages (and
+    /// extended-ID mix-ups of them, which the decoder then reports).
+    pub fn with_filters_for<'a>(
+        mut self,
+        specs: impl IntoIterator<Item = &'a crate::spec::MessageSpec>,
+    ) -> Self {
+        self.filters = specs
+            .into_iter()
+            .map(|m| IdFilter::standard_and_mixups(m.id))
+            .collect();
+        self
+    }
+}
+
+/// Opens both halves of a SocketCAN interface.
+pub fn open(cfg: &SocketCanConfig) -> Result<(SocketCanTx, SocketCanRx), CanError> {
+    let tx = SocketCanTx {
+        cfg: cfg.clone(),
+        sock: Some(open_tx(cfg)?),
+        backoff: cfg.backoff_min,
+        retry_at: None,
+        reconnects: 0,
+    };
+    let rx = SocketCanRx {
+        cfg: cfg.clone(),
+        sock: Some(open_rx(cfg)?),
+        backoff: cfg.backoff_min,
+        reconnects: 0,
+    };
+    Ok((tx, rx))
+}
+
+fn open_err(cfg: &SocketCanConfig, e: io::Error) -> CanError {
+    CanError::Open {
+        iface: cfg.iface.clone(),
+        reason: e.to_string(),
+    }
+}
+
+fn open_tx(cfg: &SocketCanConfig) -> Result<socketcan::tokio::CanSocket, CanError> {
+    let s = socketcan::tokio::CanSocket::open(&cfg.iface).map_err(|e| open_err(cfg, e))?;
+    // The transmit socket never reads: drop everything so nothing queues up.
+    s.set_filter_drop_all().map_err(|e| open_err(cfg, e))?;
+    s.set_error_filter_drop_all()
+        .map_err(|e| open_err(cfg, e))?;
+    Ok(s)
+}
+
+fn open_rx(cfg: &SocketCanConfig) -> Result<AsyncFd<socketcan::CanSocket>, CanError> {
+    let s = socketcan::CanSocket::open(&cfg.iface).map_err(|e| open_err(cfg, e))?;
+    if !cfg.filters.is_empty() {
+        let f: Vec<socketcan::CanFilter> = cfg
+            .filters
+            .iter()
+            .map(|f| socketcan::CanFilter::new(f.id, f.mask))
+            .collect();
+        s.set_filters(&f).map_err(|e| open_err(cfg, e))?;
+    }
+    if cfg.error_frames {
+        s.set_error_filter_accept_all()
+            .map_err(|e| open_err(cfg, e))?;
+    }
+    s.set_nonblocking(true).map_err(|e| open_err(cfg, e))?;
+    // SAFETY: `s` owns a valid, open socket descriptor, and it is moved into
+    // the AsyncFd, which keeps it open and unreplaced until it is dropped.
+    unsafe { AsyncFd::register_with_interest(s, Interest::READABLE | Interest::ERROR) }
+        .map_err(|e| open_err(cfg, e.into()))
+}
+
+/// True for the errors that mean "the interface is down or gone".
+fn is_down(e: &io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc_errno::ENETDOWN | libc_errno::ENODEV | libc_errno::ENXIO)
+    )
+}
+
+/// The errno values we react to (Linux), spelled out to avoid a libc dependency.
+mod libc_errno {
+    pub const ENXIO: i32 = 6;
+    pub const ENODEV: i32 = 19;
+    pub const ENOBUFS: i32 = 105;
+    pub const ENETDOWN: i32 = 100;
+}
+
+/// True if `/sys/class/net/<iface>/flags` has `IFF_UP` (reconnect path only).
+fn iface_is_up(iface: &str) -> bool {
+    std::fs::read_to_string(format!("/sys/class/net/{iface}/flags"))
+        .ok()
+        .and_then(|s| u32::from_str_radix(s.trim().trim_start_matches("0x"), 16).ok())
+        .is_some_and(|flags| flags & 1 != 0)
+}
+
+fn to_socketcan(frame: &CanFrame) -> Result<socketcan::CanDataFrame, CanError> {
+    let id: socketcan::Id = match frame.id {
+        CanId::Standard(v) => socketcan::StandardId::new(v)
+            .ok_or(CanError::InvalidId {
+                raw: u32::from(v),
+                bits: 11,
+            })?
+            .into(),
+        CanId::Extended(v) => socketcan::ExtendedId::new(v)
+            .ok_or(CanError::InvalidId { raw: v, bits: 29 })?
+            .into(),
+    };
+    socketcan::CanDataFrame::new(id, frame.payload()).ok_or(CanError::TooLong {
+        len: frame.payload().len(),
+    })
+}
+
+fn id_of(f: &impl Frame) -> CanId {
+    if f.is_extended() {
+        CanId::Extended(f.raw_id())
+    } else {
+        CanId::Standard(f.raw_id() as u16)
+    }
+}
+
+/// Converts a received socketcan frame into our event type.
+pub(crate) fn from_socketcan(f: &socketcan::CanFrame) -> Result<RxEvent, CanError> {
+    match f {
+        socketcan::CanFrame::Data(d) => {
+            let mut data = [0u8; 8];
+            let p = d.data();
+            let n = p.len().min(8);
+            data[..n].copy_from_slice(&p[..n]);
+            Ok(RxEvent::Frame(CanFrame {
+                id: id_of(d),
+                len: n as u8,
+                data,
+            }))
+        }
+        socketcan::CanFrame::Remote(r) => Err(CanError::UnsupportedFrame {
+            id: id_of(r),
+            kind: "remote",
+        }),
+        socketcan::CanFrame::Error(e) => {
+            let mut data = [0u8; 8];
+            let p = e.data();
+            let n = p.len().min(8);
+            data[..n].copy_from_slice(&p[..n]);
+            Ok(RxEvent::Error(BusErrorFrame {
+                class: e.error_bits(),
+                data,
+            }))
+        }
+    }
+}
+
+/// Transmit half of a SocketCAN interface.
+#[derive(Debug)]
+pub struct SocketCanTx {
+    cfg: SocketCanConfig,
+    sock: Option<socketcan::tokio::CanSocket>,
+    backoff: Duration,
+    retry_at: Option<Instant>,
+    reconnects: u64,
+}
+
+impl SocketCanTx {
+    /// Times the socket was reopened after the interface went down.
+    pub const fn reconnects(&self) -> u64 {
+        self.reconnects
+    }
+
+    fn went_down(&mut self) -> CanError {
+        self.sock = None;
+        self.retry_at = Some(Instant::now() + self.backoff);
+        self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
+        CanError::InterfaceDown
+    }
+
+    fn socket(&mut self) -> Result<&socketcan::tokio::CanSocket, CanError> {
+        if self.sock.is_none() {
+            if self.retry_at.is_some_and(|t| Instant::now() < t) {
+                return Err(CanError::InterfaceDown);
+            }
+            match open_tx(&self.cfg) {
+                Ok(s) => {
+                    self.sock = Some(s);
+                    self.reconnects += 1;
+                }
+                Err(_) => return Err(self.went_down()),
+            }
+        }
+        self.sock.as_ref().ok_or(CanError::InterfaceDown)
+    }
+
+    fn map_write(&mut self, r: io::Result<()>) -> Result<(), CanError> {
+        match r {
+            Ok(()) => {
+                self.backoff = self.cfg.backoff_min;
+                Ok(())
+            }
+            Err(e) if is_down(&e) => Err(self.went_down()),
+            Err(e)
+                if e.kind() == io::ErrorKind::WouldBlock
+                    || e.raw_os_error() == Some(libc_errno::ENOBUFS) =>
+            {
+                Err(CanError::TxQueueFull)
+            }
+            Err(e) => Err(CanError::Io {
+                op: "write",
+                kind: e.kind(),
+            }),
+        }
+    }
+}
+
+impl CanTx for SocketCanTx {
+    fn try_send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        let f = socketcan::CanFrame::Data(to_socketcan(frame)?);
+        let r = self.socket()?.try_write_frame(f);
+        self.map_write(r)
+    }
+
+    async fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        let f = socketcan::CanFrame::Data(to_socketcan(frame)?);
+        let r = self.socket()?.write_frame(f).await;
+        self.map_write(r)
+    }
+}
+
+/// Receive half of a SocketCAN interface.
+///
+/// It waits on the socket with `READABLE | ERROR` interest itself (rather
+/// than through `socketcan::tokio`) because the kernel signals "interface
+/// down" only as a socket error (`EPOLLERR`, `ENETDOWN`), which a
+/// readable-only waiter would not see until the next frame arrives.
+#[derive(Debug)]
+pub struct SocketCanRx {
+    cfg: SocketCanConfig,
+    sock: Option<AsyncFd<socketcan::CanSocket>>,
+    backoff: Duration,
+    reconnects: u64,
+}
+
+impl SocketCanRx {
+    /// Times the socket was reopened after the interface went down.
+    pub const fn reconnects(&self) -> u64 {
+        self.reconnects
+    }
+
+    async fn reconnect(&mut self) {
+        loop {
+            tokio::time::sleep(self.backoff).await;
+            self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
+            if iface_is_up(&self.cfg.iface) {
+                if let Ok(s) = open_rx(&self.cfg) {
+                    self.sock = Some(s);
+                    self.reconnects += 1;
+                    self.backoff = self.cfg.backoff_min;
+                    return;
+                }
+            }
+        }
+    }
+}
+
+impl CanRx for SocketCanRx {
+    async fn recv(&mut self) -> Result<RxEvent, CanError> {
+        loop {
+            let Some(sock) = self.sock.as_ref() else {
+                self.reconnect().await;
+                continue;
+            };
+            let r = match sock.ready(Interest::READABLE | Interest::ERROR).await {
+                Ok(mut guard) => match guard.get_inner().read_frame() {
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                        guard.clear_ready();
+                        continue;
+                    }
+                    r => r,
+                },
+                Err(e) => Err(e),
+            };
+            return match r {
+                Ok(f) => from_socketcan(&f),
+                Err(e) if is_down(&e) => {
+                    self.sock = None;
+                    Err(CanError::InterfaceDown)
+                }
+                Err(e) => Err(CanError::Io {
+                    op: "read",
+                    kind: e.kind(),
+                }),
+            };
+        }
+    }
+}
