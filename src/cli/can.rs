@@ -1,10 +1,440 @@
-//! `neat-rt can` (being built under issue 5).
+//! `neat-rt can`: a small cansend/candump that speaks the NEAT DBC.
+//!
+//! Messages and signals are named as in `can/neat.dbc` (case-insensitive; the
+//! `NEAT_` message prefix and the three-letter signal prefix may be left out,
+//! so `actuation steer=0.1` means `NEAT_Actuation ACT_Steer=0.1`).
+
+use anyhow::{bail, Context, Result};
+use neat_can::candump::{read_log_file, CandumpWriter, LogRecord};
+use neat_can::codec::SignalValues;
+use neat_can::e2e::{E2eConfig, Inbox};
+use neat_can::socketcan_bus::{self, SocketCanConfig};
+use neat_can::spec::{message_by_name, MessageSpec, SignalRole, DBC_TEXT, MESSAGES};
+use neat_can::{CanError, CanFrame, CanId, CanRx, CanTx, RxEvent};
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Arguments of `neat-rt can`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Subcommand)]
+enum Cmd {
+    /// List the contract's messages and signals (IDs, cycle times, scaling, ranges).
+    List,
+    /// Print the DBC file (the single source of truth).
+    Dbc,
+    /// Encode one message with E2E protection and print it as ID#DATA (no bus needed).
+    Encode {
+        /// Message name, e.g. `actuation` or `NEAT_Actuation`.
+        message: String,
+        /// Signal values, `NAME=VALUE` (unset data signals are 0).
+        signals: Vec<String>,
+        /// Alive counter, 0..=15.
+        #[arg(long, default_value_t = 0)]
+        counter: u8,
+    },
+    /// Send a message by name on a SocketCAN interface (counter advances per frame).
+    Send {
+        /// Interface, e.g. `vcan0`.
+        #[arg(long, short)]
+        iface: String,
+        /// Message name.
+        message: String,
+        /// Signal values, `NAME=VALUE`.
+        signals: Vec<String>,
+        /// Frames to send.
+        #[arg(long, default_value_t = 1)]
+        count: u32,
+        /// Period between frames, ms (default: the DBC cycle time).
+        #[arg(long)]
+        period_ms: Option<u64>,
+        /// Alive counter of the first frame.
+        #[arg(long, default_value_t = 0)]
+        counter: u8,
+    },
+    /// Decode frames given as ID#DATA, or a candump log with E2E checks.
+    Decode {
+        /// Frames in cansend spelling, e.g. `120#7B203CF688130000`.
+        frames: Vec<String>,
+        /// A candump log (`candump -l` format) to decode instead.
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Only print the E2E summary of a log.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Receive, decode and E2E-check traffic on a SocketCAN interface.
+    Monitor {
+        /// Interface, e.g. `vcan0`.
+        #[arg(long, short)]
+        iface: String,
+        /// Stop after this many seconds (default: run until interrupted).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Also record everything to this candump log.
+        #[arg(long)]
+        record: Option<PathBuf>,
+    },
+}
 
 /// Runs `neat-rt can`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`neat-rt can` is not available in this build yet (issue 5)")
+pub fn run(args: Args) -> Result<()> {
+    match args.cmd {
+        Cmd::List => {
+            list();
+            Ok(())
+        }
+        Cmd::Dbc => {
+            print!("{DBC_TEXT}");
+            Ok(())
+        }
+        Cmd::Encode {
+            message,
+            signals,
+            counter,
+        } => {
+            let v = values(&message, &signals)?;
+            println!("{}", v.encode(check_counter(counter)?)?);
+            Ok(())
+        }
+        Cmd::Send {
+            iface,
+            message,
+            signals,
+            count,
+            period_ms,
+            counter,
+        } => {
+            let v = values(&message, &signals)?;
+            let period = Duration::from_millis(period_ms.unwrap_or(u64::from(v.spec.cycle_ms)));
+            runtime()?.block_on(send(&iface, v, count, period, check_counter(counter)?))
+        }
+        Cmd::Decode { frames, log, quiet } => match log {
+            Some(p) => decode_log(&p, quiet),
+            None => {
+                if frames.is_empty() {
+                    bail!("give frames as ID#DATA or --log FILE");
+                }
+                for f in &frames {
+                    let frame = parse_frame(f)?;
+                    match SignalValues::decode(&frame) {
+                        Ok(v) => println!("{frame}  {}", show(&v)),
+                        Err(e) => println!("{frame}  error: {e}"),
+                    }
+                }
+                Ok(())
+            }
+        },
+        Cmd::Monitor {
+            iface,
+            duration_s,
+            record,
+        } => {
+            if let Some(d) = duration_s {
+                if !(d.is_finite() && d > 0.0) {
+                    bail!("--duration-s must be a positive number of seconds, got {d}");
+                }
+            }
+            runtime()?.block_on(monitor(
+                &iface,
+                duration_s.map(Duration::from_secs_f64),
+                record,
+            ))
+        }
+    }
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+fn check_counter(c: u8) -> Result<u8> {
+    if c > 15 {
+        bail!("--counter must be in 0..=15 (4-bit alive counter), got {c}");
+    }
+    Ok(c)
+}
+
+fn list() {
+    for m in MESSAGES {
+        println!(
+            "{:#05x} {:<22} DLC {} from {:<7} {:>4} ms {}  E2E data ID {:#06x}",
+            m.id,
+            m.name,
+            m.dlc,
+            m.sender.name(),
+            m.cycle_ms,
+            m.send_type.label(),
+            m.data_id
+        );
+        for s in m.signals {
+            let role = match s.role {
+                SignalRole::Crc => " (E2E CRC)",
+                SignalRole::Counter => " (E2E alive counter)",
+                SignalRole::Data => "",
+            };
+            println!(
+                "    {:<24} {:>2}|{:<2}@1{} ({},{}) [{}|{}] {:?}{role}",
+                s.name,
+                s.start_bit,
+                s.len,
+                if s.signed { '-' } else { '+' },
+                s.scale,
+                s.offset,
+                s.min,
+                s.max,
+                s.unit
+            );
+        }
+    }
+}
+
+/// Matches a user-given signal name against a DBC name, with or without the
+/// three-letter message prefix (`ACT_`).
+fn signal_index(spec: &'static MessageSpec, name: &str) -> Result<usize> {
+    let found = spec.signals.iter().position(|s| {
+        s.name.eq_ignore_ascii_case(name)
+            || s.name
+                .split_once('_')
+                .is_some_and(|(_, short)| short.eq_ignore_ascii_case(name))
+    });
+    match found {
+        Some(i) => Ok(i),
+        None => Err(CanError::UnknownSignal {
+            message: spec.name,
+            signal: name.to_string(),
+        })
+        .with_context(|| {
+            let names: Vec<&str> = spec.signals[2..].iter().map(|s| s.name).collect();
+            format!("signals of {}: {}", spec.name, names.join(", "))
+        }),
+    }
+}
+
+fn values(message: &str, assignments: &[String]) -> Result<SignalValues> {
+    // Exact DBC name (with or without `NEAT_`), else a unique part of one.
+    let lower = message.to_ascii_lowercase();
+    let mut partial = MESSAGES
+        .iter()
+        .filter(|m| !lower.is_empty() && m.name.to_ascii_lowercase().contains(&lower));
+    let spec = match (message_by_name(message), partial.next(), partial.next()) {
+        (Ok(m), _, _) => Ok(m),
+        (Err(_), Some(m), None) => Ok(*m),
+        (Err(e), _, _) => Err(e),
+    };
+    let spec = spec.with_context(|| {
+        let names: Vec<&str> = MESSAGES.iter().map(|m| m.name).collect();
+        format!("messages: {}", names.join(", "))
+    })?;
+    let mut v = SignalValues::zeroed(spec);
+    for a in assignments {
+        let (name, value) = a
+            .split_once('=')
+            .with_context(|| format!("signal value `{a}` must be NAME=VALUE"))?;
+        let i = signal_index(spec, name.trim())?;
+        let s = &spec.signals[i];
+        if s.role != SignalRole::Data {
+            bail!(
+                "{} is set by the E2E protection (use --counter for the counter)",
+                s.name
+            );
+        }
+        let value = value.trim();
+        let x: f64 = match s.values.iter().find(|(_, l)| l.eq_ignore_ascii_case(value)) {
+            Some((raw, _)) => *raw as f64,
+            None => value.parse().with_context(|| {
+                format!(
+                    "value of {} must be a number or a value-table label, got `{value}`",
+                    s.name
+                )
+            })?,
+        };
+        v.values[i] = x;
+    }
+    Ok(v)
+}
+
+fn parse_frame(text: &str) -> Result<CanFrame> {
+    let (id, data) = text
+        .split_once('#')
+        .with_context(|| format!("frame `{text}` must be ID#DATA"))?;
+    let raw =
+        u32::from_str_radix(id, 16).with_context(|| format!("frame `{text}`: ID is not hex"))?;
+    let id = match id.len() {
+        3 => CanId::standard(raw)?,
+        8 => CanId::extended(raw)?,
+        _ => bail!("frame `{text}`: ID must have 3 (standard) or 8 (extended) hex digits"),
+    };
+    if data.len() % 2 != 0 || data.len() > 16 {
+        bail!("frame `{text}`: data must be 0..8 bytes as pairs of hex digits");
+    }
+    let bytes = (0..data.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&data[i..i + 2], 16))
+        .collect::<Result<Vec<u8>, _>>()
+        .with_context(|| format!("frame `{text}`: data is not hex"))?;
+    Ok(CanFrame::new(id, &bytes)?)
+}
+
+fn show(v: &SignalValues) -> String {
+    let mut out = v.spec.name.to_string();
+    for (s, x) in v.iter() {
+        let label = s
+            .values
+            .iter()
+            .find(|(r, _)| *r as f64 == x)
+            .map(|(_, l)| *l);
+        match (label, s.unit) {
+            (Some(l), _) => out.push_str(&format!(" {}={l}", s.name)),
+            (None, "") => out.push_str(&format!(" {}={x}", s.name)),
+            (None, u) => out.push_str(&format!(" {}={x} {u}", s.name)),
+        }
+    }
+    out
+}
+
+fn wall_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+async fn send(iface: &str, v: SignalValues, count: u32, period: Duration, first: u8) -> Result<()> {
+    let (mut tx, _rx) = socketcan_bus::open(&SocketCanConfig::new(iface))?;
+    let mut tick = tokio::time::interval(period);
+    for i in 0..count {
+        tick.tick().await;
+        let frame = v.encode(first.wrapping_add(i as u8) & 0x0F)?;
+        tx.send(&frame)
+            .await
+            .with_context(|| format!("sending {frame} on {iface}"))?;
+        println!("{iface} {frame}  {}", show(&SignalValues::decode(&frame)?));
+    }
+    Ok(())
+}
+
+fn describe(inbox: &mut Inbox, ev: &RxEvent, now_us: u64) -> String {
+    match ev {
+        RxEvent::Frame(f) => {
+            let decoded = SignalValues::decode(f).map(|v| show(&v));
+            let e2e = match inbox.on_frame(f, now_us) {
+                Ok((_, status)) => format!("E2E {status:?}"),
+                Err(e) => format!("E2E error: {e}"),
+            };
+            match decoded {
+                Ok(text) => format!("{f}  {text}  [{e2e}]"),
+                Err(e) => format!("{f}  error: {e}"),
+            }
+        }
+        RxEvent::Error(e) => format!("ERROR FRAME {}", inbox.on_error_frame(*e)),
+    }
+}
+
+fn summary(inbox: &Inbox) {
+    for m in MESSAGES {
+        if let Some(r) = inbox.receiver(m) {
+            let c = r.counters();
+            println!(
+                "{:<22} {:?}: ok {} lost {} repeated {} jumps {} crc {} dlc {} id-format {} range {} timeouts {}",
+                m.name,
+                r.health(),
+                c.ok,
+                c.lost,
+                c.repeated,
+                c.jumps,
+                c.crc_errors,
+                c.wrong_dlc,
+                c.id_format,
+                c.out_of_range,
+                c.timeouts
+            );
+        }
+    }
+    let b = inbox.bus_counters();
+    println!(
+        "bus: unknown IDs {} error frames {} bus-off {}",
+        b.unknown_id, b.error_frames, b.bus_off
+    );
+}
+
+fn decode_log(path: &std::path::Path, quiet: bool) -> Result<()> {
+    let recs = read_log_file(path)?;
+    let Some(first) = recs.first() else {
+        bail!("candump log {} has no frames", path.display());
+    };
+    let mut inbox = Inbox::all(E2eConfig::default(), first.t_us);
+    for r in &recs {
+        let line = describe(&mut inbox, &r.event, r.t_us);
+        let timeout = inbox.poll(r.t_us).err();
+        if !quiet {
+            println!(
+                "({}.{:06}) {} {line}",
+                r.t_us / 1_000_000,
+                r.t_us % 1_000_000,
+                r.iface
+            );
+            if let Some(e) = timeout {
+                println!("    {e}");
+            }
+        }
+    }
+    summary(&inbox);
+    Ok(())
+}
+
+async fn monitor(iface: &str, duration: Option<Duration>, record: Option<PathBuf>) -> Result<()> {
+    let (_tx, mut rx) = socketcan_bus::open(&SocketCanConfig::new(iface))?;
+    let start = Instant::now();
+    let mono_us = || start.elapsed().as_micros() as u64;
+    let mut inbox = Inbox::all(E2eConfig::default(), 0);
+    let mut writer = record.as_deref().map(CandumpWriter::create).transpose()?;
+    let deadline = duration.map(|d| tokio::time::Instant::now() + d);
+    loop {
+        let next = async {
+            match deadline {
+                Some(d) => tokio::time::timeout_at(d, rx.recv()).await.ok(),
+                None => Some(rx.recv().await),
+            }
+        };
+        let ev = tokio::select! {
+            r = next => match r { Some(r) => r, None => break },
+            _ = tokio::signal::ctrl_c() => break,
+        };
+        let now = mono_us();
+        match ev {
+            Ok(ev) => {
+                let t = wall_us();
+                println!(
+                    "({}.{:06}) {iface} {}",
+                    t / 1_000_000,
+                    t % 1_000_000,
+                    describe(&mut inbox, &ev, now)
+                );
+                if let Some(w) = writer.as_mut() {
+                    w.write(&LogRecord {
+                        t_us: t,
+                        iface: iface.to_string(),
+                        event: ev,
+                    })?;
+                }
+            }
+            Err(e) => println!("{iface}: {e}"),
+        }
+        if let Err(e) = inbox.poll(now) {
+            println!("    {e}");
+        }
+    }
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    summary(&inbox);
+    Ok(())
 }
