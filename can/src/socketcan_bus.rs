@@ -274,7 +274,7 @@ impl CanTx for SocketCanTx {
 /// It waits on the socket with `READABLE | ERROR` interest itself (rather
 /// than through `socketcan::tokio`) because the kernel signals "interface
 /// down" only as a socket error (`EPOLLERR`, `ENETDOWN`), which a
-/// readable-only waiter would not see until the next frame arrives.
+/// readable-only waiter is not guaranteed to see before the next frame.
 #[derive(Debug)]
 pub struct SocketCanRx {
     cfg: SocketCanConfig,
