@@ -19,7 +19,9 @@ fn main() {
         .map(|k| {
             let t = k as f32 * 0.37;
             let mut w = Waypoints::new();
-            for i in 1..=4 {
+            // Every 4th set has the maximum 8 waypoints (longest path).
+            let count = if k % 4 == 3 { 8 } else { 4 };
+            for i in 1..=count {
                 let i = i as f32;
                 let _ = w.push([t.sin() * 0.4 * i * i, -(1.5 + t.cos()) * i]);
             }
@@ -58,10 +60,13 @@ fn main() {
     }
     ns.sort_unstable();
     let pct = |p: f64| ns[((STEPS as f64 - 1.0) * p) as usize];
+    let over = ns.iter().filter(|&&t| t > 5000).count();
     println!(
-        "control step over {STEPS} steps: median {} ns, p99 {} ns, p99.99 {} ns, max {} ns (target <= 5000 ns)",
+        "control step over {STEPS} steps: median {} ns, p99 {} ns, p99.9 {} ns, p99.99 {} ns, max {} ns; \
+         {over} steps over 5000 ns (issue 8 target: max <= 5000 ns)",
         pct(0.5),
         pct(0.99),
+        pct(0.999),
         pct(0.9999),
         ns[STEPS - 1]
     );
