@@ -43,7 +43,8 @@ fn steps(rng: &mut Rng, n: usize) -> Vec<Step> {
     let mut out = Vec::new();
     // Hand-picked edge cases first: axes, standstill, lateral-left branch
     // cut, out-of-range values, red light, few and many waypoints.
-    let edge: Vec<(Vec<[f32; 2]>, f32, [f32; 2], bool)> = vec![
+    type Edge = (Vec<[f32; 2]>, f32, [f32; 2], bool);
+    let edge: Vec<Edge> = vec![
         (
             vec![[0.0, -1.0], [0.0, -2.0], [0.0, -3.0], [0.0, -4.0]],
             1.0,
@@ -106,7 +107,7 @@ fn steps(rng: &mut Rng, n: usize) -> Vec<Step> {
             waypoints,
             speed: rng.uniform(0.0, 8.0),
             target: [rng.uniform(-40.0, 40.0), rng.uniform(-60.0, 20.0)],
-            red: rng.next() % 10 == 0,
+            red: rng.next().is_multiple_of(10),
             frozen: (120..160).contains(&k),
         });
     }

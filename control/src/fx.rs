@@ -320,10 +320,10 @@ mod tests {
         }
         assert_eq!(hypot_round(3, 4), 5);
         assert_eq!(hypot_round(0, 0), 0);
-        assert_eq!(
-            hypot_round(i32::MAX as i64 * 2, i32::MAX as i64 * 2) > 0,
-            true
-        );
+        // Beyond u64 squares (the u128 path).
+        let big = i32::MAX as i64 * 2;
+        let exact = big as f64 * std::f64::consts::SQRT_2;
+        assert!((hypot_round(big, -big) as f64 - exact).abs() <= 0.5 + 1e-3);
     }
 
     #[test]

@@ -38,7 +38,7 @@ struct Step {
 /// Waypoint chains: start near the ego, segments 0..3.5 m mostly forward
 /// (official frame, forward negative y), sometimes any direction.
 fn step_strategy(count: usize) -> impl Strategy<Value = Step> {
-    let heading = prop_oneof![3 => -0.7f64..0.7, 1 => -3.1416f64..3.1416];
+    let heading = prop_oneof![3 => -0.7f64..0.7, 1 => -std::f64::consts::PI..std::f64::consts::PI];
     let segment = (0.0f64..3.5, heading);
     (
         (-2.0f32..2.0, -3.0f32..1.0),
