@@ -336,3 +336,49 @@ impl CanRx for SocketCanRx {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn opening_a_missing_interface_names_it() {
+        let e = open(&SocketCanConfig::new("nosuchcan9")).unwrap_err();
+        match e {
+            CanError::Open { iface, reason } => {
+                assert_eq!(iface, "nosuchcan9");
+                assert!(!reason.is_empty());
+            }
+            other => panic!("{other}"),
+        }
+    }
+
+    #[test]
+    fn filters_for_messages_pass_mixups_only_of_those_ids() {
+        let cfg = SocketCanConfig::new("x").with_filters_for([&crate::spec::VEHICLE_SPEED]);
+        let f = cfg.filters[0];
+        assert!(f.matches(CanId::Standard(0x0B0)) && f.matches(CanId::Extended(0x0B0)));
+        assert!(!f.matches(CanId::Standard(0x4B0)) && !f.matches(CanId::Extended(0x100_00B0)));
+    }
+
+    #[test]
+    fn frame_conversion_round_trips() {
+        for f in [
+            CanFrame::new(CanId::Standard(0x7FF), &[1, 2, 3]).unwrap(),
+            CanFrame::new(CanId::Extended(0x1FFF_FFFF), &[0; 8]).unwrap(),
+            CanFrame::new(CanId::Extended(0x0B0), &[]).unwrap(),
+        ] {
+            let s = socketcan::CanFrame::Data(to_socketcan(&f).unwrap());
+            assert_eq!(from_socketcan(&s).unwrap(), RxEvent::Frame(f));
+        }
+        let bad = CanFrame {
+            id: CanId::Standard(0x800),
+            len: 0,
+            data: [0; 8],
+        };
+        assert!(matches!(
+            to_socketcan(&bad),
+            Err(CanError::InvalidId { bits: 11, .. })
+        ));
+    }
+}
