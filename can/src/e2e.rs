@@ -213,7 +213,9 @@ impl E2eReceiver {
     }
 
     /// Applies the timeout at time `now_us`. Returns the timeout error once,
-    /// on the transition into [`FaultCause::Timeout`].
+    /// on the transition into [`FaultCause::Timeout`]. [`Self::check`] and
+    /// [`Self::receive`] apply the timeout too (without returning it), so
+    /// callers should judge usability by [`Self::health`], not by this error.
     pub fn poll(&mut self, now_us: u64) -> Result<Health, CanError> {
         let silent_us = now_us.saturating_sub(self.last_valid_us);
         if silent_us > self.timeout_us && !self.timed_out {
