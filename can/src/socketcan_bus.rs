@@ -68,12 +68,14 @@ pub fn open(cfg: &SocketCanConfig) -> Result<(SocketCanTx, SocketCanRx), CanErro
         backoff: cfg.backoff_min,
         retry_at: None,
         reconnects: 0,
+        down_events: 0,
     };
     let rx = SocketCanRx {
         cfg: cfg.clone(),
         sock: Some(open_rx(cfg)?),
         backoff: cfg.backoff_min,
         reconnects: 0,
+        down_events: 0,
     };
     Ok((tx, rx))
 }
@@ -203,6 +205,7 @@ pub struct SocketCanTx {
     backoff: Duration,
     retry_at: Option<Instant>,
     reconnects: u64,
+    down_events: u64,
 }
 
 impl SocketCanTx {
@@ -211,7 +214,15 @@ impl SocketCanTx {
         self.reconnects
     }
 
+    /// Times the interface was found down (each reported as `InterfaceDown`).
+    pub const fn down_events(&self) -> u64 {
+        self.down_events
+    }
+
     fn went_down(&mut self) -> CanError {
+        if self.sock.is_some() {
+            self.down_events += 1;
+        }
         self.sock = None;
         self.retry_at = Some(Instant::now() + self.backoff);
         self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
@@ -281,12 +292,18 @@ pub struct SocketCanRx {
     sock: Option<AsyncFd<socketcan::CanSocket>>,
     backoff: Duration,
     reconnects: u64,
+    down_events: u64,
 }
 
 impl SocketCanRx {
     /// Times the socket was reopened after the interface went down.
     pub const fn reconnects(&self) -> u64 {
         self.reconnects
+    }
+
+    /// Times the interface was found down (each reported as `InterfaceDown`).
+    pub const fn down_events(&self) -> u64 {
+        self.down_events
     }
 
     async fn reconnect(&mut self) {
@@ -326,6 +343,7 @@ impl CanRx for SocketCanRx {
                 Ok(f) => from_socketcan(&f),
                 Err(e) if is_down(&e) => {
                     self.sock = None;
+                    self.down_events += 1;
                     Err(CanError::InterfaceDown)
                 }
                 Err(e) => Err(CanError::Io {

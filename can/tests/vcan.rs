@@ -218,6 +218,7 @@ fn vcan_interface_down_up_recovery() {
         };
         assert!(got, "no traffic after the interface came back up");
         assert!(rx.reconnects() >= 1 && tx.reconnects() >= 1);
+        assert!(rx.down_events() == 1 && tx.down_events() == 1);
     });
 }
 
