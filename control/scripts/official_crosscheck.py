@@ -120,6 +120,11 @@ def main():
                          ("desired_speed", meta["desired_speed"]), ("angle_final", meta["angle_final"])):
             worst[key] = max(worst[key], abs(ours[key] - ref))
         if abs(ours["steer"] - steer) > 2e-3 or abs(ours["throttle"] - throttle) > 2e-3:
+            if over == 0:
+                keys = ("angle", "angle_last", "angle_target", "angle_final", "desired_speed")
+                print(f"first step beyond 2e-3: {k}: {s}\n  ours     "
+                      + " ".join(f"{q}={ours[q]:.6f}" for q in keys) + "\n  official "
+                      + " ".join(f"{q}={float(meta[q]):.6f}" for q in keys), file=sys.stderr)
             over += 1
         if ours["brake"] != brake:
             brake_diff += 1

@@ -45,6 +45,21 @@ pub(crate) fn conv_f32(v: f32) -> Conv {
     }
 }
 
+/// Fractional bits of the fine position format used for angles: Q31.32 in `i64`.
+pub const FINE_FRAC_BITS: u32 = 32;
+
+/// The same input in the fine format (`I32F32` raw, rounded to nearest),
+/// consistent with `q16`: a saturated value maps to the saturated bound.
+/// Every f32 with `|v| >= 2^-9` is exact in this format.
+#[inline]
+pub(crate) fn fine_f32(v: f32, q16: Conv) -> i64 {
+    match q16 {
+        Conv::Exact(_) => fixed::types::I32F32::from_num(v).to_bits(),
+        Conv::Saturated(r) => (r as i64) << (FINE_FRAC_BITS - 16),
+        Conv::NonFinite => 0,
+    }
+}
+
 /// Raw [`Q16`] to `f32` (exact for |v| < 256, otherwise rounded to nearest).
 #[inline]
 pub(crate) fn to_f32(raw: i32) -> f32 {
@@ -218,15 +233,27 @@ pub fn atan2_qt(y: i64, x: i64) -> i64 {
 }
 
 /// The official steering angle `degrees(pi/2 - atan2(y, x)) / 90` of a vector
-/// (flipped frame, forward positive `y`), as raw [`Q16`] in `[-1, 3)`.
+/// (flipped frame, forward positive `y`) in the fine angle scale: units of
+/// 90 degrees times `2^40`, range `[-2^40, 3 * 2^40)`. Error `< 5e-9`
+/// (units of 90 degrees) from the exact angle of the given integer vector.
+#[inline]
+pub(crate) fn angle_fine(y: i64, x: i64) -> i64 {
+    (1i64 << QT_FRAC_BITS) - atan2_qt(y, x)
+}
+
+/// A fine-scale angle rounded to raw [`Q16`] (adds at most `2^-17`).
+#[inline]
+pub(crate) fn fine_angle_to_q16(a: i64) -> i32 {
+    shr_round_i128(a as i128, QT_FRAC_BITS - 16) as i32
+}
+
+/// The official steering angle as raw [`Q16`] in `[-1, 3)`.
 ///
 /// Bound: `|error| <= 2^-17 + 5e-9` (units of 90 degrees) from the exact
 /// angle of the given integer vector.
-#[inline]
+#[cfg(test)]
 pub(crate) fn angle_q16(y: i64, x: i64) -> i32 {
-    let qt = atan2_qt(y, x);
-    let one = 1i128 << QT_FRAC_BITS;
-    shr_round_i128(one - qt as i128, QT_FRAC_BITS - 16) as i32
+    fine_angle_to_q16(angle_fine(y, x))
 }
 
 #[cfg(test)]

@@ -27,9 +27,12 @@
 //!   from the correctly rounded square root ([`crate::fx`]);
 //! - desired speed: `2 (sqrt(2) + 1/2) u + u/2 ≈ 4.33 u ≈ 6.6e-5` m/s;
 //!   `delta` adds the speed rounding: `≈ 7.4e-5` m/s;
-//! - an angle of a waypoint at distance `r` m: `sqrt(2) u / (pi r)` from the
-//!   input rounding, `5e-9` from the CORDIC and `u/2` from the output
-//!   rounding: `≈ 6.9e-6 / r + 7.7e-6` (units of 90 degrees);
+//! - angles are computed from the inputs in a finer format, Q31.32 (`i64`),
+//!   which holds every f32 with `|v| >= 2^-9` exactly (smaller ones within
+//!   `2^-33` m), so the direction of even a very short last segment (a
+//!   stopping car) is kept: angle error `<= 2^-33 * 2 sqrt(2) / (pi r)`
+//!   (input, vector length `r` m) `+ 5e-9` (CORDIC) `+ u/2` (output
+//!   rounding), i.e. `≈ 7.7e-6` (units of 90 degrees) for `r >= 1e-4` m;
 //! - PID: `|out error| <= (|kp| + |ki| + 2 |kd|) * input error + u`, so with
 //!   the official gains `|steer error| <= 2.1 * angle error` and
 //!   `|throttle error| <= 7.5 * delta error ≈ 5.7e-4`.
@@ -241,8 +244,10 @@ pub struct ControlOutput {
 #[derive(Debug, Clone, Copy)]
 struct LawConsts {
     aim_dist2: i64,
-    angle_thresh: i64,
-    dist_thresh: i64,
+    /// `angle_thresh` in the fine angle scale (units of 90 degrees * 2^40).
+    angle_thresh_fine: i64,
+    /// `dist_thresh_m` in the fine position format (Q31.32).
+    dist_thresh_fine: i64,
     red_light_mult: i64,
     max_throttle: i64,
     brake_speed: i64,
@@ -274,6 +279,24 @@ fn law_const(field: &'static str, v: f32, issue: &mut Option<(&'static str, &'st
     }
 }
 
+/// A constant in a fine scale (`frac_bits` fractional bits, `i64`), range
+/// checked as a Q16 value; rounded to nearest.
+fn fine_const(
+    field: &'static str,
+    v: f32,
+    frac_bits: u32,
+    issue: &mut Option<(&'static str, &'static str)>,
+) -> i64 {
+    let q16 = law_const(field, v, issue);
+    if matches!(fx::conv_f32(v), Conv::Exact(_)) {
+        // Construction time only. f32 -> f64 and the power-of-two scaling are
+        // exact; |v| < 2^15 and frac_bits <= 40 fit i64.
+        (v as f64 * (1u64 << frac_bits) as f64).round() as i64
+    } else {
+        q16 << (frac_bits - 16)
+    }
+}
+
 fn pid_issue(prefix: &'static str, i: PidConfigIssue) -> (&'static str, &'static str) {
     let (f, reason) = i.describe();
     let field = match (prefix, f) {
@@ -291,19 +314,21 @@ fn pid_issue(prefix: &'static str, i: PidConfigIssue) -> (&'static str, &'static
     (field, reason)
 }
 
-/// Brings one input float into raw Q16, naming the field on failure.
+/// Brings one input float into raw Q16 and the fine Q31.32 format (used for
+/// angles), naming the field on failure.
 #[inline]
 fn input(
     v: f32,
     field: InputField,
     flag: ControlFlags,
     flags: &mut ControlFlags,
-) -> Result<i32, ControlError> {
-    match fx::conv_f32(v) {
-        Conv::Exact(r) => Ok(r),
+) -> Result<(i64, i64), ControlError> {
+    let conv = fx::conv_f32(v);
+    match conv {
+        Conv::Exact(r) => Ok((r as i64, fx::fine_f32(v, conv))),
         Conv::Saturated(r) => {
             *flags |= flag;
-            Ok(r)
+            Ok((r as i64, fx::fine_f32(v, conv)))
         }
         Conv::NonFinite => Err(ControlError::NonFinite { field, value: v }),
     }
@@ -318,8 +343,18 @@ impl NeatController {
         let mut issue = None;
         let consts = LawConsts {
             aim_dist2: 2 * law_const("controller.aim_dist_m", cfg.aim_dist_m, &mut issue),
-            angle_thresh: law_const("controller.angle_thresh", cfg.angle_thresh, &mut issue),
-            dist_thresh: law_const("controller.dist_thresh_m", cfg.dist_thresh_m, &mut issue),
+            angle_thresh_fine: fine_const(
+                "controller.angle_thresh",
+                cfg.angle_thresh,
+                fx::QT_FRAC_BITS,
+                &mut issue,
+            ),
+            dist_thresh_fine: fine_const(
+                "controller.dist_thresh_m",
+                cfg.dist_thresh_m,
+                fx::FINE_FRAC_BITS,
+                &mut issue,
+            ),
             red_light_mult: law_const("controller.red_light_mult", cfg.red_light_mult, &mut issue),
             max_throttle: law_const("controller.max_throttle", cfg.max_throttle, &mut issue),
             brake_speed: law_const(
@@ -395,49 +430,34 @@ impl NeatController {
             });
         }
         // Convert and flip y (forward positive). Symmetric saturation makes
-        // the negation overflow-free.
+        // the negation overflow-free. `wp` is Q16; `fine` the same points in
+        // Q31.32, used only for the angles.
         let mut wp = [[0i64; 2]; MAX_PRED_LEN];
-        for (index, (w, src)) in wp.iter_mut().zip(inp.waypoints_m).enumerate() {
+        let mut fine = [[0i64; 2]; MAX_PRED_LEN];
+        for (index, src) in inp.waypoints_m.iter().enumerate() {
             let f = ControlFlags::WAYPOINT_SATURATED;
-            let x = input(
-                src[0],
-                InputField::Waypoint {
-                    index,
-                    axis: Axis::X,
-                },
-                f,
-                &mut flags,
-            )?;
-            let y = input(
-                src[1],
-                InputField::Waypoint {
-                    index,
-                    axis: Axis::Y,
-                },
-                f,
-                &mut flags,
-            )?;
-            *w = [x as i64, -(y as i64)];
+            let field = |axis| InputField::Waypoint { index, axis };
+            let (x, x_fine) = input(src[0], field(Axis::X), f, &mut flags)?;
+            let (y, y_fine) = input(src[1], field(Axis::Y), f, &mut flags)?;
+            wp[index] = [x, -y];
+            fine[index] = [x_fine, -y_fine];
         }
-        let speed = input(
-            inp.speed_mps,
-            InputField::Speed,
-            ControlFlags::SPEED_SATURATED,
-            &mut flags,
-        )? as i64;
+        let sf = ControlFlags::SPEED_SATURATED;
+        let (speed, _) = input(inp.speed_mps, InputField::Speed, sf, &mut flags)?;
         let tf = ControlFlags::TARGET_SATURATED;
-        let tx = input(
+        let (_, tx_fine) = input(
             inp.target_m[0],
             InputField::Target { axis: Axis::X },
             tf,
             &mut flags,
-        )? as i64;
-        let ty = -(input(
+        )?;
+        let (_, ty_fine) = input(
             inp.target_m[1],
             InputField::Target { axis: Axis::Y },
             tf,
             &mut flags,
-        )? as i64);
+        )?;
+        let ty_fine = -ty_fine;
         let wp = &wp[..count];
         let pairs = (count - 1) as i64;
 
@@ -445,21 +465,18 @@ impl NeatController {
         // (norm of the sum) so no precision is lost to the halving.
         let mut dist_sum = 0i64;
         let mut best2 = 100_000 * 2 * fx::ONE_RAW;
-        let mut aim = wp[0];
+        let mut aim_i = 0;
         for i in 0..count - 1 {
             let (a, b) = (wp[i], wp[i + 1]);
             dist_sum += fx::hypot_round(b[0] - a[0], b[1] - a[1]);
             let norm2 = fx::hypot_round(b[0] + a[0], b[1] + a[1]);
             if (c.aim_dist2 - best2).abs() > (c.aim_dist2 - norm2).abs() {
-                aim = a;
+                aim_i = i;
                 best2 = norm2;
             }
         }
+        let aim = wp[aim_i];
         let mut desired = fx::div_round(2 * dist_sum, pairs);
-        let last = [
-            wp[count - 1][0] - wp[count - 2][0],
-            wp[count - 1][1] - wp[count - 2][1],
-        ];
         if inp.red_light {
             desired = fx::mul_q16(desired, c.red_light_mult);
         }
@@ -469,11 +486,22 @@ impl NeatController {
         }
         let desired = desired32 as i64;
 
-        let angle = fx::angle_q16(aim[1], aim[0]) as i64;
-        let angle_last = fx::angle_q16(last[1], last[0]) as i64;
-        let angle_target = fx::angle_q16(ty, tx) as i64;
-        let used_target = angle_target.abs() < angle.abs()
-            || ((angle_target - angle_last).abs() > c.angle_thresh && ty < c.dist_thresh);
+        // Angles from the fine points: the f32 inputs exactly (for |v| >=
+        // 2^-9 m), so even a very short last segment keeps its direction.
+        let (l, p) = (fine[count - 1], fine[count - 2]);
+        let last = [l[0] - p[0], l[1] - p[1]];
+        // The fallback decision is taken on the fine angles (error < 5e-9),
+        // so it agrees with a float implementation except within ~1e-8 of
+        // a threshold; the PID gets the angle rounded to Q16.
+        let angle_f = fx::angle_fine(fine[aim_i][1], fine[aim_i][0]);
+        let angle_last_f = fx::angle_fine(last[1], last[0]);
+        let angle_target_f = fx::angle_fine(ty_fine, tx_fine);
+        let used_target = angle_target_f.abs() < angle_f.abs()
+            || ((angle_target_f - angle_last_f).abs() > c.angle_thresh_fine
+                && ty_fine < c.dist_thresh_fine);
+        let angle = fx::fine_angle_to_q16(angle_f) as i64;
+        let angle_last = fx::fine_angle_to_q16(angle_last_f) as i64;
+        let angle_target = fx::fine_angle_to_q16(angle_target_f) as i64;
         let angle_final = if used_target { angle_target } else { angle };
 
         let t = self.turn.step(Q16::from_bits(angle_final as i32));

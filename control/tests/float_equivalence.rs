@@ -6,12 +6,14 @@
 //! Steps whose discrete decisions lie within a margin of a threshold are not
 //! fed to either controller (`common::away_from_thresholds`): aim-selection
 //! distance comparisons and `dist_thresh` 1e-3 m; angle comparisons and
-//! `angle_thresh` 1e-3 (units of 90 degrees); `brake_speed` and the ratio
+//! `angle_thresh` 1e-6 (units of 90 degrees; the fixed-point decision uses
+//! angles within 5e-9); `brake_speed` and the ratio
 //! rule (as `|speed - ratio * desired|`) 1e-3 m/s; angle vectors shorter than
-//! 5 cm or within 1e-3 m of the branch cut (negative x axis). The
+//! 0.1 mm or within 2e-3 rad of the branch cut (negative x axis). The
 //! fixed-point errors are >= 10x below these margins (crate docs: desired
-//! speed <= 5.4e-5 m/s, angle <= 7e-6 / r + 7.7e-6). The test asserts that
-//! fewer than 5 % of the steps were left out.
+//! speed <= 6.6e-5 m/s, angle <= 7.7e-6 for vectors >= 0.1 mm). The test
+//! asserts that fewer than 5 % of the steps were left out. Some segments
+//! are generated 0..2 mm long (a stopping car) to exercise short vectors.
 //!
 //! Case count: 1e5 sequences (override with `NEAT_CONTROL_CASES`).
 
@@ -39,7 +41,8 @@ struct Step {
 /// (official frame, forward negative y), sometimes any direction.
 fn step_strategy(count: usize) -> impl Strategy<Value = Step> {
     let heading = prop_oneof![3 => -0.7f64..0.7, 1 => -std::f64::consts::PI..std::f64::consts::PI];
-    let segment = (0.0f64..3.5, heading);
+    let length = prop_oneof![9 => 0.0f64..3.5, 1 => 0.0f64..2e-3];
+    let segment = (length, heading);
     (
         (-2.0f32..2.0, -3.0f32..1.0),
         prop::collection::vec(segment, count - 1),

@@ -171,11 +171,11 @@ impl FloatLaw {
 /// Margins (documented in the property test) below which a step's discrete
 /// decisions are too close to a threshold for two correct implementations
 /// with different rounding to be required to agree.
-pub const ANGLE_MARGIN: f64 = 1e-3; // units of 90 degrees
+pub const ANGLE_MARGIN: f64 = 1e-6; // units of 90 degrees (decisions use angles within 5e-9)
 pub const DIST_MARGIN_M: f64 = 1e-3;
 pub const SPEED_MARGIN_MPS: f64 = 1e-3;
 /// Vectors whose angle is used must be at least this long (ill-conditioned below).
-pub const MIN_VECTOR_M: f64 = 0.05;
+pub const MIN_VECTOR_M: f64 = 1e-4;
 
 /// Whether every decision of this step is at least a margin away from its threshold.
 pub fn away_from_thresholds(
@@ -193,9 +193,10 @@ pub fn away_from_thresholds(
     {
         return false;
     }
-    // Angles: well-conditioned vectors, away from the branch cut (x < 0, y = 0).
+    // Angles: well-conditioned vectors, more than ~1e-3 (units of 90 degrees)
+    // away from the branch cut (x < 0, y = 0), where the angle jumps from -1 to 3.
     for v in [g.aim, g.aim_last, g.target] {
-        if norm(v) < MIN_VECTOR_M || (v[0] < 0.0 && v[1].abs() < DIST_MARGIN_M) {
+        if norm(v) < MIN_VECTOR_M || (v[0] < 0.0 && v[1].abs() < 2e-3 * norm(v)) {
             return false;
         }
     }
