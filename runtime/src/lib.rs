@@ -1,1 +1,36 @@
-//! placeholder, replaced by the crate's issue
+//! neat-runtime: the real-time part of neat-rt.
+//!
+//! A fixed-period control task (absolute-deadline sleeps, SCHED_FIFO when
+//! permitted) consumes the latest perception result, runs the NEAT controller,
+//! and sends actuation frames through a supervisor that enforces limits and
+//! safe stop. Tasks share data only through lock-free, allocation-free
+//! channels ([`cell`]). See ARCHITECTURE.md, "Runtime tasks and channels".
+//!
+//! - [`control`]: one control tick (inputs, perception age, controller,
+//!   supervisor, frames, telemetry), shared by real time and lockstep.
+//! - [`supervisor`]: state machine and transmit-path limits.
+//! - [`link`]: the CAN contract side (E2E receivers, sealed frames).
+//! - [`perception`]: results, sources (model, scripted), ego-motion compensation.
+//! - [`rt`]: SCHED_FIFO/mlockall/pinning, absolute-deadline timer, overruns.
+//! - [`lockstep`]: simulated-clock mode.
+//! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
+
+pub mod cell;
+pub mod config;
+pub mod control;
+pub mod faults;
+pub mod link;
+pub mod lockstep;
+pub mod perception;
+pub mod realtime;
+pub mod rt;
+pub mod rtlog;
+pub mod supervisor;
+pub mod telemetry;
+
+pub use control::{ControlCore, ControlParams, TickInput};
+pub use faults::Faults;
+pub use lockstep::Lockstep;
+pub use perception::{EgoState, Perceived, PerceptionResult, PerceptionSource, ScriptedPerception};
+pub use supervisor::{Actuation, State, Supervisor, SupervisorConfig};
+pub use telemetry::TickRecord;

@@ -1,0 +1,531 @@
+//! `neat.toml`: every rate, limit, timeout, interface and path of a runtime,
+//! validated with errors that name the field. The NEAT network configuration
+//! is not repeated here: it comes from the model directory's manifest
+//! (`neat_models::Manifest`), optionally overridden by a `neat_config` TOML
+//! file (`neat_models::NeatConfig`).
+
+use crate::control::ControlParams;
+use crate::rt::RtPolicy;
+use crate::supervisor::SupervisorConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Errors of the runtime configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax error or unknown field; the message names the key.
+    #[error("config {origin}: {message}")]
+    Parse {
+        /// File name.
+        origin: String,
+        /// Parser message.
+        message: String,
+    },
+    /// A field holds an unusable value.
+    #[error("config field `{field}` = {value}: {reason}")]
+    Invalid {
+        /// Dotted field path.
+        field: String,
+        /// Value found.
+        value: String,
+        /// Why.
+        reason: &'static str,
+    },
+}
+
+/// `[control]`: the control task.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlSection {
+    /// Control period, ms (official 20 Hz = 50).
+    pub period_ms: f64,
+    /// Oldest usable perception result, ms.
+    pub max_perception_age_ms: f64,
+    /// Consecutive overruns that trigger a safe stop.
+    pub overrun_limit: u32,
+    /// Compensate waypoints for ego motion since capture.
+    pub ego_motion_compensation: bool,
+    /// Status frame period, ms (multiple of the control period; DBC: 100).
+    pub status_period_ms: f64,
+    /// Safe-stop periods sent on SIGINT/SIGTERM before exiting (>= 3).
+    pub exit_safe_stop_periods: u32,
+}
+
+impl Default for ControlSection {
+    fn default() -> Self {
+        Self {
+            period_ms: 50.0,
+            max_perception_age_ms: 250.0,
+            overrun_limit: 3,
+            ego_motion_compensation: true,
+            status_period_ms: 100.0,
+            exit_safe_stop_periods: 3,
+        }
+    }
+}
+
+/// `[inputs]`: supervision of received messages (E2E receivers).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputsSection {
+    /// Largest accepted alive-counter increment (1..=14).
+    pub max_delta_counter: u8,
+    /// Invalid frames in a row before a message is faulty (>= 1).
+    pub max_consecutive_errors: u8,
+    /// Timeout as a multiple of the DBC cycle time (>= 1).
+    pub timeout_cycles: u32,
+    /// Valid frames in a row to recover (0 = latched).
+    pub ok_to_recover: u8,
+    /// How long an error frame holds the bus fault, ms.
+    pub bus_error_hold_ms: f64,
+}
+
+impl Default for InputsSection {
+    fn default() -> Self {
+        let e = neat_can::E2eConfig::default();
+        Self {
+            max_delta_counter: e.max_delta_counter,
+            max_consecutive_errors: e.max_consecutive_errors,
+            timeout_cycles: e.timeout_cycles,
+            ok_to_recover: e.ok_to_recover,
+            bus_error_hold_ms: 200.0,
+        }
+    }
+}
+
+/// `[can]`: the vehicle bus.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CanSection {
+    /// `socketcan` (a Linux interface) or `virtual` (in-process bus).
+    pub transport: String,
+    /// Interface name for `socketcan`.
+    pub interface: String,
+}
+
+impl Default for CanSection {
+    fn default() -> Self {
+        Self {
+            transport: "socketcan".into(),
+            interface: "vcan0".into(),
+        }
+    }
+}
+
+/// `[perception]`: what produces waypoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PerceptionSection {
+    /// `model` (NEAT on tract) or `scripted` (straight-road waypoints).
+    pub mode: String,
+    /// Exported model directory (encoder.onnx, field.onnx, manifest.json).
+    pub model_dir: PathBuf,
+    /// Optional NEAT config TOML overriding the manifest's controller constants.
+    pub neat_config: Option<PathBuf>,
+    /// Frame source: `synthetic` or a recorded route directory (NEAT layout).
+    pub source: String,
+    /// Intra-op threads of the inference engine (>= 1).
+    pub threads: usize,
+    /// Shortest time between two frames, ms (0 = as fast as possible).
+    pub min_period_ms: f64,
+    /// Scripted mode: cruise speed, m/s.
+    pub scripted_speed_mps: f32,
+    /// Scripted mode: red light from this time, s (after start), if set.
+    pub scripted_red_from_s: Option<f64>,
+    /// Scripted mode: red light until this time, s.
+    pub scripted_red_to_s: Option<f64>,
+}
+
+impl Default for PerceptionSection {
+    fn default() -> Self {
+        Self {
+            mode: "model".into(),
+            model_dir: PathBuf::from("model"),
+            neat_config: None,
+            source: "synthetic".into(),
+            threads: 1,
+            min_period_ms: 0.0,
+            scripted_speed_mps: 4.0,
+            scripted_red_from_s: None,
+            scripted_red_to_s: None,
+        }
+    }
+}
+
+/// `[realtime]`: scheduling of the control and perception threads.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// Control thread.
+    pub control: RtPolicy,
+    /// Perception thread.
+    pub perception: RtPolicy,
+}
+
+impl Default for RealtimeSection {
+    fn default() -> Self {
+        Self {
+            control: RtPolicy {
+                fifo_priority: 80,
+                cpu: Some(0),
+                mlockall: true,
+            },
+            perception: RtPolicy {
+                fifo_priority: 0,
+                cpu: Some(1),
+                mlockall: false,
+            },
+        }
+    }
+}
+
+/// `[logging]`: output files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoggingSection {
+    /// Per-tick telemetry file (for `neat-rt report`).
+    pub telemetry: Option<PathBuf>,
+    /// Binary real-time log (for `neat-rt log decode`).
+    pub log: Option<PathBuf>,
+}
+
+/// The whole `neat.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Control task.
+    pub control: ControlSection,
+    /// Supervisor limits.
+    pub supervisor: SupervisorConfig,
+    /// Input supervision.
+    pub inputs: InputsSection,
+    /// CAN bus.
+    pub can: CanSection,
+    /// Perception.
+    pub perception: PerceptionSection,
+    /// Scheduling.
+    pub realtime: RealtimeSection,
+    /// Outputs.
+    pub logging: LoggingSection,
+}
+
+fn invalid(field: &str, value: impl ToString, reason: &'static str) -> RuntimeConfigError {
+    RuntimeConfigError::Invalid {
+        field: field.to_string(),
+        value: value.to_string(),
+        reason,
+    }
+}
+
+fn ms_in(
+    field: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    reason: &'static str,
+) -> Result<(), RuntimeConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(invalid(field, v, reason))
+    }
+}
+
+impl RuntimeConfig {
+    /// Parses and validates TOML text (`origin` names it in errors).
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, RuntimeConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| RuntimeConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads and validates a file.
+    pub fn from_file(path: &Path) -> Result<Self, RuntimeConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| RuntimeConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), RuntimeConfigError> {
+        let c = &self.control;
+        ms_in(
+            "control.period_ms",
+            c.period_ms,
+            1.0,
+            1000.0,
+            "must be in [1, 1000] ms",
+        )?;
+        ms_in(
+            "control.max_perception_age_ms",
+            c.max_perception_age_ms,
+            c.period_ms,
+            10_000.0,
+            "must be in [period_ms, 10000] ms",
+        )?;
+        if c.overrun_limit == 0 || c.overrun_limit > 100 {
+            return Err(invalid(
+                "control.overrun_limit",
+                c.overrun_limit,
+                "must be in 1..=100",
+            ));
+        }
+        ms_in(
+            "control.status_period_ms",
+            c.status_period_ms,
+            c.period_ms,
+            10_000.0,
+            "must be in [period_ms, 10000] ms",
+        )?;
+        let ratio = c.status_period_ms / c.period_ms;
+        if (ratio - ratio.round()).abs() > 1e-9 {
+            return Err(invalid(
+                "control.status_period_ms",
+                c.status_period_ms,
+                "must be a whole multiple of control.period_ms",
+            ));
+        }
+        if c.exit_safe_stop_periods < 3 || c.exit_safe_stop_periods > 1000 {
+            return Err(invalid(
+                "control.exit_safe_stop_periods",
+                c.exit_safe_stop_periods,
+                "must be in 3..=1000",
+            ));
+        }
+        self.supervisor
+            .validate()
+            .map_err(|e| RuntimeConfigError::Invalid {
+                field: format!("supervisor.{}", e.field),
+                value: e.value.to_string(),
+                reason: e.reason,
+            })?;
+        let i = &self.inputs;
+        if !(1..=14).contains(&i.max_delta_counter) {
+            return Err(invalid(
+                "inputs.max_delta_counter",
+                i.max_delta_counter,
+                "must be in 1..=14",
+            ));
+        }
+        if i.max_consecutive_errors == 0 {
+            return Err(invalid(
+                "inputs.max_consecutive_errors",
+                i.max_consecutive_errors,
+                "must be >= 1",
+            ));
+        }
+        if i.timeout_cycles == 0 || i.timeout_cycles > 100 {
+            return Err(invalid(
+                "inputs.timeout_cycles",
+                i.timeout_cycles,
+                "must be in 1..=100",
+            ));
+        }
+        ms_in(
+            "inputs.bus_error_hold_ms",
+            i.bus_error_hold_ms,
+            0.0,
+            10_000.0,
+            "must be in [0, 10000] ms",
+        )?;
+        match self.can.transport.as_str() {
+            "socketcan" => {
+                let n = &self.can.interface;
+                if n.is_empty()
+                    || n.len() > 15
+                    || n.contains('/')
+                    || n.contains(char::is_whitespace)
+                {
+                    return Err(invalid(
+                        "can.interface",
+                        format!("{n:?}"),
+                        "must be a Linux interface name (1-15 chars, no '/' or spaces)",
+                    ));
+                }
+            }
+            "virtual" => {}
+            t => {
+                return Err(invalid(
+                    "can.transport",
+                    format!("{t:?}"),
+                    "must be \"socketcan\" or \"virtual\"",
+                ))
+            }
+        }
+        let p = &self.perception;
+        match p.mode.as_str() {
+            "model" => {
+                if p.model_dir.as_os_str().is_empty() {
+                    return Err(invalid(
+                        "perception.model_dir",
+                        "\"\"",
+                        "must name the exported model directory",
+                    ));
+                }
+                if p.source.is_empty() {
+                    return Err(invalid(
+                        "perception.source",
+                        "\"\"",
+                        "must be \"synthetic\" or a route directory",
+                    ));
+                }
+            }
+            "scripted" => {}
+            m => {
+                return Err(invalid(
+                    "perception.mode",
+                    format!("{m:?}"),
+                    "must be \"model\" or \"scripted\"",
+                ))
+            }
+        }
+        if p.threads == 0 || p.threads > 64 {
+            return Err(invalid(
+                "perception.threads",
+                p.threads,
+                "must be in 1..=64",
+            ));
+        }
+        ms_in(
+            "perception.min_period_ms",
+            p.min_period_ms,
+            0.0,
+            10_000.0,
+            "must be in [0, 10000] ms",
+        )?;
+        if !(p.scripted_speed_mps.is_finite()
+            && p.scripted_speed_mps >= 0.0
+            && p.scripted_speed_mps <= 30.0)
+        {
+            return Err(invalid(
+                "perception.scripted_speed_mps",
+                p.scripted_speed_mps,
+                "must be in [0, 30] m/s",
+            ));
+        }
+        if let (Some(a), Some(b)) = (p.scripted_red_from_s, p.scripted_red_to_s) {
+            if !(a.is_finite() && b.is_finite() && a <= b) {
+                return Err(invalid(
+                    "perception.scripted_red_to_s",
+                    b,
+                    "must be >= scripted_red_from_s",
+                ));
+            }
+        }
+        for (field, pol) in [
+            ("realtime.control", &self.realtime.control),
+            ("realtime.perception", &self.realtime.perception),
+        ] {
+            if pol.fifo_priority > 99 {
+                return Err(invalid(
+                    &format!("{field}.fifo_priority"),
+                    pol.fifo_priority,
+                    "must be in 0..=99",
+                ));
+            }
+            if pol.cpu.is_some_and(|c| c >= 1024) {
+                return Err(invalid(
+                    &format!("{field}.cpu"),
+                    pol.cpu.unwrap_or(0),
+                    "must be < 1024",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The control task parameters this config describes.
+    pub fn control_params(&self) -> ControlParams {
+        let c = &self.control;
+        let ms = |v: f64| (v * 1e6).round() as u64;
+        ControlParams {
+            period_ns: ms(c.period_ms),
+            max_perception_age_ns: ms(c.max_perception_age_ms),
+            overrun_limit: c.overrun_limit,
+            ego_motion_compensation: c.ego_motion_compensation,
+            status_every: (c.status_period_ms / c.period_ms).round().max(1.0) as u32,
+            e2e: neat_can::E2eConfig {
+                max_delta_counter: self.inputs.max_delta_counter,
+                max_consecutive_errors: self.inputs.max_consecutive_errors,
+                timeout_cycles: self.inputs.timeout_cycles,
+                ok_to_recover: self.inputs.ok_to_recover,
+            },
+            bus_error_hold_ns: ms(self.inputs.bus_error_hold_ms),
+            supervisor: self.supervisor,
+        }
+    }
+
+    /// The documented example `neat.toml` (every field at its default).
+    pub fn example_toml() -> String {
+        toml::to_string_pretty(&Self::default()).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_roundtrip() {
+        let d = RuntimeConfig::default();
+        d.validate().unwrap();
+        let t = RuntimeConfig::example_toml();
+        assert_eq!(RuntimeConfig::from_toml_str(&t, "ex").unwrap(), d);
+        let p = d.control_params();
+        assert_eq!(p.period_ns, 50_000_000);
+        assert_eq!(p.status_every, 2);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let cases = [
+            ("[control]\nperiod_ms = 0.0\n", "control.period_ms"),
+            (
+                "[control]\nmax_perception_age_ms = 10.0\n",
+                "control.max_perception_age_ms",
+            ),
+            (
+                "[control]\nstatus_period_ms = 120.0\n",
+                "control.status_period_ms",
+            ),
+            (
+                "[control]\nexit_safe_stop_periods = 1\n",
+                "control.exit_safe_stop_periods",
+            ),
+            ("[control]\noverrun_limit = 0\n", "control.overrun_limit"),
+            ("[supervisor]\nmax_steer = 2.0\n", "supervisor.max_steer"),
+            ("[inputs]\ntimeout_cycles = 0\n", "inputs.timeout_cycles"),
+            ("[can]\ntransport = \"usb\"\n", "can.transport"),
+            (
+                "[can]\ninterface = \"a very long interface name\"\n",
+                "can.interface",
+            ),
+            ("[perception]\nmode = \"dream\"\n", "perception.mode"),
+            ("[perception]\nthreads = 0\n", "perception.threads"),
+            (
+                "[realtime.control]\nfifo_priority = 120\n",
+                "realtime.control.fifo_priority",
+            ),
+            ("[control]\nperod_ms = 50.0\n", "perod_ms"),
+        ];
+        for (text, field) in cases {
+            let e = RuntimeConfig::from_toml_str(text, "t")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{text:?} -> {e}");
+        }
+    }
+}

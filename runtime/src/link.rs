@@ -1,0 +1,206 @@
+//! The vehicle link: the runtime's side of the CAN contract (`neat-can`).
+//!
+//! Received frames go through `neat_can::Inbox` (one E2E receiver per
+//! message: CRC, alive counter, timeout) and update the latest vehicle
+//! inputs; receiver health becomes [`Faults`]. Transmitted frames are sealed
+//! by `neat_can::E2eSender`s. Everything here is allocation-free and driven by
+//! explicit monotonic timestamps, so the same code runs in real time and in
+//! lockstep simulation.
+
+use crate::faults::Faults;
+use crate::supervisor::{Actuation, State};
+use neat_can::codec::{AnyMessage, DriverHeartbeat, RouteTarget, RuntimeState, VehicleSpeed};
+use neat_can::spec::{DRIVER_HEARTBEAT, ROUTE_TARGET, VEHICLE_SPEED};
+use neat_can::{CanError, CanFrame, E2eConfig, E2eSender, FaultCause, Health, Inbox, RxEvent};
+
+/// Latest supervised vehicle inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct VehicleInputs {
+    /// Speed, m/s (last valid frame).
+    pub speed_mps: f32,
+    /// Yaw rate, rad/s, counter-clockwise positive.
+    pub yaw_rate_rps: f32,
+    /// Route target point, metres, NEAT ego frame.
+    pub target_m: [f32; 2],
+    /// Driver heartbeat flags.
+    pub heartbeat: DriverHeartbeat,
+    /// Input faults (timeouts, E2E, bus).
+    pub faults: Faults,
+}
+
+/// Counts of link events, for the status and telemetry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LinkCounters {
+    /// Frames accepted.
+    pub rx_ok: u64,
+    /// Frames refused (E2E, range, unknown id).
+    pub rx_errors: u64,
+    /// Error frames and interface-down reports.
+    pub bus_errors: u64,
+    /// Frames lost by a receive overrun.
+    pub rx_lost: u64,
+}
+
+/// The runtime's end of the vehicle bus.
+#[derive(Debug, Clone)]
+pub struct VehicleLink {
+    inbox: Inbox,
+    inputs: VehicleInputs,
+    actuation_tx: E2eSender,
+    status_tx: E2eSender,
+    bus_fault_until_us: u64,
+    bus_down: bool,
+    bus_hold_us: u64,
+    counters: LinkCounters,
+}
+
+fn state_to_wire(s: State) -> RuntimeState {
+    match s {
+        State::Init => RuntimeState::Init,
+        State::Standby => RuntimeState::Standby,
+        State::Engaged => RuntimeState::Engaged,
+        State::SafeStop => RuntimeState::SafeStop,
+    }
+}
+
+impl VehicleLink {
+    /// A link whose receivers start at `now_ns`. `bus_hold_ns`: how long a
+    /// bus error frame keeps the `BUS_ERROR` fault set.
+    pub fn new(cfg: E2eConfig, now_ns: u64, bus_hold_ns: u64) -> Self {
+        Self {
+            inbox: Inbox::for_node(neat_can::Node::Neat, cfg, now_ns / 1000),
+            inputs: VehicleInputs::default(),
+            actuation_tx: E2eSender::default(),
+            status_tx: E2eSender::default(),
+            bus_fault_until_us: 0,
+            bus_down: false,
+            bus_hold_us: bus_hold_ns / 1000,
+            counters: LinkCounters::default(),
+        }
+    }
+
+    /// Event counts.
+    pub fn counters(&self) -> LinkCounters {
+        self.counters
+    }
+
+    /// The inbox (per-message E2E counters).
+    pub fn inbox(&self) -> &Inbox {
+        &self.inbox
+    }
+
+    /// Handles one receive-path event observed at `now_ns`.
+    pub fn on_event(&mut self, event: Result<RxEvent, CanError>, now_ns: u64) {
+        let now_us = now_ns / 1000;
+        match event {
+            Ok(RxEvent::Frame(f)) => {
+                // Any frame means the interface is up again.
+                self.bus_down = false;
+                match self.inbox.on_frame(&f, now_us) {
+                    Ok((msg, _)) => {
+                        self.counters.rx_ok += 1;
+                        match msg {
+                            AnyMessage::VehicleSpeed(VehicleSpeed {
+                                speed_mps,
+                                yaw_rate_radps,
+                            }) => {
+                                self.inputs.speed_mps = speed_mps;
+                                self.inputs.yaw_rate_rps = yaw_rate_radps;
+                            }
+                            AnyMessage::RouteTarget(RouteTarget { x_m, y_m }) => {
+                                self.inputs.target_m = [x_m, y_m];
+                            }
+                            AnyMessage::DriverHeartbeat(h) => self.inputs.heartbeat = h,
+                            _ => {}
+                        }
+                    }
+                    Err(_) => self.counters.rx_errors += 1,
+                }
+            }
+            Ok(RxEvent::Error(e)) => {
+                let _ = self.inbox.on_error_frame(e);
+                self.counters.bus_errors += 1;
+                self.bus_fault_until_us = now_us + self.bus_hold_us;
+            }
+            Err(CanError::InterfaceDown) => {
+                self.counters.bus_errors += 1;
+                self.bus_down = true;
+            }
+            Err(CanError::RxOverrun { lost }) => {
+                self.counters.rx_lost += lost;
+            }
+            Err(_) => self.counters.rx_errors += 1,
+        }
+    }
+
+    /// Marks the interface up or down (from the transport's state).
+    pub fn set_bus_down(&mut self, down: bool) {
+        self.bus_down = down;
+    }
+
+    /// The inputs as of the last [`Self::inputs`] call, with the latest values
+    /// received since (no timeout applied).
+    pub fn last_inputs(&self) -> VehicleInputs {
+        self.inputs
+    }
+
+    /// Applies timeouts at `now_ns` and returns the supervised inputs.
+    pub fn inputs(&mut self, now_ns: u64) -> VehicleInputs {
+        let now_us = now_ns / 1000;
+        let _ = self.inbox.poll(now_us);
+        let mut f = Faults::NONE;
+        let table = [
+            (&VEHICLE_SPEED, Faults::SPEED_TIMEOUT, Faults::SPEED_INVALID),
+            (&ROUTE_TARGET, Faults::ROUTE_TIMEOUT, Faults::ROUTE_INVALID),
+            (
+                &DRIVER_HEARTBEAT,
+                Faults::HEARTBEAT_TIMEOUT,
+                Faults::HEARTBEAT_INVALID,
+            ),
+        ];
+        for (spec, timeout, invalid) in table {
+            match self.inbox.receiver(spec).map(|r| r.health()) {
+                Some(Health::Valid) => {}
+                // Not yet received counts as missing.
+                Some(Health::Init) | Some(Health::Faulty(FaultCause::Timeout)) | None => {
+                    f.insert(timeout)
+                }
+                Some(Health::Faulty(FaultCause::ConsecutiveErrors)) => f.insert(invalid),
+            }
+        }
+        f.set_if(
+            self.bus_down || now_us < self.bus_fault_until_us,
+            Faults::BUS_ERROR,
+        );
+        self.inputs.faults = f;
+        self.inputs
+    }
+
+    /// Seals an actuation frame for `a` in `state`.
+    pub fn actuation_frame(&mut self, a: &Actuation, state: State) -> Result<CanFrame, CanError> {
+        self.actuation_tx.protect(&neat_can::codec::Actuation {
+            steer: a.steer,
+            throttle: a.throttle,
+            brake: a.brake,
+            state: state_to_wire(state),
+        })
+    }
+
+    /// Seals a runtime status frame.
+    pub fn status_frame(
+        &mut self,
+        state: State,
+        faults: Faults,
+        deadline_misses: u64,
+        perception_age_ms: u32,
+        perception_latency_ms: u32,
+    ) -> Result<CanFrame, CanError> {
+        self.status_tx.protect(&neat_can::codec::RuntimeStatus {
+            state: state_to_wire(state),
+            fault_bits: (faults.0 & 0xFFFF) as u16,
+            deadline_misses: deadline_misses.min(u32::MAX as u64) as u32,
+            perception_age_ms: perception_age_ms.min(1023),
+            perception_latency_ms: perception_latency_ms.min(1023),
+        })
+    }
+}

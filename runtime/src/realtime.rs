@@ -1,0 +1,566 @@
+//! The real-time runner: the task set of `neat-rt run`.
+//!
+//! | task | thread | priority | period |
+//! |---|---|---|---|
+//! | control | dedicated, SCHED_FIFO `rt_control.fifo_priority`, pinned | highest | `period` (50 ms), absolute deadlines |
+//! | CAN I/O | tokio current-thread runtime on its own thread | normal | event-driven rx, tx drained every 1 ms |
+//! | perception | dedicated, pinned to another core | normal (or FIFO below control) | as fast as it can |
+//! | logger | dedicated, niced | lowest | drains rings every 20 ms |
+//!
+//! Tasks share data only through the channels in [`Channels`]; see
+//! ARCHITECTURE.md ("Runtime tasks and channels") for writers, readers and
+//! capacities. The control loop allocates nothing and takes no lock.
+
+use crate::cell::{latest_cell, Publisher, Spsc, Subscriber};
+use crate::control::{ControlCore, ControlParams, TickInput};
+use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
+use crate::rt::{apply_realtime, monotonic_ns, PeriodicTimer, RtGranted, RtPolicy};
+use crate::rtlog::{self, LogRing, LogWriter, RtLogger};
+use crate::telemetry::{self, TickRecord};
+use neat_can::{BusErrorFrame, CanError, CanFrame, CanRx, CanTx, RxEvent};
+use neat_models::ControllerConfig;
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// Capacity (slots) of the receive queue CAN I/O -> control.
+pub const RX_SLOTS: usize = 256;
+/// Capacity (slots) of the transmit queue control -> CAN I/O.
+pub const TX_SLOTS: usize = 16;
+/// Capacity (slots) of the telemetry ring control -> logger.
+pub const TELEMETRY_SLOTS: usize = 512;
+
+/// A receive-path event as it crosses the queue (Copy, no heap).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RxItem {
+    /// A data frame.
+    Frame(CanFrame),
+    /// An error frame.
+    Error(BusErrorFrame),
+    /// The interface went down (or a send failed because it is down).
+    Down,
+    /// Frames lost in the transport's receive buffer.
+    Overrun(u64),
+    /// Another receive error (counted).
+    Other,
+}
+
+impl RxItem {
+    fn from_result(r: Result<RxEvent, CanError>) -> Self {
+        match r {
+            Ok(RxEvent::Frame(f)) => RxItem::Frame(f),
+            Ok(RxEvent::Error(e)) => RxItem::Error(e),
+            Err(CanError::InterfaceDown) => RxItem::Down,
+            Err(CanError::RxOverrun { lost }) => RxItem::Overrun(lost),
+            Err(_) => RxItem::Other,
+        }
+    }
+
+    fn into_result(self) -> Result<RxEvent, CanError> {
+        match self {
+            RxItem::Frame(f) => Ok(RxEvent::Frame(f)),
+            RxItem::Error(e) => Ok(RxEvent::Error(e)),
+            RxItem::Down => Err(CanError::InterfaceDown),
+            RxItem::Overrun(lost) => Err(CanError::RxOverrun { lost }),
+            RxItem::Other => Err(CanError::TxQueueFull),
+        }
+    }
+}
+
+/// Options of one real-time run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Control task parameters.
+    pub params: ControlParams,
+    /// Controller constants.
+    pub controller: ControllerConfig,
+    /// Control thread scheduling.
+    pub rt_control: RtPolicy,
+    /// Perception thread scheduling.
+    pub rt_perception: RtPolicy,
+    /// Shortest time between two perception frames, ns (0 = as fast as possible).
+    pub perception_min_period_ns: u64,
+    /// Safe-stop periods sent after a shutdown request before exiting (>= 3).
+    pub exit_safe_stop_periods: u32,
+    /// Stop after this many control ticks (None = until a signal).
+    pub max_ticks: Option<u64>,
+    /// Telemetry output file.
+    pub telemetry_path: Option<PathBuf>,
+    /// Binary log output file.
+    pub log_path: Option<PathBuf>,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default)]
+pub struct RunSummary {
+    /// Control ticks run.
+    pub ticks: u64,
+    /// Frames handed to the bus.
+    pub frames_sent: u64,
+    /// Frames refused by the transport.
+    pub tx_errors: u64,
+    /// Transmit-queue overflows (frames dropped before the bus).
+    pub tx_dropped: u64,
+    /// Receive events taken by the control task.
+    pub rx_events: u64,
+    /// Receive events dropped because the queue was full.
+    pub rx_dropped: u64,
+    /// Perception results published.
+    pub perception_frames: u64,
+    /// Wall time of the run, ns.
+    pub elapsed_ns: u64,
+    /// Deadline overruns.
+    pub overruns: u64,
+    /// Wake-up latencies of every tick, ns (for statistics).
+    pub wake_latency_ns: Vec<u64>,
+    /// Fault bits seen at least once.
+    pub faults_seen: crate::Faults,
+    /// Final state.
+    pub final_state: Option<crate::State>,
+    /// Scheduling granted to the control thread.
+    pub granted: RtGranted,
+    /// Log events dropped (control, perception rings).
+    pub log_dropped: u64,
+}
+
+/// Min, p50, p99, p99.9, max of a sample set (ns); zeros if empty.
+pub fn percentiles(samples: &[u64]) -> [u64; 5] {
+    if samples.is_empty() {
+        return [0; 5];
+    }
+    let mut v = samples.to_vec();
+    v.sort_unstable();
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    [v[0], q(0.5), q(0.99), q(0.999), v[v.len() - 1]]
+}
+
+/// Stop flag set from a signal handler (async-signal-safe: one atomic store).
+static SIGNALLED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_sig: libc::c_int) {
+    SIGNALLED.store(true, Ordering::SeqCst);
+}
+
+/// Installs SIGINT and SIGTERM handlers that request a safe-stop shutdown.
+pub fn install_signal_handlers() -> std::io::Result<()> {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only performs an atomic store; sigaction is
+        // given a zeroed, then filled, struct.
+        let rc = unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_signal as *const () as usize;
+            libc::sigemptyset(&mut sa.sa_mask);
+            libc::sigaction(sig, &sa, std::ptr::null_mut())
+        };
+        if rc != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// True once SIGINT/SIGTERM arrived (or [`request_stop`] was called).
+pub fn stop_requested() -> bool {
+    SIGNALLED.load(Ordering::SeqCst)
+}
+
+/// Requests the same shutdown a signal would.
+pub fn request_stop() {
+    SIGNALLED.store(true, Ordering::SeqCst);
+}
+
+struct Counters {
+    done: AtomicBool,
+    frames_sent: AtomicU64,
+    tx_errors: AtomicU64,
+    tx_dropped: AtomicU64,
+    rx_dropped: AtomicU64,
+    control_log_dropped: AtomicU64,
+    perception_log_dropped: AtomicU64,
+}
+
+/// Runs the task set until `max_ticks` or a shutdown signal, then sends
+/// safe-stop frames for `exit_safe_stop_periods` periods and returns.
+/// `open_bus` is called on the CAN I/O thread inside its tokio runtime.
+pub fn run<T, R, P, F>(
+    opts: &RunOptions,
+    open_bus: F,
+    perception: P,
+) -> Result<RunSummary, CanError>
+where
+    T: CanTx + 'static,
+    R: CanRx + 'static,
+    P: PerceptionSource + 'static,
+    F: FnOnce() -> Result<(T, R), CanError> + Send,
+{
+    let mut rx_q: Spsc<(RxItem, u64), RX_SLOTS> = Spsc::new();
+    let mut tx_q: Spsc<CanFrame, TX_SLOTS> = Spsc::new();
+    let mut tel_q: Spsc<TickRecord, TELEMETRY_SLOTS> = Spsc::new();
+    let mut clog: LogRing = LogRing::new();
+    let mut plog: LogRing = LogRing::new();
+    let (mut pub_perc, mut sub_perc) = latest_cell(PerceptionResult::NONE);
+    let (mut pub_ego, mut sub_ego) = latest_cell(EgoState::default());
+    let c = Counters {
+        done: AtomicBool::new(false),
+        frames_sent: AtomicU64::new(0),
+        tx_errors: AtomicU64::new(0),
+        tx_dropped: AtomicU64::new(0),
+        rx_dropped: AtomicU64::new(0),
+        control_log_dropped: AtomicU64::new(0),
+        perception_log_dropped: AtomicU64::new(0),
+    };
+    let (rx_prod, mut rx_cons) = rx_q.split();
+    let (mut tx_prod, tx_cons) = tx_q.split();
+    let (mut tel_prod, mut tel_cons) = tel_q.split();
+    let (clog_prod, mut clog_cons) = clog.split();
+    let (plog_prod, mut plog_cons) = plog.split();
+    let started = monotonic_ns();
+
+    // Open the bus first so that a missing interface is an error, not a hang.
+    let (bus_ok_tx, bus_ok_rx) = std::sync::mpsc::channel::<Result<(), CanError>>();
+
+    let result = std::thread::scope(|s| {
+        let c = &c;
+        // --- CAN I/O: tokio current-thread runtime.
+        let io = std::thread::Builder::new()
+            .name("neat-can-io".into())
+            .spawn_scoped(s, move || can_io(open_bus, rx_prod, tx_cons, c, bus_ok_tx))
+            .map_err(|_| CanError::InterfaceDown)?;
+        match bus_ok_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                let _ = io.join();
+                return Err(e);
+            }
+            Err(_) => {
+                let _ = io.join();
+                return Err(CanError::InterfaceDown);
+            }
+        }
+
+        // --- Perception.
+        let popts = opts.rt_perception;
+        let pmin = opts.perception_min_period_ns;
+        let perc = std::thread::Builder::new()
+            .name("neat-perception".into())
+            .spawn_scoped(s, move || {
+                perception_task(
+                    perception,
+                    &popts,
+                    pmin,
+                    &mut sub_ego,
+                    &mut pub_perc,
+                    plog_prod,
+                    c,
+                )
+            })
+            .map_err(|_| CanError::InterfaceDown)?;
+
+        // --- Logger (lowest priority).
+        let tpath = opts.telemetry_path.clone();
+        let lpath = opts.log_path.clone();
+        let logger = std::thread::Builder::new()
+            .name("neat-logger".into())
+            .spawn_scoped(s, move || {
+                logger_task(
+                    tpath,
+                    lpath,
+                    &mut tel_cons,
+                    &mut clog_cons,
+                    &mut plog_cons,
+                    c,
+                )
+            })
+            .map_err(|_| CanError::InterfaceDown)?;
+
+        // --- Control (this scope's highest-priority thread).
+        let control = std::thread::Builder::new()
+            .name("neat-control".into())
+            .spawn_scoped(s, move || {
+                let granted = apply_realtime(&opts.rt_control, "control");
+                let mut logger = RtLogger::new(clog_prod, &c.control_log_dropped);
+                let out = control_task(
+                    opts,
+                    &mut rx_cons,
+                    &mut tx_prod,
+                    &mut tel_prod,
+                    &mut sub_perc,
+                    &mut pub_ego,
+                    &mut logger,
+                    granted,
+                    c,
+                );
+                c.done.store(true, Ordering::SeqCst);
+                out
+            })
+            .map_err(|_| CanError::InterfaceDown)?;
+        let ctl = control.join();
+        c.done.store(true, Ordering::SeqCst);
+        let _ = io.join();
+        let perception_frames = perc.join().unwrap_or(0);
+        let (wake, faults_seen, final_state) = logger.join().unwrap_or_default();
+        let (ticks, rx_events, overruns, granted) = ctl.unwrap_or_default();
+        Ok(RunSummary {
+            ticks,
+            frames_sent: c.frames_sent.load(Ordering::SeqCst),
+            tx_errors: c.tx_errors.load(Ordering::SeqCst),
+            tx_dropped: c.tx_dropped.load(Ordering::SeqCst),
+            rx_events,
+            rx_dropped: c.rx_dropped.load(Ordering::SeqCst),
+            perception_frames,
+            elapsed_ns: monotonic_ns() - started,
+            overruns,
+            wake_latency_ns: wake,
+            faults_seen,
+            final_state,
+            granted,
+            log_dropped: c.control_log_dropped.load(Ordering::SeqCst)
+                + c.perception_log_dropped.load(Ordering::SeqCst),
+        })
+    });
+    result
+}
+
+#[allow(clippy::too_many_arguments)]
+fn control_task(
+    opts: &RunOptions,
+    rx: &mut heapless::spsc::Consumer<'_, (RxItem, u64), RX_SLOTS>,
+    tx: &mut heapless::spsc::Producer<'_, CanFrame, TX_SLOTS>,
+    tel: &mut heapless::spsc::Producer<'_, TickRecord, TELEMETRY_SLOTS>,
+    perception: &mut Subscriber<PerceptionResult>,
+    ego: &mut Publisher<EgoState>,
+    log: &mut RtLogger<'_>,
+    granted: RtGranted,
+    c: &Counters,
+) -> (u64, u64, u64, RtGranted) {
+    let p = opts.params;
+    let start = monotonic_ns();
+    let mut core = ControlCore::new(p, &opts.controller, start);
+    let mut timer = PeriodicTimer::starting_at(p.period_ns, start + p.period_ns);
+    log.log(
+        start,
+        rtlog::id::START,
+        &[p.period_ns, granted.fifo as u64, granted.mlocked as u64],
+    );
+    let mut rx_events = 0u64;
+    let mut shutdown_ticks: Option<u32> = None;
+    let mut tick = 0u64;
+    let mut clock = monotonic_ns;
+    loop {
+        let wake = timer.wait();
+        while let Some((item, t)) = rx.dequeue() {
+            core.link_mut().on_event(item.into_result(), t);
+            rx_events += 1;
+        }
+        let stop = stop_requested() || opts.max_ticks.is_some_and(|m| tick >= m);
+        if stop && shutdown_ticks.is_none() {
+            shutdown_ticks = Some(0);
+            log.log(wake.woke_ns, rtlog::id::SHUTDOWN, &[tick]);
+        }
+        let input = TickInput {
+            tick,
+            deadline_ns: wake.deadline_ns,
+            woke_ns: wake.woke_ns,
+            overran: wake.overran,
+            perception: perception.latest(),
+            shutdown: shutdown_ticks.is_some(),
+        };
+        let (frames, rec) = core.tick(&input, &mut clock, log);
+        for f in &frames {
+            if tx.enqueue(*f).is_err() {
+                c.tx_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        let _ = tel.enqueue(rec);
+        let vin = core.link().last_inputs();
+        ego.publish(EgoState {
+            now_ns: wake.woke_ns,
+            speed_mps: vin.speed_mps,
+            target_m: vin.target_m,
+        });
+        tick += 1;
+        if let Some(n) = shutdown_ticks.as_mut() {
+            *n += 1;
+            if *n >= opts.exit_safe_stop_periods.max(3) {
+                break;
+            }
+        }
+    }
+    (tick, rx_events, core.overruns().count, granted)
+}
+
+fn perception_task<P: PerceptionSource>(
+    mut perception: P,
+    policy: &RtPolicy,
+    min_period_ns: u64,
+    ego: &mut Subscriber<EgoState>,
+    out: &mut Publisher<PerceptionResult>,
+    log_prod: heapless::spsc::Producer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
+    c: &Counters,
+) -> u64 {
+    let _ = apply_realtime(policy, "perception");
+    let mut log = RtLogger::new(log_prod, &c.perception_log_dropped);
+    let mut seq = 0u64;
+    while !c.done.load(Ordering::SeqCst) {
+        let t0 = monotonic_ns();
+        let mut e = ego.latest();
+        e.now_ns = t0;
+        let res = perception.perceive(&e);
+        let done = monotonic_ns();
+        if !matches!(res, crate::Perceived::Exhausted) {
+            seq += 1;
+            let r = PerceptionResult::from_perceived(seq, t0, done, &res);
+            out.publish(r);
+            log.log(
+                done,
+                rtlog::id::PERCEPTION_DONE,
+                &[seq, done - t0, r.red_light as u64],
+            );
+        } else {
+            // Nothing more to see: results go stale and the control task safe-stops.
+            while !c.done.load(Ordering::SeqCst) {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            break;
+        }
+        let next = t0 + min_period_ns;
+        while monotonic_ns() < next && !c.done.load(Ordering::SeqCst) {
+            crate::rt::sleep_until_ns(next.min(monotonic_ns() + 10_000_000));
+        }
+    }
+    seq
+}
+
+type LoggerOut = (Vec<u64>, crate::Faults, Option<crate::State>);
+
+fn logger_task(
+    tpath: Option<PathBuf>,
+    lpath: Option<PathBuf>,
+    tel: &mut heapless::spsc::Consumer<'_, TickRecord, TELEMETRY_SLOTS>,
+    clog: &mut heapless::spsc::Consumer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
+    plog: &mut heapless::spsc::Consumer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
+    c: &Counters,
+) -> LoggerOut {
+    // SAFETY: plain syscall; lowers this thread's priority only.
+    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 10) };
+    let open = |p: &Option<PathBuf>| {
+        p.as_ref().and_then(|p| match std::fs::File::create(p) {
+            Ok(f) => Some(std::io::BufWriter::new(f)),
+            Err(e) => {
+                tracing::error!(path = %p.display(), error = %e, "cannot create output file; not recorded");
+                None
+            }
+        })
+    };
+    let mut tfile = open(&tpath);
+    if let Some(f) = tfile.as_mut() {
+        let _ = telemetry::write_header(f);
+    }
+    let mut lw = open(&lpath).and_then(|f| LogWriter::new(f, 2).ok());
+    let mut wake = Vec::with_capacity(1 << 16);
+    let mut faults = crate::Faults::NONE;
+    let mut state = None;
+    loop {
+        let finished = c.done.load(Ordering::SeqCst);
+        while let Some(r) = tel.dequeue() {
+            wake.push(r.wake_latency_ns());
+            faults.insert(r.faults);
+            state = r.state();
+            if let Some(f) = tfile.as_mut() {
+                let _ = telemetry::write_record(f, &r);
+            }
+        }
+        let now = monotonic_ns();
+        if let Some(w) = lw.as_mut() {
+            let _ = w.drain(0, clog, &c.control_log_dropped, now);
+            let _ = w.drain(1, plog, &c.perception_log_dropped, now);
+        } else {
+            while clog.dequeue().is_some() {}
+            while plog.dequeue().is_some() {}
+        }
+        if finished {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    if let Some(mut f) = tfile {
+        let _ = f.flush();
+    }
+    if let Some(mut w) = lw {
+        let _ = w.flush();
+    }
+    (wake, faults, state)
+}
+
+fn can_io<T, R, F>(
+    open_bus: F,
+    mut rx_q: heapless::spsc::Producer<'_, (RxItem, u64), RX_SLOTS>,
+    mut tx_q: heapless::spsc::Consumer<'_, CanFrame, TX_SLOTS>,
+    c: &Counters,
+    ready: std::sync::mpsc::Sender<Result<(), CanError>>,
+) where
+    T: CanTx,
+    R: CanRx,
+    F: FnOnce() -> Result<(T, R), CanError>,
+{
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(_) => {
+            let _ = ready.send(Err(CanError::InterfaceDown));
+            return;
+        }
+    };
+    rt.block_on(async move {
+        let (mut tx, mut rx) = match open_bus() {
+            Ok(b) => {
+                let _ = ready.send(Ok(()));
+                b
+            }
+            Err(e) => {
+                let _ = ready.send(Err(e));
+                return;
+            }
+        };
+        let mut push = |item: RxItem| {
+            if rx_q.enqueue((item, monotonic_ns())).is_err() {
+                c.rx_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        };
+        let mut tick = tokio::time::interval(std::time::Duration::from_millis(1));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            tokio::select! {
+                biased;
+                _ = tick.tick() => {
+                    let mut down = false;
+                    while let Some(f) = tx_q.dequeue() {
+                        match tx.try_send(&f) {
+                            Ok(()) => { c.frames_sent.fetch_add(1, Ordering::Relaxed); }
+                            Err(CanError::InterfaceDown) => { c.tx_errors.fetch_add(1, Ordering::Relaxed); down = true; }
+                            Err(_) => { c.tx_errors.fetch_add(1, Ordering::Relaxed); }
+                        }
+                    }
+                    if down {
+                        push(RxItem::Down);
+                    }
+                    if c.done.load(Ordering::SeqCst) {
+                        // Control has stopped: its last frames are in the queue
+                        // or already sent.
+                        while let Some(f) = tx_q.dequeue() {
+                            if tx.try_send(&f).is_ok() {
+                                c.frames_sent.fetch_add(1, Ordering::Relaxed);
+                            }
+                        }
+                        break;
+                    }
+                }
+                ev = rx.recv() => {
+                    push(RxItem::from_result(ev));
+                }
+            }
+        }
+    });
+}

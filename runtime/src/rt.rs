@@ -1,0 +1,312 @@
+//! Real-time thread set-up and the absolute-deadline periodic timer.
+//!
+//! [`apply_realtime`] asks for SCHED_FIFO, mlockall and core pinning and
+//! reports what was granted; anything refused is logged as a clear warning and
+//! the task runs with normal scheduling. [`PeriodicTimer`] sleeps to absolute
+//! deadlines with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`, so the
+//! period does not drift with the work done in each tick, measures wake-up
+//! latency and detects overruns ([`OverrunMonitor`]).
+
+use serde::{Deserialize, Serialize};
+
+/// Nanoseconds of `CLOCK_MONOTONIC`.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until the absolute `CLOCK_MONOTONIC` time `deadline_ns` (retries on EINTR).
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `ts` is a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        if rc != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// Real-time scheduling wishes of one thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RtPolicy {
+    /// SCHED_FIFO priority (1..=99); 0 keeps normal scheduling.
+    pub fifo_priority: u8,
+    /// CPU core to pin the thread to; `None` leaves it unpinned.
+    pub cpu: Option<usize>,
+    /// Lock all current and future pages in memory (process-wide).
+    pub mlockall: bool,
+}
+
+impl Default for RtPolicy {
+    fn default() -> Self {
+        Self {
+            fifo_priority: 80,
+            cpu: None,
+            mlockall: true,
+        }
+    }
+}
+
+/// What [`apply_realtime`] obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RtGranted {
+    /// SCHED_FIFO is in force.
+    pub fifo: bool,
+    /// Pages are locked.
+    pub mlocked: bool,
+    /// Thread is pinned to the requested core.
+    pub pinned: bool,
+}
+
+/// Applies `policy` to the calling thread. Never fails: what is not permitted
+/// is logged with `tracing::warn!` and left at the default.
+pub fn apply_realtime(policy: &RtPolicy, task: &str) -> RtGranted {
+    let mut g = RtGranted::default();
+    if policy.mlockall {
+        // SAFETY: plain syscall with constant flags.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc == 0 {
+            g.mlocked = true;
+        } else {
+            tracing::warn!(
+                task,
+                error = %std::io::Error::last_os_error(),
+                "mlockall refused; pages may be swapped (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)"
+            );
+        }
+    }
+    if let Some(cpu) = policy.cpu {
+        // SAFETY: cpu_set_t is plain data; CPU_SET bounds-checks against its size.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if cpu < libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+            } else {
+                -1
+            }
+        };
+        if rc == 0 {
+            g.pinned = true;
+        } else {
+            tracing::warn!(task, cpu, error = %std::io::Error::last_os_error(), "core pinning refused; thread unpinned");
+        }
+    }
+    if policy.fifo_priority > 0 {
+        let param = libc::sched_param {
+            sched_priority: policy.fifo_priority.min(99) as libc::c_int,
+        };
+        // SAFETY: pthread_self is always valid; param is a valid sched_param.
+        let rc =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            g.fifo = true;
+        } else {
+            tracing::warn!(
+                task,
+                priority = policy.fifo_priority,
+                error = %std::io::Error::from_raw_os_error(rc),
+                "SCHED_FIFO refused (needs CAP_SYS_NICE or RLIMIT_RTPRIO); running with normal scheduling"
+            );
+        }
+    }
+    g
+}
+
+/// Counts deadline overruns and latches a fault after `k` in a row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OverrunMonitor {
+    k: u32,
+    consecutive: u32,
+    /// Total overruns since start.
+    pub count: u64,
+    /// Monotonic time of the last overrun, ns (0 = never).
+    pub last_ns: u64,
+}
+
+impl OverrunMonitor {
+    /// A monitor that trips after `k` consecutive overruns (`k >= 1`).
+    pub fn new(k: u32) -> Self {
+        Self {
+            k: k.max(1),
+            consecutive: 0,
+            count: 0,
+            last_ns: 0,
+        }
+    }
+
+    /// Records one tick; `overran` if the previous tick's work ended after
+    /// this tick's deadline. Returns true while `k` consecutive overruns stand.
+    pub fn record(&mut self, overran: bool, now_ns: u64) -> bool {
+        if overran {
+            self.count += 1;
+            self.last_ns = now_ns;
+            self.consecutive = self.consecutive.saturating_add(1);
+        } else {
+            self.consecutive = 0;
+        }
+        self.tripped()
+    }
+
+    /// True while the last `k` ticks all overran.
+    pub fn tripped(&self) -> bool {
+        self.consecutive >= self.k
+    }
+
+    /// Current run of consecutive overruns.
+    pub fn consecutive(&self) -> u32 {
+        self.consecutive
+    }
+}
+
+/// One wake-up of the [`PeriodicTimer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Wake {
+    /// Tick index since start.
+    pub tick: u64,
+    /// The absolute deadline this tick was scheduled for, ns.
+    pub deadline_ns: u64,
+    /// Actual wake-up time, ns.
+    pub woke_ns: u64,
+    /// `woke_ns - deadline_ns` (0 if the timer was already late).
+    pub latency_ns: u64,
+    /// The previous tick's work ended after this deadline.
+    pub overran: bool,
+    /// Deadlines skipped because the loop fell more than a period behind.
+    pub skipped: u32,
+}
+
+/// Fixed-period timer on absolute `CLOCK_MONOTONIC` deadlines.
+#[derive(Debug, Clone)]
+pub struct PeriodicTimer {
+    period_ns: u64,
+    next_ns: u64,
+    tick: u64,
+}
+
+impl PeriodicTimer {
+    /// Starts a timer whose first deadline is one period from now.
+    pub fn new(period_ns: u64) -> Self {
+        Self::starting_at(period_ns, monotonic_ns() + period_ns)
+    }
+
+    /// Starts a timer with an explicit first deadline.
+    pub fn starting_at(period_ns: u64, first_deadline_ns: u64) -> Self {
+        Self {
+            period_ns: period_ns.max(1),
+            next_ns: first_deadline_ns,
+            tick: 0,
+        }
+    }
+
+    /// Period, ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// Sleeps to the next deadline and reports the wake-up. If the caller is
+    /// already past the deadline, it returns at once with `overran`; if more
+    /// than a whole period late, missed deadlines are skipped (counted) so the
+    /// loop keeps its phase instead of bursting.
+    pub fn wait(&mut self) -> Wake {
+        let before = monotonic_ns();
+        let deadline = self.next_ns;
+        let overran = before > deadline;
+        if !overran {
+            sleep_until_ns(deadline);
+        }
+        let woke = monotonic_ns();
+        let mut skipped = 0u32;
+        self.next_ns = deadline + self.period_ns;
+        while self.next_ns <= woke {
+            self.next_ns += self.period_ns;
+            skipped = skipped.saturating_add(1);
+        }
+        let w = Wake {
+            tick: self.tick,
+            deadline_ns: deadline,
+            woke_ns: woke,
+            latency_ns: woke.saturating_sub(deadline),
+            overran,
+            skipped,
+        };
+        self.tick += 1;
+        w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrun_monitor_trips_after_k_consecutive() {
+        let mut m = OverrunMonitor::new(3);
+        assert!(!m.record(true, 10));
+        assert!(!m.record(true, 20));
+        assert!(!m.record(false, 30));
+        assert!(!m.record(true, 40));
+        assert!(!m.record(true, 50));
+        assert!(m.record(true, 60));
+        assert_eq!(m.count, 5);
+        assert_eq!(m.last_ns, 60);
+        assert!(!m.record(false, 70));
+    }
+
+    #[test]
+    fn timer_keeps_absolute_phase() {
+        let period = 2_000_000;
+        let start = monotonic_ns() + period;
+        let mut t = PeriodicTimer::starting_at(period, start);
+        for i in 0..5 {
+            let w = t.wait();
+            assert_eq!(w.deadline_ns, start + i * period);
+            assert!(w.woke_ns >= w.deadline_ns);
+        }
+    }
+
+    #[test]
+    fn timer_reports_overrun_and_skips() {
+        let period = 1_000_000;
+        let mut t = PeriodicTimer::starting_at(period, monotonic_ns() + period);
+        t.wait();
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        let w = t.wait();
+        assert!(w.overran);
+        assert!(w.skipped >= 2, "{w:?}");
+        // Phase kept: the next deadline is on the original grid.
+        let w2 = t.wait();
+        assert_eq!((w2.deadline_ns - w.deadline_ns) % period, 0);
+    }
+
+    #[test]
+    fn apply_realtime_never_fails() {
+        // Whatever this machine permits, the call returns and reports it.
+        let g = apply_realtime(
+            &RtPolicy {
+                fifo_priority: 0,
+                cpu: Some(0),
+                mlockall: false,
+            },
+            "test",
+        );
+        assert!(!g.fifo && !g.mlocked);
+    }
+}

@@ -1,0 +1,574 @@
+//! defmt-like logging for the real-time path.
+//!
+//! An event is a callsite id plus up to [`MAX_ARGS`] binary field values and a
+//! timestamp. The real-time side pushes it into a lock-free SPSC ring
+//! ([`RtLogger::log`]): no formatting, no allocation, no blocking; when the
+//! ring is full the event is dropped and counted. The lowest-priority task
+//! drains the ring into a file ([`LogWriter`]); formatting happens only when
+//! the file is decoded (`neat-rt log decode FILE`, [`decode`]).
+//!
+//! The callsite table ([`CALLSITES`]) is written into the file header, so a
+//! file decodes without the binary that wrote it. (Hand-written because
+//! `defmt` targets `no_std` firmware with a linker-section table, not a hosted
+//! Linux process writing to a file.)
+
+use crate::cell::Spsc;
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Most field values per event.
+pub const MAX_ARGS: usize = 4;
+/// Ring capacity of one logger (events; one slot stays free).
+pub const RING_SLOTS: usize = 1024;
+/// File magic (includes the format version).
+pub const MAGIC: &[u8; 8] = b"NRTLOG01";
+
+/// How a field's 64 raw bits are shown.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// Unsigned integer.
+    U,
+    /// Signed integer (two's complement).
+    I,
+    /// `f32` bits in the low half.
+    F,
+    /// A [`crate::Faults`] bit set.
+    Faults,
+    /// A [`crate::State`].
+    State,
+}
+
+impl Kind {
+    fn code(self) -> char {
+        match self {
+            Kind::U => 'u',
+            Kind::I => 'i',
+            Kind::F => 'f',
+            Kind::Faults => 'F',
+            Kind::State => 'S',
+        }
+    }
+    fn from_code(c: char) -> Option<Kind> {
+        Some(match c {
+            'u' => Kind::U,
+            'i' => Kind::I,
+            'f' => Kind::F,
+            'F' => Kind::Faults,
+            'S' => Kind::State,
+            _ => return None,
+        })
+    }
+}
+
+/// Severity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Level {
+    /// Informational.
+    Info,
+    /// Something degraded.
+    Warn,
+    /// A fault.
+    Error,
+}
+
+/// A static logging callsite.
+#[derive(Debug, Clone, Copy)]
+pub struct Callsite {
+    /// Severity.
+    pub level: Level,
+    /// Message text (shown by the decoder only).
+    pub message: &'static str,
+    /// Field names and kinds.
+    pub fields: &'static [(&'static str, Kind)],
+}
+
+/// Callsite ids (index into [`CALLSITES`]).
+pub mod id {
+    /// Runtime started.
+    pub const START: u16 = 0;
+    /// State transition.
+    pub const STATE: u16 = 1;
+    /// Fault set changed.
+    pub const FAULTS: u16 = 2;
+    /// Deadline overrun.
+    pub const OVERRUN: u16 = 3;
+    /// Stale perception result.
+    pub const PERCEPTION_STALE: u16 = 4;
+    /// Non-finite model output.
+    pub const PERCEPTION_NAN: u16 = 5;
+    /// Controller error.
+    pub const CONTROL_ERROR: u16 = 6;
+    /// Transmit failure.
+    pub const TX_ERROR: u16 = 7;
+    /// Events lost because a ring was full (written by the drainer).
+    pub const DROPPED: u16 = 8;
+    /// Perception frame finished (perception thread).
+    pub const PERCEPTION_DONE: u16 = 9;
+    /// Shutdown requested.
+    pub const SHUTDOWN: u16 = 10;
+}
+
+/// The callsite table; index = id.
+pub static CALLSITES: &[Callsite] = &[
+    Callsite {
+        level: Level::Info,
+        message: "runtime started",
+        fields: &[
+            ("period_ns", Kind::U),
+            ("fifo", Kind::U),
+            ("mlocked", Kind::U),
+        ],
+    },
+    Callsite {
+        level: Level::Info,
+        message: "state change",
+        fields: &[
+            ("from", Kind::State),
+            ("to", Kind::State),
+            ("faults", Kind::Faults),
+        ],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "faults changed",
+        fields: &[("faults", Kind::Faults), ("previous", Kind::Faults)],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "deadline overrun",
+        fields: &[
+            ("tick", Kind::U),
+            ("late_ns", Kind::U),
+            ("consecutive", Kind::U),
+        ],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "perception stale",
+        fields: &[("age_ns", Kind::U), ("seq", Kind::U)],
+    },
+    Callsite {
+        level: Level::Error,
+        message: "perception output not finite",
+        fields: &[("seq", Kind::U)],
+    },
+    Callsite {
+        level: Level::Error,
+        message: "controller refused input",
+        fields: &[("tick", Kind::U)],
+    },
+    Callsite {
+        level: Level::Error,
+        message: "transmit failed",
+        fields: &[("tick", Kind::U), ("can_id", Kind::U)],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "log events dropped (ring full)",
+        fields: &[("ring", Kind::U), ("dropped_total", Kind::U)],
+    },
+    Callsite {
+        level: Level::Info,
+        message: "perception frame",
+        fields: &[
+            ("seq", Kind::U),
+            ("latency_ns", Kind::U),
+            ("red_light", Kind::U),
+        ],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "shutdown requested",
+        fields: &[("tick", Kind::U)],
+    },
+];
+
+/// One binary event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Event {
+    /// Monotonic timestamp, ns.
+    pub ts_ns: u64,
+    /// Callsite id.
+    pub callsite: u16,
+    /// Number of valid args.
+    pub n: u8,
+    /// Raw field values.
+    pub args: [u64; MAX_ARGS],
+}
+
+/// The ring between one real-time producer and the drainer.
+pub type LogRing = Spsc<Event, RING_SLOTS>;
+
+/// Raw bits of an `f32` field.
+pub fn f(v: f32) -> u64 {
+    u64::from(v.to_bits())
+}
+
+/// Real-time producer half: pushes events, counts drops.
+pub struct RtLogger<'a> {
+    tx: Option<heapless::spsc::Producer<'a, Event, RING_SLOTS>>,
+    dropped: &'a AtomicU64,
+}
+
+impl<'a> RtLogger<'a> {
+    /// A logger writing into `tx`, counting drops in `dropped`.
+    pub fn new(
+        tx: heapless::spsc::Producer<'a, Event, RING_SLOTS>,
+        dropped: &'a AtomicU64,
+    ) -> Self {
+        Self {
+            tx: Some(tx),
+            dropped,
+        }
+    }
+
+    /// A logger that discards everything (counts nothing).
+    pub fn disabled(dropped: &'a AtomicU64) -> Self {
+        Self { tx: None, dropped }
+    }
+
+    /// Logs one event: copies at most [`MAX_ARGS`] values, never blocks,
+    /// never allocates; a full ring drops the event and counts it.
+    #[inline]
+    pub fn log(&mut self, ts_ns: u64, callsite: u16, args: &[u64]) {
+        let Some(tx) = self.tx.as_mut() else { return };
+        let mut e = Event {
+            ts_ns,
+            callsite,
+            n: args.len().min(MAX_ARGS) as u8,
+            args: [0; MAX_ARGS],
+        };
+        e.args[..e.n as usize].copy_from_slice(&args[..e.n as usize]);
+        if tx.enqueue(e).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// Encodes one event record (variable length: 12 + 8 n bytes).
+pub fn encode_event(e: &Event, out: &mut impl Write) -> std::io::Result<()> {
+    let mut b = [0u8; 12 + 8 * MAX_ARGS];
+    b[..8].copy_from_slice(&e.ts_ns.to_le_bytes());
+    b[8..10].copy_from_slice(&e.callsite.to_le_bytes());
+    b[10] = e.n.min(MAX_ARGS as u8);
+    let n = b[10] as usize;
+    for i in 0..n {
+        b[12 + 8 * i..20 + 8 * i].copy_from_slice(&e.args[i].to_le_bytes());
+    }
+    out.write_all(&b[..12 + 8 * n])
+}
+
+/// Drains rings into a log file (lowest-priority task; may allocate).
+pub struct LogWriter<W: Write> {
+    out: W,
+    reported_drops: Vec<u64>,
+}
+
+impl<W: Write> LogWriter<W> {
+    /// Writes the header (magic + callsite table) and returns the writer.
+    pub fn new(mut out: W, rings: usize) -> std::io::Result<Self> {
+        out.write_all(MAGIC)?;
+        let table = callsite_table_text();
+        out.write_all(&(table.len() as u32).to_le_bytes())?;
+        out.write_all(table.as_bytes())?;
+        Ok(Self {
+            out,
+            reported_drops: vec![0; rings],
+        })
+    }
+
+    /// Moves every pending event of ring `ring` to the file; reports new drops.
+    pub fn drain(
+        &mut self,
+        ring: usize,
+        rx: &mut heapless::spsc::Consumer<'_, Event, RING_SLOTS>,
+        dropped: &AtomicU64,
+        now_ns: u64,
+    ) -> std::io::Result<usize> {
+        let mut n = 0;
+        while let Some(e) = rx.dequeue() {
+            encode_event(&e, &mut self.out)?;
+            n += 1;
+        }
+        let d = dropped.load(Ordering::Relaxed);
+        if let Some(seen) = self.reported_drops.get_mut(ring) {
+            if d != *seen {
+                *seen = d;
+                let e = Event {
+                    ts_ns: now_ns,
+                    callsite: id::DROPPED,
+                    n: 2,
+                    args: [ring as u64, d, 0, 0],
+                };
+                encode_event(&e, &mut self.out)?;
+            }
+        }
+        Ok(n)
+    }
+
+    /// Flushes the underlying writer.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
+    /// Returns the underlying writer.
+    pub fn into_inner(self) -> W {
+        self.out
+    }
+}
+
+fn level_code(l: Level) -> char {
+    match l {
+        Level::Info => 'I',
+        Level::Warn => 'W',
+        Level::Error => 'E',
+    }
+}
+
+/// The callsite table as text: one line per id, `L<TAB>message<TAB>name:k,...`.
+pub fn callsite_table_text() -> String {
+    let mut s = String::new();
+    for c in CALLSITES {
+        s.push(level_code(c.level));
+        s.push('\t');
+        s.push_str(c.message);
+        s.push('\t');
+        for (i, (name, k)) in c.fields.iter().enumerate() {
+            if i > 0 {
+                s.push(',');
+            }
+            s.push_str(name);
+            s.push(':');
+            s.push(k.code());
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// Errors decoding a log file.
+#[derive(Debug, thiserror::Error)]
+pub enum LogDecodeError {
+    /// I/O failure.
+    #[error("log {path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Bad magic or header.
+    #[error("log {path}: {reason}")]
+    Header {
+        /// File.
+        path: String,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// A record is cut short or names an unknown callsite.
+    #[error("log {path}: bad record at byte {offset}: {reason}")]
+    Record {
+        /// File.
+        path: String,
+        /// Offset of the record.
+        offset: usize,
+        /// What is wrong.
+        reason: &'static str,
+    },
+}
+
+/// A decoded callsite from a file header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecodedCallsite {
+    /// 'I', 'W' or 'E'.
+    pub level: char,
+    /// Message.
+    pub message: String,
+    /// Field names and kinds.
+    pub fields: Vec<(String, Kind)>,
+}
+
+/// A decoded, formatted event.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecodedEvent {
+    /// The raw event.
+    pub event: Event,
+    /// Text line: `ts level message field=value ...`.
+    pub text: String,
+}
+
+fn show(kind: Kind, raw: u64) -> String {
+    match kind {
+        Kind::U => raw.to_string(),
+        Kind::I => (raw as i64).to_string(),
+        Kind::F => f32::from_bits(raw as u32).to_string(),
+        Kind::Faults => crate::Faults(raw as u32).to_string(),
+        Kind::State => crate::State::from_u8(raw as u8)
+            .map(|s| s.name().to_string())
+            .unwrap_or_else(|| format!("state?{raw}")),
+    }
+}
+
+/// Decodes a whole log file.
+pub fn decode_file(path: &std::path::Path) -> Result<Vec<DecodedEvent>, LogDecodeError> {
+    let p = path.display().to_string();
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|source| LogDecodeError::Io {
+            path: p.clone(),
+            source,
+        })?;
+    decode(&bytes, &p)
+}
+
+/// Decodes log bytes (`origin` names them in errors).
+pub fn decode(bytes: &[u8], origin: &str) -> Result<Vec<DecodedEvent>, LogDecodeError> {
+    let header = |reason| LogDecodeError::Header {
+        path: origin.to_string(),
+        reason,
+    };
+    if bytes.len() < 12 || &bytes[..8] != MAGIC {
+        return Err(header("not a neat-rt log file (bad magic)"));
+    }
+    let tlen = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
+    let table = bytes
+        .get(12..12 + tlen)
+        .and_then(|t| std::str::from_utf8(t).ok())
+        .ok_or_else(|| header("callsite table cut short or not UTF-8"))?;
+    let mut sites = Vec::new();
+    for line in table.lines() {
+        let mut parts = line.split('\t');
+        let level = parts.next().and_then(|l| l.chars().next()).unwrap_or('?');
+        let message = parts.next().unwrap_or("").to_string();
+        let mut fields = Vec::new();
+        for fd in parts
+            .next()
+            .unwrap_or("")
+            .split(',')
+            .filter(|s| !s.is_empty())
+        {
+            let (name, k) = fd
+                .rsplit_once(':')
+                .ok_or_else(|| header("bad field in callsite table"))?;
+            let kind = k
+                .chars()
+                .next()
+                .and_then(Kind::from_code)
+                .ok_or_else(|| header("unknown field kind in callsite table"))?;
+            fields.push((name.to_string(), kind));
+        }
+        sites.push(DecodedCallsite {
+            level,
+            message,
+            fields,
+        });
+    }
+    let mut out = Vec::new();
+    let mut o = 12 + tlen;
+    while o < bytes.len() {
+        let rec = |reason| LogDecodeError::Record {
+            path: origin.to_string(),
+            offset: o,
+            reason,
+        };
+        let head = bytes
+            .get(o..o + 12)
+            .ok_or_else(|| rec("record header cut short"))?;
+        let ts_ns = u64::from_le_bytes(head[..8].try_into().unwrap_or([0; 8]));
+        let callsite = u16::from_le_bytes([head[8], head[9]]);
+        let n = head[10] as usize;
+        if n > MAX_ARGS {
+            return Err(rec("too many fields"));
+        }
+        let body = bytes
+            .get(o + 12..o + 12 + 8 * n)
+            .ok_or_else(|| rec("record fields cut short"))?;
+        let mut args = [0u64; MAX_ARGS];
+        for (i, a) in args.iter_mut().enumerate().take(n) {
+            *a = u64::from_le_bytes(body[8 * i..8 * i + 8].try_into().unwrap_or([0; 8]));
+        }
+        let site = sites
+            .get(callsite as usize)
+            .ok_or_else(|| rec("unknown callsite id"))?;
+        let mut text = format!(
+            "{:>10}.{:06} {} {}",
+            ts_ns / 1_000_000_000,
+            (ts_ns % 1_000_000_000) / 1000,
+            site.level,
+            site.message
+        );
+        for (i, a) in args.iter().enumerate().take(n) {
+            match site.fields.get(i) {
+                Some((name, kind)) => text.push_str(&format!(" {name}={}", show(*kind, *a))),
+                None => text.push_str(&format!(" arg{i}={a}")),
+            }
+        }
+        out.push(DecodedEvent {
+            event: Event {
+                ts_ns,
+                callsite,
+                n: n as u8,
+                args,
+            },
+            text,
+        });
+        o += 12 + 8 * n;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_drain_decode_roundtrip_with_drops() {
+        let mut ring: Spsc<Event, RING_SLOTS> = Spsc::new();
+        let dropped = AtomicU64::new(0);
+        let (tx, mut rx) = ring.split();
+        let mut log = RtLogger::new(tx, &dropped);
+        log.log(1_500_000_000, id::STATE, &[1, 2, 0]);
+        log.log(
+            2_000_000_000,
+            id::FAULTS,
+            &[crate::Faults::OVERRUN.0 as u64, 0],
+        );
+        for i in 0..RING_SLOTS as u64 {
+            log.log(3_000_000_000, id::OVERRUN, &[i, 10, 1]);
+        }
+        assert_eq!(dropped.load(Ordering::Relaxed), 3);
+        let mut w = LogWriter::new(Vec::new(), 1).unwrap();
+        w.drain(0, &mut rx, &dropped, 4_000_000_000).unwrap();
+        let bytes = w.into_inner();
+        let ev = decode(&bytes, "t").unwrap();
+        assert_eq!(ev.len(), RING_SLOTS - 1 + 1);
+        assert!(
+            ev[0]
+                .text
+                .contains("state change from=standby to=engaged faults=none"),
+            "{}",
+            ev[0].text
+        );
+        assert!(ev[1].text.contains("faults=overrun"), "{}", ev[1].text);
+        let last = ev.last().unwrap();
+        assert_eq!(last.event.callsite, id::DROPPED);
+        assert!(last.text.contains("dropped_total=3"), "{}", last.text);
+        // Cut files are refused with the offset.
+        assert!(matches!(
+            decode(&bytes[..bytes.len() - 3], "t"),
+            Err(LogDecodeError::Record { .. })
+        ));
+        assert!(matches!(
+            decode(b"garbage-file", "t"),
+            Err(LogDecodeError::Header { .. })
+        ));
+    }
+
+    #[test]
+    fn table_matches_ids() {
+        assert_eq!(CALLSITES.len(), id::SHUTDOWN as usize + 1);
+        assert_eq!(CALLSITES[id::DROPPED as usize].fields.len(), 2);
+        assert!(CALLSITES.iter().all(|c| c.fields.len() <= MAX_ARGS));
+    }
+}

@@ -1,0 +1,699 @@
+//! The supervisor on the transmit path: a state machine and actuation limits,
+//! separate from the controller (panda-style). Every command sent on the bus
+//! passes through [`Supervisor::update`]; whatever the controller asks, the
+//! output obeys absolute limits, a per-tick steer rate limit and "throttle and
+//! brake never both non-zero", and any fault ends in a safe stop (fail closed).
+//!
+//! States: `Init -> Standby -> Engaged -> SafeStop`.
+//! - `Init`: inputs not yet seen healthy; commands are zero.
+//! - `Standby`: healthy, not engaged; commands are zero (the vehicle ignores
+//!   them), the controller's integrators are frozen.
+//! - `Engaged`: commands are the controller's, limited.
+//! - `SafeStop`: throttle 0, brake ramped up to `safe_stop_brake`, steer rate
+//!   limited towards 0, integrators frozen. Latched: it is left for `Engaged`
+//!   only when faults are clear and a *new* engage request (rising edge)
+//!   arrives, or for `Standby` when faults are clear and the driver no longer
+//!   requests engagement.
+//! - Driver override (brake pedal or steering) disengages at once to `Standby`
+//!   from `Engaged` or `SafeStop`: the driver has the vehicle.
+
+use crate::faults::Faults;
+use serde::{Deserialize, Serialize};
+
+/// Runtime state (sent in the actuation and status frames).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum State {
+    /// Starting; inputs not yet healthy.
+    Init = 0,
+    /// Healthy, not engaged.
+    Standby = 1,
+    /// Driving.
+    Engaged = 2,
+    /// Stopping the vehicle after a fault (latched).
+    SafeStop = 3,
+}
+
+impl State {
+    /// Decodes the wire value.
+    pub fn from_u8(v: u8) -> Option<State> {
+        match v {
+            0 => Some(State::Init),
+            1 => Some(State::Standby),
+            2 => Some(State::Engaged),
+            3 => Some(State::SafeStop),
+            _ => None,
+        }
+    }
+
+    /// Lower-case name, for logs and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            State::Init => "init",
+            State::Standby => "standby",
+            State::Engaged => "engaged",
+            State::SafeStop => "safe_stop",
+        }
+    }
+}
+
+/// An actuation command: steer in [-1, 1], throttle and brake in [0, 1].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Actuation {
+    /// Normalised steering, positive to the right (NEAT/CARLA convention).
+    pub steer: f32,
+    /// Normalised throttle.
+    pub throttle: f32,
+    /// Normalised brake.
+    pub brake: f32,
+}
+
+/// Limits of the supervisor, per control tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupervisorConfig {
+    /// Absolute steer limit, |steer| <= this (normalised, (0, 1]).
+    pub max_steer: f32,
+    /// Largest steer change per control tick while engaged (normalised, > 0).
+    pub max_steer_delta_per_tick: f32,
+    /// Absolute throttle limit ((0, 1]).
+    pub max_throttle: f32,
+    /// Absolute brake limit while engaged ((0, 1]).
+    pub max_brake: f32,
+    /// Brake level a safe stop ramps to ((0, 1]).
+    pub safe_stop_brake: f32,
+    /// Brake increase per tick during a safe stop (> 0).
+    pub safe_stop_brake_ramp_per_tick: f32,
+    /// Steer change per tick towards 0 during a safe stop (> 0).
+    pub safe_stop_steer_delta_per_tick: f32,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            max_steer: 1.0,
+            max_steer_delta_per_tick: 0.1,
+            max_throttle: 0.75,
+            max_brake: 1.0,
+            safe_stop_brake: 0.6,
+            safe_stop_brake_ramp_per_tick: 0.2,
+            safe_stop_steer_delta_per_tick: 0.05,
+        }
+    }
+}
+
+/// A field of [`SupervisorConfig`] holding an unusable value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("config field `supervisor.{field}` = {value}: {reason}")]
+pub struct SupervisorConfigError {
+    /// Field name.
+    pub field: &'static str,
+    /// Value found.
+    pub value: f32,
+    /// Why it is refused.
+    pub reason: &'static str,
+}
+
+impl SupervisorConfig {
+    /// Checks every limit is finite and in its range.
+    pub fn validate(&self) -> Result<(), SupervisorConfigError> {
+        let unit = [
+            ("max_steer", self.max_steer),
+            ("max_throttle", self.max_throttle),
+            ("max_brake", self.max_brake),
+            ("safe_stop_brake", self.safe_stop_brake),
+            ("max_steer_delta_per_tick", self.max_steer_delta_per_tick),
+            (
+                "safe_stop_brake_ramp_per_tick",
+                self.safe_stop_brake_ramp_per_tick,
+            ),
+            (
+                "safe_stop_steer_delta_per_tick",
+                self.safe_stop_steer_delta_per_tick,
+            ),
+        ];
+        for (field, value) in unit {
+            if !(value.is_finite() && value > 0.0 && value <= 1.0) {
+                return Err(SupervisorConfigError {
+                    field,
+                    value,
+                    reason: "must be in (0, 1]",
+                });
+            }
+        }
+        if self.safe_stop_brake > self.max_brake {
+            return Err(SupervisorConfigError {
+                field: "safe_stop_brake",
+                value: self.safe_stop_brake,
+                reason: "must not exceed max_brake",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What the supervisor sees each tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SupervisorInput {
+    /// Active faults (inputs, perception, deadlines, controller, shutdown).
+    pub faults: Faults,
+    /// Engage request level from the driver heartbeat.
+    pub engage_request: bool,
+    /// Driver brake pedal override.
+    pub brake_override: bool,
+    /// Driver steering override.
+    pub steer_override: bool,
+    /// The controller's command, if it produced one this tick.
+    pub command: Option<Actuation>,
+}
+
+/// The supervisor's decision for one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisorOutput {
+    /// State after this tick.
+    pub state: State,
+    /// The command to transmit (always within limits).
+    pub actuation: Actuation,
+    /// True if the controller's integrators must be frozen.
+    pub freeze_integrators: bool,
+    /// True on the tick the vehicle became engaged (controller must reset).
+    pub engaged_now: bool,
+    /// True if a limit changed the controller's command this tick.
+    pub limited: bool,
+}
+
+/// The transmit-path supervisor; no allocation, no panics.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    cfg: SupervisorConfig,
+    state: State,
+    last: Actuation,
+    last_engage_request: bool,
+    /// Engage request seen low since the last engagement ended (edge detector).
+    engage_armed: bool,
+}
+
+fn finite_or(v: f32, fallback: f32) -> f32 {
+    if v.is_finite() {
+        v
+    } else {
+        fallback
+    }
+}
+
+impl Supervisor {
+    /// Creates a supervisor in `Init`. `cfg` must have passed `validate`.
+    pub fn new(cfg: SupervisorConfig) -> Self {
+        Self {
+            cfg,
+            state: State::Init,
+            last: Actuation::default(),
+            last_engage_request: false,
+            engage_armed: false,
+        }
+    }
+
+    /// Current state.
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    /// Last command transmitted.
+    pub fn last_actuation(&self) -> Actuation {
+        self.last
+    }
+
+    /// Advances one tick: state transition, then the limited command.
+    pub fn update(&mut self, input: &SupervisorInput) -> SupervisorOutput {
+        let healthy = input.faults.is_empty();
+        let override_active = input.brake_override || input.steer_override;
+        let rising = input.engage_request && !self.last_engage_request;
+        self.last_engage_request = input.engage_request;
+        // A request already held while we could not engage does not count as
+        // new: the driver must release and press again.
+        if !input.engage_request {
+            self.engage_armed = true;
+        }
+        let new_request = rising && self.engage_armed;
+
+        let before = self.state;
+        self.state = match self.state {
+            State::Init => {
+                if healthy {
+                    State::Standby
+                } else {
+                    State::Init
+                }
+            }
+            State::Standby => {
+                if healthy && !override_active && new_request {
+                    State::Engaged
+                } else {
+                    State::Standby
+                }
+            }
+            State::Engaged => {
+                if override_active || !input.engage_request {
+                    State::Standby
+                } else if !healthy || input.command.is_none() {
+                    State::SafeStop
+                } else {
+                    State::Engaged
+                }
+            }
+            State::SafeStop => {
+                if override_active {
+                    State::Standby
+                } else if healthy && new_request {
+                    State::Engaged
+                } else if healthy && !input.engage_request {
+                    State::Standby
+                } else {
+                    State::SafeStop
+                }
+            }
+        };
+        let engaged_now = self.state == State::Engaged && before != State::Engaged;
+        let entered_safe_stop = self.state == State::SafeStop && before != State::SafeStop;
+        if engaged_now || (entered_safe_stop && input.engage_request) {
+            // Any later engagement needs a fresh press.
+            self.engage_armed = false;
+        }
+
+        let mut limited = false;
+        let actuation = match self.state {
+            State::Init | State::Standby => Actuation::default(),
+            State::Engaged => match input.command {
+                Some(cmd) => {
+                    let (a, l) = self.limit(cmd);
+                    limited = l;
+                    a
+                }
+                None => self.safe_stop_step(),
+            },
+            State::SafeStop => self.safe_stop_step(),
+        };
+        self.last = actuation;
+        SupervisorOutput {
+            state: self.state,
+            actuation,
+            freeze_integrators: self.state != State::Engaged,
+            engaged_now,
+            limited,
+        }
+    }
+
+    /// Applies absolute limits, the steer rate limit and brake priority.
+    fn limit(&self, cmd: Actuation) -> (Actuation, bool) {
+        let c = &self.cfg;
+        // Fail closed on a non-finite command: zero throttle, full safe brake.
+        let steer_in = finite_or(cmd.steer, self.last.steer);
+        let throttle_in = finite_or(cmd.throttle, 0.0);
+        let brake_in = finite_or(cmd.brake, c.safe_stop_brake);
+        let mut steer = steer_in.clamp(-c.max_steer, c.max_steer);
+        let d = c.max_steer_delta_per_tick;
+        steer = steer.clamp(self.last.steer - d, self.last.steer + d);
+        let mut throttle = throttle_in.clamp(0.0, c.max_throttle);
+        let brake = brake_in.clamp(0.0, c.max_brake);
+        if brake > 0.0 {
+            throttle = 0.0;
+        }
+        let out = Actuation {
+            steer,
+            throttle,
+            brake,
+        };
+        (out, out != cmd)
+    }
+
+    /// One tick of the safe-stop ramp from the last command.
+    fn safe_stop_step(&self) -> Actuation {
+        let c = &self.cfg;
+        let d = c.safe_stop_steer_delta_per_tick;
+        let steer = if self.last.steer > 0.0 {
+            (self.last.steer - d).max(0.0)
+        } else {
+            (self.last.steer + d).min(0.0)
+        };
+        let brake = if self.last.brake >= c.safe_stop_brake {
+            c.safe_stop_brake
+        } else {
+            (self.last.brake + c.safe_stop_brake_ramp_per_tick).min(c.safe_stop_brake)
+        };
+        Actuation {
+            steer,
+            throttle: 0.0,
+            brake,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sup() -> Supervisor {
+        Supervisor::new(SupervisorConfig::default())
+    }
+
+    fn inp(faults: Faults, engage: bool, cmd: Option<Actuation>) -> SupervisorInput {
+        SupervisorInput {
+            faults,
+            engage_request: engage,
+            command: cmd,
+            ..Default::default()
+        }
+    }
+
+    const DRIVE: Actuation = Actuation {
+        steer: 0.05,
+        throttle: 0.5,
+        brake: 0.0,
+    };
+
+    /// Brings a supervisor to Engaged.
+    fn engaged() -> Supervisor {
+        let mut s = sup();
+        assert_eq!(
+            s.update(&inp(Faults::NONE, false, None)).state,
+            State::Standby
+        );
+        let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
+        assert_eq!(o.state, State::Engaged);
+        assert!(o.engaged_now && !o.freeze_integrators);
+        s
+    }
+
+    #[test]
+    fn config_validation_names_field() {
+        let mut c = SupervisorConfig::default();
+        c.validate().unwrap();
+        c.max_steer = f32::NAN;
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("supervisor.max_steer"));
+        let mut c = SupervisorConfig::default();
+        c.safe_stop_brake = 0.9;
+        c.max_brake = 0.5;
+        assert_eq!(c.validate().unwrap_err().field, "safe_stop_brake");
+        let mut c = SupervisorConfig::default();
+        c.max_steer_delta_per_tick = 0.0;
+        assert_eq!(c.validate().unwrap_err().field, "max_steer_delta_per_tick");
+    }
+
+    #[test]
+    fn init_stays_until_healthy_and_sends_zero() {
+        let mut s = sup();
+        let o = s.update(&inp(Faults::SPEED_TIMEOUT, true, Some(DRIVE)));
+        assert_eq!(o.state, State::Init);
+        assert_eq!(o.actuation, Actuation::default());
+        assert!(o.freeze_integrators);
+        assert_eq!(
+            s.update(&inp(Faults::NONE, false, None)).state,
+            State::Standby
+        );
+    }
+
+    #[test]
+    fn standby_needs_rising_edge_and_health() {
+        let mut s = sup();
+        // Engage held from the start: no rising edge after arming -> no engage.
+        s.update(&inp(Faults::NONE, true, None));
+        assert_eq!(s.state(), State::Standby);
+        assert_eq!(
+            s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+            State::Standby
+        );
+        // Faulty: press refused.
+        s.update(&inp(Faults::NONE, false, None));
+        assert_eq!(
+            s.update(&inp(Faults::ROUTE_TIMEOUT, true, Some(DRIVE)))
+                .state,
+            State::Standby
+        );
+        // Release and press again while healthy: engages.
+        s.update(&inp(Faults::NONE, false, None));
+        assert_eq!(
+            s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+            State::Engaged
+        );
+    }
+
+    #[test]
+    fn standby_refuses_engage_during_override() {
+        let mut s = sup();
+        s.update(&inp(Faults::NONE, false, None));
+        let mut i = inp(Faults::NONE, true, Some(DRIVE));
+        i.brake_override = true;
+        assert_eq!(s.update(&i).state, State::Standby);
+    }
+
+    #[test]
+    fn engaged_passes_command_within_limits() {
+        let mut s = engaged();
+        let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
+        assert_eq!(o.state, State::Engaged);
+        assert_eq!(o.actuation, DRIVE);
+        assert!(!o.limited);
+    }
+
+    #[test]
+    fn absolute_limits() {
+        let mut c = SupervisorConfig::default();
+        c.max_steer = 0.5;
+        c.max_throttle = 0.4;
+        c.max_brake = 0.8;
+        c.safe_stop_brake = 0.5;
+        c.max_steer_delta_per_tick = 1.0;
+        let mut s = Supervisor::new(c);
+        s.update(&inp(Faults::NONE, false, None));
+        let wild = Actuation {
+            steer: 3.0,
+            throttle: 2.0,
+            brake: 0.0,
+        };
+        let o = s.update(&inp(Faults::NONE, true, Some(wild)));
+        assert_eq!(o.actuation.steer, 0.5);
+        assert_eq!(o.actuation.throttle, 0.4);
+        assert!(o.limited);
+        let o = s.update(&inp(
+            Faults::NONE,
+            true,
+            Some(Actuation {
+                steer: -3.0,
+                throttle: -1.0,
+                brake: 5.0,
+            }),
+        ));
+        assert_eq!(o.actuation.steer, -0.5);
+        assert_eq!(o.actuation.throttle, 0.0);
+        assert_eq!(o.actuation.brake, 0.8);
+        let o = s.update(&inp(
+            Faults::NONE,
+            true,
+            Some(Actuation {
+                steer: 0.0,
+                throttle: 0.0,
+                brake: -2.0,
+            }),
+        ));
+        assert_eq!(o.actuation.brake, 0.0);
+    }
+
+    #[test]
+    fn steer_rate_limit_per_tick() {
+        let mut s = engaged();
+        let d = SupervisorConfig::default().max_steer_delta_per_tick;
+        let mut last = s.last_actuation().steer;
+        for _ in 0..20 {
+            let o = s.update(&inp(
+                Faults::NONE,
+                true,
+                Some(Actuation {
+                    steer: 1.0,
+                    ..DRIVE
+                }),
+            ));
+            assert!(o.actuation.steer - last <= d + 1e-6);
+            last = o.actuation.steer;
+        }
+        assert_eq!(last, 1.0);
+        let o = s.update(&inp(
+            Faults::NONE,
+            true,
+            Some(Actuation {
+                steer: -1.0,
+                ..DRIVE
+            }),
+        ));
+        assert!((o.actuation.steer - (1.0 - d)).abs() < 1e-6);
+        assert!(o.limited);
+    }
+
+    #[test]
+    fn throttle_and_brake_never_both_nonzero() {
+        let mut s = engaged();
+        let o = s.update(&inp(
+            Faults::NONE,
+            true,
+            Some(Actuation {
+                steer: 0.0,
+                throttle: 0.6,
+                brake: 0.3,
+            }),
+        ));
+        assert_eq!(o.actuation.throttle, 0.0);
+        assert_eq!(o.actuation.brake, 0.3);
+    }
+
+    #[test]
+    fn non_finite_command_fails_closed() {
+        let mut s = engaged();
+        let o = s.update(&inp(
+            Faults::NONE,
+            true,
+            Some(Actuation {
+                steer: f32::NAN,
+                throttle: f32::INFINITY,
+                brake: f32::NAN,
+            }),
+        ));
+        assert!(o.actuation.steer.is_finite());
+        assert_eq!(o.actuation.throttle, 0.0);
+        assert!(o.actuation.brake > 0.0);
+    }
+
+    #[test]
+    fn fault_while_engaged_safe_stops_with_ramp() {
+        let mut s = engaged();
+        for _ in 0..5 {
+            s.update(&inp(
+                Faults::NONE,
+                true,
+                Some(Actuation {
+                    steer: 0.3,
+                    ..DRIVE
+                }),
+            ));
+        }
+        let c = SupervisorConfig::default();
+        let mut steer = s.last_actuation().steer;
+        let mut brake = 0.0f32;
+        for tick in 0..40 {
+            let o = s.update(&inp(Faults::PERCEPTION_STALE, true, Some(DRIVE)));
+            assert_eq!(o.state, State::SafeStop);
+            assert!(o.freeze_integrators);
+            assert_eq!(o.actuation.throttle, 0.0);
+            assert!(o.actuation.brake > 0.0, "brake applied from the first tick");
+            assert!(o.actuation.brake >= brake);
+            assert!(o.actuation.brake - brake <= c.safe_stop_brake_ramp_per_tick + 1e-6);
+            assert!(o.actuation.steer.abs() <= steer.abs());
+            assert!(steer - o.actuation.steer <= c.safe_stop_steer_delta_per_tick + 1e-6);
+            if tick == 0 {
+                assert!((o.actuation.brake - c.safe_stop_brake_ramp_per_tick).abs() < 1e-6);
+            }
+            brake = o.actuation.brake;
+            steer = o.actuation.steer;
+        }
+        assert_eq!(brake, c.safe_stop_brake);
+        assert_eq!(steer, 0.0);
+    }
+
+    #[test]
+    fn missing_command_while_engaged_safe_stops() {
+        let mut s = engaged();
+        assert_eq!(
+            s.update(&inp(Faults::NONE, true, None)).state,
+            State::SafeStop
+        );
+    }
+
+    #[test]
+    fn safe_stop_is_latched_until_faults_clear_and_new_request() {
+        let mut s = engaged();
+        s.update(&inp(Faults::OVERRUN, true, Some(DRIVE)));
+        // Faults clear but the request is still the old one: stays latched.
+        for _ in 0..5 {
+            assert_eq!(
+                s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+                State::SafeStop
+            );
+        }
+        // Fault present during a fresh press: stays.
+        s.update(&inp(Faults::OVERRUN, false, None));
+        assert_eq!(
+            s.update(&inp(Faults::OVERRUN, true, None)).state,
+            State::SafeStop
+        );
+        // Release while faulty, press while healthy: re-engages.
+        s.update(&inp(Faults::OVERRUN, false, None));
+        let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
+        assert_eq!(o.state, State::Engaged);
+        assert!(o.engaged_now);
+    }
+
+    #[test]
+    fn safe_stop_to_standby_when_clear_and_released() {
+        let mut s = engaged();
+        s.update(&inp(Faults::BUS_ERROR, true, Some(DRIVE)));
+        assert_eq!(
+            s.update(&inp(Faults::BUS_ERROR, false, None)).state,
+            State::SafeStop
+        );
+        let o = s.update(&inp(Faults::NONE, false, None));
+        assert_eq!(o.state, State::Standby);
+        assert_eq!(o.actuation, Actuation::default());
+        assert_eq!(
+            s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+            State::Engaged
+        );
+    }
+
+    #[test]
+    fn driver_override_disengages_at_once() {
+        for brake in [true, false] {
+            let mut s = engaged();
+            let mut i = inp(Faults::NONE, true, Some(DRIVE));
+            i.brake_override = brake;
+            i.steer_override = !brake;
+            let o = s.update(&i);
+            assert_eq!(o.state, State::Standby);
+            assert_eq!(o.actuation, Actuation::default());
+            // Also out of a safe stop.
+            let mut s = engaged();
+            s.update(&inp(Faults::SPEED_TIMEOUT, true, None));
+            let mut i = inp(Faults::SPEED_TIMEOUT, true, None);
+            i.brake_override = brake;
+            i.steer_override = !brake;
+            assert_eq!(s.update(&i).state, State::Standby);
+        }
+    }
+
+    #[test]
+    fn engage_release_goes_to_standby() {
+        let mut s = engaged();
+        assert_eq!(
+            s.update(&inp(Faults::NONE, false, Some(DRIVE))).state,
+            State::Standby
+        );
+    }
+
+    #[test]
+    fn shutdown_fault_safe_stops() {
+        let mut s = engaged();
+        let o = s.update(&inp(Faults::SHUTDOWN, true, Some(DRIVE)));
+        assert_eq!(o.state, State::SafeStop);
+        assert_eq!(o.actuation.throttle, 0.0);
+        assert!(o.actuation.brake > 0.0);
+    }
+
+    #[test]
+    fn state_wire_roundtrip() {
+        for s in [State::Init, State::Standby, State::Engaged, State::SafeStop] {
+            assert_eq!(State::from_u8(s as u8), Some(s));
+        }
+        assert_eq!(State::from_u8(9), None);
+    }
+}
