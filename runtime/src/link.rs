@@ -52,6 +52,16 @@ pub struct VehicleLink {
     bus_down: bool,
     bus_hold_us: u64,
     counters: LinkCounters,
+    /// Per input message (speed, route, heartbeat): a frame failed its
+    /// checks since the last valid one (kept through a later timeout, so the
+    /// status still names the cause).
+    invalid_since_valid: [bool; 3],
+}
+
+const INPUT_IDS: [u16; 3] = [VEHICLE_SPEED.id, ROUTE_TARGET.id, DRIVER_HEARTBEAT.id];
+
+fn input_index(raw_id: u32) -> Option<usize> {
+    INPUT_IDS.iter().position(|&id| u32::from(id) == raw_id)
 }
 
 fn state_to_wire(s: State) -> RuntimeState {
@@ -76,6 +86,7 @@ impl VehicleLink {
             bus_down: false,
             bus_hold_us: bus_hold_ns / 1000,
             counters: LinkCounters::default(),
+            invalid_since_valid: [false; 3],
         }
     }
 
@@ -96,9 +107,13 @@ impl VehicleLink {
             Ok(RxEvent::Frame(f)) => {
                 // Any frame means the interface is up again.
                 self.bus_down = false;
+                let idx = input_index(f.id.raw());
                 match self.inbox.on_frame(&f, now_us) {
                     Ok((msg, _)) => {
                         self.counters.rx_ok += 1;
+                        if let Some(i) = idx {
+                            self.invalid_since_valid[i] = false;
+                        }
                         match msg {
                             AnyMessage::VehicleSpeed(VehicleSpeed {
                                 speed_mps,
@@ -114,7 +129,12 @@ impl VehicleLink {
                             _ => {}
                         }
                     }
-                    Err(_) => self.counters.rx_errors += 1,
+                    Err(_) => {
+                        self.counters.rx_errors += 1;
+                        if let Some(i) = idx {
+                            self.invalid_since_valid[i] = true;
+                        }
+                    }
                 }
             }
             Ok(RxEvent::Error(e)) => {
@@ -158,8 +178,12 @@ impl VehicleLink {
                 Faults::HEARTBEAT_INVALID,
             ),
         ];
-        for (spec, timeout, invalid) in table {
-            match self.inbox.receiver(spec).map(|r| r.health()) {
+        for (i, (spec, timeout, invalid)) in table.into_iter().enumerate() {
+            let health = self.inbox.receiver(spec).map(|r| r.health());
+            if health != Some(Health::Valid) && self.invalid_since_valid[i] {
+                f.insert(invalid);
+            }
+            match health {
                 Some(Health::Valid) => {}
                 // Not yet received counts as missing.
                 Some(Health::Init) | Some(Health::Faulty(FaultCause::Timeout)) | None => {
