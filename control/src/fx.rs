@@ -10,6 +10,11 @@
 //! `±Q16::MAX` so that negation (the `y` flip) never overflows. Intermediate
 //! results are exact `i64`/`i128` integers in the same scale and are rounded
 //! once, to nearest, when they become a `Q16` again.
+//!
+//! Two finer internal formats serve the angles: positions in Q31.32 (`i64`,
+//! [`FINE_FRAC_BITS`]), which hold every f32 coordinate with `|v| >= 2^-9`
+//! exactly, and angles in units of 90 degrees scaled by `2^40`
+//! ([`QT_FRAC_BITS`]), in which the target-fallback decision is taken.
 
 use fixed::types::I16F16;
 
