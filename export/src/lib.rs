@@ -1,1 +1,22 @@
-//! placeholder, replaced by the crate's issue
+//! `neat-export`: writes the NEAT driving network as ONNX from the official
+//! PyTorch checkpoints, a safetensors file or a seeded deterministic init.
+//!
+//! * [`weights`]: the parameter set keyed by the official state_dict names,
+//!   its readers (torch.save checkpoints, safetensors), the seeded init and a
+//!   safetensors writer.
+//! * [`onnx`]: a small ONNX graph builder over tract's protobuf messages.
+//! * [`encoder`], [`field`]: the two graphs of the contract in
+//!   `neat_models::contract` (the field with the attention loop unrolled).
+//! * [`export`]: the model directory (graphs + manifest), written atomically.
+
+pub mod encoder;
+pub mod error;
+pub mod export;
+pub mod field;
+pub mod onnx;
+pub mod weights;
+
+pub use error::ExportError;
+pub use export::{export_model, ExportOptions};
+pub use field::FieldForm;
+pub use weights::{WeightSet, WeightTensor};

@@ -1,0 +1,257 @@
+//! The encoder graph: camera crops and speed -> transformer tokens.
+//!
+//! Follows the official `Encoder` in eval mode: ImageNet normalisation of the
+//! raw 0..255 values (official `normalize_imagenet`, no /255), torchvision
+//! ResNet-34 up to `layer4` (BatchNorm folded into the convolutions, computed
+//! in f64), adaptive average pool to `vert_anchors x horz_anchors`, tokens
+//! ordered `(B, V, C, A) -> (B, V*A, C)`, plus `pos_emb` and `vel_emb(v)`,
+//! `n_layer` pre-LN GPT blocks and the final LayerNorm.
+
+use crate::onnx::{Attr, GraphBuilder, IoDim};
+use crate::weights::{WeightSet, RESNET34_BLOCKS, RESNET34_WIDTHS};
+use crate::ExportError;
+use neat_models::contract::{ModelContract, FEATURES, IMAGES, VELOCITY};
+use neat_models::NeatConfig;
+
+/// BatchNorm epsilon of torchvision's ResNet and of NEAT's decoder.
+pub const BN_EPS: f64 = 1e-5;
+/// LayerNorm epsilon of the official transformer (PyTorch default).
+pub const LN_EPS: f32 = 1e-5;
+/// ImageNet channel means applied to raw values by official `normalize_imagenet`.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations of official `normalize_imagenet`.
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// Conv (no bias) followed by eval BatchNorm, folded: `W' = W * s`,
+/// `b' = beta - mean * s`, `s = gamma / sqrt(var + eps)`, in f64.
+fn conv_bn(
+    g: &mut GraphBuilder,
+    w: &WeightSet,
+    x: &str,
+    conv: &str,
+    bn: &str,
+    stride: i64,
+    pad: i64,
+) -> Result<String, ExportError> {
+    let cw = w.enc(&format!("{conv}.weight"))?;
+    let gamma = &w.enc(&format!("{bn}.weight"))?.data;
+    let beta = &w.enc(&format!("{bn}.bias"))?.data;
+    let mean = &w.enc(&format!("{bn}.running_mean"))?.data;
+    let var = &w.enc(&format!("{bn}.running_var"))?.data;
+    let out_c = cw.shape[0];
+    let per_out = cw.numel() / out_c;
+    let mut wf = vec![0.0f32; cw.numel()];
+    let mut bf = vec![0.0f32; out_c];
+    for o in 0..out_c {
+        let s = gamma[o] as f64 / (var[o] as f64 + BN_EPS).sqrt();
+        for i in 0..per_out {
+            wf[o * per_out + i] = (cw.data[o * per_out + i] as f64 * s) as f32;
+        }
+        bf[o] = (beta[o] as f64 - mean[o] as f64 * s) as f32;
+    }
+    let wn = g.f32_const(&format!("{conv}_w"), &cw.shape, &wf);
+    let bn_ = g.f32_const(&format!("{conv}_b"), &[out_c], &bf);
+    let k = cw.shape[2] as i64;
+    Ok(g.node(
+        "Conv",
+        &[x, &wn, &bn_],
+        &[
+            ("kernel_shape", Attr::Ints(vec![k, k])),
+            ("strides", Attr::Ints(vec![stride, stride])),
+            ("pads", Attr::Ints(vec![pad, pad, pad, pad])),
+        ],
+    ))
+}
+
+fn layer_norm(
+    g: &mut GraphBuilder,
+    w: &WeightSet,
+    x: &str,
+    prefix: &str,
+) -> Result<String, ExportError> {
+    let s = &w.enc(&format!("{prefix}.weight"))?.data;
+    let b = &w.enc(&format!("{prefix}.bias"))?.data;
+    let s = g.f32_const(&format!("{prefix}_w"), &[s.len()], s);
+    let b = g.f32_const(&format!("{prefix}_b"), &[b.len()], b);
+    Ok(g.node(
+        "LayerNormalization",
+        &[x, &s, &b],
+        &[("axis", Attr::Int(-1)), ("epsilon", Attr::Float(LN_EPS))],
+    ))
+}
+
+fn linear(
+    g: &mut GraphBuilder,
+    w: &WeightSet,
+    x: &str,
+    prefix: &str,
+) -> Result<String, ExportError> {
+    let wt = w.enc(&format!("{prefix}.weight"))?;
+    let b = w.enc(&format!("{prefix}.bias"))?;
+    Ok(g.linear(prefix, x, &wt.data, wt.shape[0], wt.shape[1], Some(&b.data)))
+}
+
+/// Builds `encoder.onnx` for `cfg` from a validated weight set.
+pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+    cfg.validate()?;
+    let grid = (cfg.crop_px / 32) as usize;
+    if grid % cfg.vert_anchors != 0 || grid % cfg.horz_anchors != 0 {
+        return Err(ExportError::Unsupported(format!(
+            "adaptive average pool from {grid}x{grid} to {}x{} needs crop_px/32 divisible by the anchors",
+            cfg.vert_anchors, cfg.horz_anchors
+        )));
+    }
+    let contract = ModelContract::for_config(cfg);
+    let dims = |i: usize| -> Vec<IoDim> {
+        contract.encoder.inputs[i]
+            .shape
+            .iter()
+            .map(IoDim::from)
+            .collect()
+    };
+    let mut g = GraphBuilder::new();
+    let images = g.input(IMAGES, &dims(0));
+    let velocity = g.input(VELOCITY, &dims(1));
+    let s = cfg.num_images() as i64;
+    let crop = cfg.crop_px as i64;
+    let e = cfg.n_embd;
+    let t = cfg.num_tokens();
+
+    // (1, S, 3, H, W) -> (S, 3, H, W); ImageNet normalisation on raw values.
+    let x = g.reshape(&images, &[s, 3, crop, crop]);
+    let mean = g.f32_const("imagenet_mean", &[1, 3, 1, 1], &IMAGENET_MEAN);
+    let std = g.f32_const("imagenet_std", &[1, 3, 1, 1], &IMAGENET_STD);
+    let x = g.sub(&x, &mean);
+    let x = g.div(&x, &std);
+
+    // ResNet-34 stem and stages.
+    let f = "img_emb.features";
+    let x = conv_bn(
+        &mut g,
+        w,
+        &x,
+        &format!("{f}.conv1"),
+        &format!("{f}.bn1"),
+        2,
+        3,
+    )?;
+    let x = g.relu(&x);
+    let mut x = g.node(
+        "MaxPool",
+        &[&x],
+        &[
+            ("kernel_shape", Attr::Ints(vec![3, 3])),
+            ("strides", Attr::Ints(vec![2, 2])),
+            ("pads", Attr::Ints(vec![1, 1, 1, 1])),
+        ],
+    );
+    for (stage, &blocks) in RESNET34_BLOCKS.iter().enumerate() {
+        for b in 0..blocks {
+            let p = format!("{f}.layer{}.{b}", stage + 1);
+            let stride = if b == 0 && stage > 0 { 2 } else { 1 };
+            let y = conv_bn(
+                &mut g,
+                w,
+                &x,
+                &format!("{p}.conv1"),
+                &format!("{p}.bn1"),
+                stride,
+                1,
+            )?;
+            let y = g.relu(&y);
+            let y = conv_bn(
+                &mut g,
+                w,
+                &y,
+                &format!("{p}.conv2"),
+                &format!("{p}.bn2"),
+                1,
+                1,
+            )?;
+            let shortcut = if b == 0 && stage > 0 {
+                conv_bn(
+                    &mut g,
+                    w,
+                    &x,
+                    &format!("{p}.downsample.0"),
+                    &format!("{p}.downsample.1"),
+                    2,
+                    0,
+                )?
+            } else {
+                x.clone()
+            };
+            let y = g.add(&y, &shortcut);
+            x = g.relu(&y);
+        }
+    }
+    let c = RESNET34_WIDTHS[3] as i64;
+    let (kh, kw) = (grid / cfg.vert_anchors, grid / cfg.horz_anchors);
+    if kh > 1 || kw > 1 {
+        x = g.node(
+            "AveragePool",
+            &[&x],
+            &[
+                ("kernel_shape", Attr::Ints(vec![kh as i64, kw as i64])),
+                ("strides", Attr::Ints(vec![kh as i64, kw as i64])),
+            ],
+        );
+    }
+    // (S, C, h, w) -> (1, S, C, A) -> (1, S, A, C) -> (1, S*A, C): official token order.
+    let a = cfg.anchors() as i64;
+    let x = g.reshape(&x, &[1, s, c, a]);
+    let x = g.transpose(&x, &[0, 1, 3, 2]);
+    let img = g.reshape(&x, &[1, t as i64, c]);
+
+    // pos_emb + image tokens + vel_emb(velocity).
+    let pos = w.enc("pos_emb")?;
+    let pos = g.f32_const("pos_emb", &pos.shape, &pos.data);
+    let x = g.add(&pos, &img);
+    let v = g.reshape(&velocity, &[1, 1, 1]);
+    let vw = g.f32_const("vel_emb_w", &[e], &w.enc("vel_emb.weight")?.data);
+    let vb = g.f32_const("vel_emb_b", &[e], &w.enc("vel_emb.bias")?.data);
+    let v = g.mul(&v, &vw);
+    let v = g.add(&v, &vb);
+    let mut x = g.add(&x, &v);
+
+    // GPT blocks: x += attn(ln1(x)); x += mlp(ln2(x)).
+    let heads = cfg.n_head as i64;
+    let hs = (e / cfg.n_head) as i64;
+    let scale = 1.0f32 / (hs as f32).sqrt();
+    for l in 0..cfg.n_layer {
+        let p = format!("blocks.{l}");
+        let h = layer_norm(&mut g, w, &x, &format!("{p}.ln1"))?;
+        let split = |g: &mut GraphBuilder, y: &str, perm: &[i64]| {
+            let y = g.reshape(y, &[1, t as i64, heads, hs]);
+            g.transpose(&y, perm)
+        };
+        let q = linear(&mut g, w, &h, &format!("{p}.attn.query"))?;
+        let k = linear(&mut g, w, &h, &format!("{p}.attn.key"))?;
+        let v = linear(&mut g, w, &h, &format!("{p}.attn.value"))?;
+        let q = split(&mut g, &q, &[0, 2, 1, 3]); // (1, nh, T, hs)
+        let kt = split(&mut g, &k, &[0, 2, 3, 1]); // (1, nh, hs, T)
+        let v = split(&mut g, &v, &[0, 2, 1, 3]);
+        let att = g.matmul(&q, &kt);
+        let sc = g.f32_const("att_scale", &[1], &[scale]);
+        let att = g.mul(&att, &sc);
+        let att = g.softmax(&att, -1);
+        let y = g.matmul(&att, &v);
+        let y = g.transpose(&y, &[0, 2, 1, 3]);
+        let y = g.reshape(&y, &[1, t as i64, e as i64]);
+        let y = linear(&mut g, w, &y, &format!("{p}.attn.proj"))?;
+        x = g.add(&x, &y);
+        let h = layer_norm(&mut g, w, &x, &format!("{p}.ln2"))?;
+        let h = linear(&mut g, w, &h, &format!("{p}.mlp.0"))?;
+        let h = g.relu(&h);
+        let h = linear(&mut g, w, &h, &format!("{p}.mlp.2"))?;
+        x = g.add(&x, &h);
+    }
+    let x = layer_norm(&mut g, w, &x, "ln_f")?;
+    let out_dims: Vec<IoDim> = contract.encoder.outputs[0]
+        .shape
+        .iter()
+        .map(IoDim::from)
+        .collect();
+    g.output(&x, FEATURES, &out_dims);
+    Ok(g.finish("neat_encoder", env!("CARGO_PKG_VERSION")))
+}

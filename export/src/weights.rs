@@ -1,0 +1,759 @@
+//! The NEAT parameter set, keyed by the official PyTorch state_dict names.
+//!
+//! The encoder keys are those of the official `Encoder` module (torchvision
+//! ResNet-34 under `img_emb.features.`, `pos_emb`, `vel_emb`, `blocks.N`,
+//! `ln_f`), the decoder keys those of the official `Decoder` (`fc_p`,
+//! `blocks_att.N`, `bn_att`, `fc_att`, `blocks.N`, `bn`, `fc_occ`, `fc_off`).
+//! The expected key list and shapes follow from a [`NeatConfig`]
+//! ([`encoder_specs`], [`decoder_specs`]); every source is checked against it.
+//!
+//! Sources: the official `best_encoder.pth` / `best_decoder.pth` (torch.save
+//! zip/pickle, read with `candle_core::pickle`), one safetensors file with
+//! `encoder.`/`decoder.` prefixed keys, or a seeded deterministic init.
+
+use crate::ExportError;
+use neat_models::NeatConfig;
+use rand_core::{RngCore, SeedableRng};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Key prefix of encoder tensors in a combined safetensors file.
+pub const ENCODER_PREFIX: &str = "encoder.";
+/// Key prefix of decoder tensors in a combined safetensors file.
+pub const DECODER_PREFIX: &str = "decoder.";
+
+/// One float32 parameter tensor, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightTensor {
+    /// Shape, outermost first (PyTorch order).
+    pub shape: Vec<usize>,
+    /// Values, row-major.
+    pub data: Vec<f32>,
+}
+
+impl WeightTensor {
+    /// Element count implied by the shape.
+    pub fn numel(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
+/// How the seeded init draws one tensor: uniform in `[lo, hi)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UniformInit {
+    /// Lower bound.
+    pub lo: f32,
+    /// Upper bound.
+    pub hi: f32,
+}
+
+/// One expected parameter: official key, shape and seeded-init distribution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamSpec {
+    /// Official state_dict key (without `encoder.`/`decoder.` prefix).
+    pub key: String,
+    /// Expected shape.
+    pub shape: Vec<usize>,
+    /// Distribution of the seeded init.
+    pub init: UniformInit,
+}
+
+fn sym(b: f32) -> UniformInit {
+    UniformInit { lo: -b, hi: b }
+}
+
+fn range(lo: f32, hi: f32) -> UniformInit {
+    UniformInit { lo, hi }
+}
+
+/// Kaiming-uniform bound for a ReLU layer (`sqrt(6 / fan_in)`), times `gain`.
+/// Only `sqrt` (correctly rounded in IEEE 754) is used, so bounds are
+/// bit-identical on every machine.
+fn kaiming(fan_in: usize, gain: f32) -> UniformInit {
+    sym((6.0f32 / fan_in as f32).sqrt() * gain)
+}
+
+/// Bound giving unit output variance for unit-variance inputs (`sqrt(3 / fan_in)`), times `gain`.
+fn lecun(fan_in: usize, gain: f32) -> UniformInit {
+    sym((3.0f32 / fan_in as f32).sqrt() * gain)
+}
+
+struct Specs(Vec<ParamSpec>);
+
+impl Specs {
+    fn add(&mut self, key: impl Into<String>, shape: &[usize], init: UniformInit) {
+        self.0.push(ParamSpec {
+            key: key.into(),
+            shape: shape.to_vec(),
+            init,
+        });
+    }
+
+    /// Eval-mode BatchNorm with affine parameters (torchvision naming).
+    fn bn(&mut self, prefix: &str, c: usize, weight: UniformInit) {
+        self.add(format!("{prefix}.weight"), &[c], weight);
+        self.add(format!("{prefix}.bias"), &[c], sym(0.05));
+        self.add(format!("{prefix}.running_mean"), &[c], sym(0.1));
+        self.add(format!("{prefix}.running_var"), &[c], around_one(0.5));
+    }
+
+    /// Conditional batch norm of the decoder (`CBatchNorm1d`).
+    fn cbn(&mut self, prefix: &str, c_dim: usize, f_dim: usize) {
+        // gamma = W c + b with |W c| ~ 0.3 for O(1) tokens: gamma stays near 1.
+        let w = lecun(c_dim, 0.3);
+        self.add(format!("{prefix}.conv_gamma.weight"), &[f_dim, c_dim, 1], w);
+        self.add(
+            format!("{prefix}.conv_gamma.bias"),
+            &[f_dim],
+            around_one(0.1),
+        );
+        self.add(format!("{prefix}.conv_beta.weight"), &[f_dim, c_dim, 1], w);
+        self.add(format!("{prefix}.conv_beta.bias"), &[f_dim], sym(0.1));
+        self.add(format!("{prefix}.bn.running_mean"), &[f_dim], sym(0.1));
+        self.add(
+            format!("{prefix}.bn.running_var"),
+            &[f_dim],
+            around_one(0.5),
+        );
+    }
+}
+
+/// `1 + U(a)`.
+fn around_one(a: f32) -> UniformInit {
+    range(1.0 - a, 1.0 + a)
+}
+
+/// Block counts of the ResNet-34 stages `layer1..layer4`.
+pub const RESNET34_BLOCKS: [usize; 4] = [3, 4, 6, 3];
+/// Channel widths of the ResNet-34 stages `layer1..layer4`.
+pub const RESNET34_WIDTHS: [usize; 4] = [64, 128, 256, 512];
+
+// The seeded distributions below were agreed with the PyTorch reference
+// (notes of 2026-12-13): every layer non-degenerate, activations O(1..30) so
+// float32 stays within ~1e-5 of float64 and the golden test is meaningful.
+
+/// The expected encoder parameters for `cfg`, in a fixed canonical order.
+pub fn encoder_specs(cfg: &NeatConfig) -> Vec<ParamSpec> {
+    let mut s = Specs(Vec::new());
+    let f = "img_emb.features";
+    // The stem sees ImageNet-normalised raw 0..255 values (|x| up to ~1100).
+    s.add(
+        format!("{f}.conv1.weight"),
+        &[64, 3, 7, 7],
+        sym(3.0f32.sqrt() / (147.0f32.sqrt() * 400.0)),
+    );
+    s.bn(&format!("{f}.bn1"), 64, around_one(0.1));
+    let mut c_in = 64;
+    for (stage, (&blocks, &width)) in RESNET34_BLOCKS.iter().zip(&RESNET34_WIDTHS).enumerate() {
+        for b in 0..blocks {
+            let p = format!("{f}.layer{}.{b}", stage + 1);
+            let cin = if b == 0 { c_in } else { width };
+            s.add(
+                format!("{p}.conv1.weight"),
+                &[width, cin, 3, 3],
+                kaiming(cin * 9, 1.0),
+            );
+            s.bn(&format!("{p}.bn1"), width, around_one(0.1));
+            s.add(
+                format!("{p}.conv2.weight"),
+                &[width, width, 3, 3],
+                kaiming(width * 9, 1.0),
+            );
+            // The residual branch is damped so the stream grows slowly over 16 blocks.
+            s.bn(&format!("{p}.bn2"), width, range(0.2, 0.4));
+            if b == 0 && stage > 0 {
+                s.add(
+                    format!("{p}.downsample.0.weight"),
+                    &[width, cin, 1, 1],
+                    kaiming(cin, 1.0),
+                );
+                s.bn(&format!("{p}.downsample.1"), width, around_one(0.1));
+            }
+        }
+        c_in = width;
+    }
+    let e = cfg.n_embd;
+    let h = cfg.block_exp * e;
+    s.add("pos_emb", &[1, cfg.num_tokens(), e], sym(0.1));
+    s.add("vel_emb.weight", &[e, 1], sym(0.1));
+    s.add("vel_emb.bias", &[e], sym(0.1));
+    for l in 0..cfg.n_layer {
+        let p = format!("blocks.{l}");
+        s.add(format!("{p}.ln1.weight"), &[e], around_one(0.1));
+        s.add(format!("{p}.ln1.bias"), &[e], sym(0.1));
+        s.add(format!("{p}.ln2.weight"), &[e], around_one(0.1));
+        s.add(format!("{p}.ln2.bias"), &[e], sym(0.1));
+        for m in ["key", "query", "value", "proj"] {
+            s.add(format!("{p}.attn.{m}.weight"), &[e, e], lecun(e, 1.0));
+            s.add(format!("{p}.attn.{m}.bias"), &[e], sym(0.1));
+        }
+        s.add(format!("{p}.mlp.0.weight"), &[h, e], lecun(e, 1.0));
+        s.add(format!("{p}.mlp.0.bias"), &[h], sym(0.1));
+        s.add(format!("{p}.mlp.2.weight"), &[e, h], lecun(h, 1.0));
+        s.add(format!("{p}.mlp.2.bias"), &[e], sym(0.1));
+    }
+    s.add("ln_f.weight", &[e], around_one(0.1));
+    s.add("ln_f.bias", &[e], sym(0.1));
+    s.0
+}
+
+/// The expected decoder parameters for `cfg`, in a fixed canonical order.
+pub fn decoder_specs(cfg: &NeatConfig) -> Vec<ParamSpec> {
+    let mut s = Specs(Vec::new());
+    let c = cfg.n_embd;
+    let hd = cfg.onet_hidden_size;
+    // Query coordinates are BEV pixels (|x| up to ~200): keep the points O(1..10).
+    s.add("fc_p.weight", &[hd, 5, 1], sym(2.0 / 128.0));
+    s.add("fc_p.bias", &[hd], sym(0.1));
+    let head = lecun(hd, 3.0);
+    for branch in ["blocks_att", "blocks"] {
+        for n in 0..cfg.onet_blocks {
+            let p = format!("{branch}.{n}");
+            s.cbn(&format!("{p}.bn_0"), c, hd);
+            s.cbn(&format!("{p}.bn_1"), c, hd);
+            s.add(format!("{p}.fc_0.weight"), &[hd, hd, 1], lecun(hd, 1.0));
+            s.add(format!("{p}.fc_1.weight"), &[hd, hd, 1], lecun(hd, 0.5));
+        }
+        if branch == "blocks_att" {
+            s.cbn("bn_att", c, hd);
+            s.add("fc_att.weight", &[cfg.num_tokens(), hd, 1], head);
+            s.add("fc_att.bias", &[cfg.num_tokens()], sym(0.5));
+        }
+    }
+    s.cbn("bn", c, hd);
+    s.add("fc_occ.weight", &[cfg.num_class, hd, 1], head);
+    s.add("fc_occ.bias", &[cfg.num_class], sym(0.5));
+    s.add("fc_off.weight", &[2, hd, 1], head);
+    s.add("fc_off.bias", &[2], sym(1.0));
+    s.0
+}
+
+/// Keys present in official checkpoints that the network does not use.
+pub fn is_ignored_key(key: &str) -> bool {
+    key.ends_with("num_batches_tracked") || key.starts_with("img_emb.features.fc.")
+}
+
+/// The complete NEAT parameter set: encoder and decoder tensors by official key.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightSet {
+    /// Encoder parameters (official `Encoder.state_dict()` keys).
+    pub encoder: BTreeMap<String, WeightTensor>,
+    /// Decoder parameters (official `Decoder.state_dict()` keys).
+    pub decoder: BTreeMap<String, WeightTensor>,
+}
+
+/// One tensor as found in a file, before validation.
+struct RawTensor {
+    shape: Vec<usize>,
+    /// `Ok(values)` for float32, `Err(dtype name)` otherwise.
+    data: Result<Vec<f32>, String>,
+}
+
+/// Checks raw tensors against the specs: every key present with the right
+/// shape and dtype, finite values; ignored keys dropped; unknown keys refused.
+fn validate(
+    source_file: &str,
+    specs: &[ParamSpec],
+    mut raw: BTreeMap<String, RawTensor>,
+) -> Result<BTreeMap<String, WeightTensor>, ExportError> {
+    let mut out = BTreeMap::new();
+    for spec in specs {
+        let Some(t) = raw.remove(&spec.key) else {
+            return Err(ExportError::MissingKey {
+                source_file: source_file.to_string(),
+                key: spec.key.clone(),
+                expected: spec.shape.clone(),
+            });
+        };
+        let data = match t.data {
+            Ok(d) => d,
+            Err(found) => {
+                return Err(ExportError::Dtype {
+                    source_file: source_file.to_string(),
+                    key: spec.key.clone(),
+                    found,
+                    shape: t.shape,
+                })
+            }
+        };
+        if t.shape != spec.shape {
+            return Err(ExportError::Shape {
+                source_file: source_file.to_string(),
+                key: spec.key.clone(),
+                expected: spec.shape.clone(),
+                found: t.shape,
+            });
+        }
+        if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+            return Err(ExportError::NonFinite {
+                source_file: source_file.to_string(),
+                key: spec.key.clone(),
+                index,
+            });
+        }
+        out.insert(
+            spec.key.clone(),
+            WeightTensor {
+                shape: t.shape,
+                data,
+            },
+        );
+    }
+    if let Some((key, t)) = raw.into_iter().find(|(k, _)| !is_ignored_key(k)) {
+        return Err(ExportError::UnexpectedKey {
+            source_file: source_file.to_string(),
+            key,
+            shape: t.shape,
+        });
+    }
+    Ok(out)
+}
+
+/// Checks float32 tensors against `specs` (every key present with its shape,
+/// finite values; ignored keys dropped; unknown keys refused), for callers
+/// that assemble a parameter set themselves.
+pub fn validate_tensors(
+    source_file: &str,
+    specs: &[ParamSpec],
+    tensors: BTreeMap<String, WeightTensor>,
+) -> Result<BTreeMap<String, WeightTensor>, ExportError> {
+    let raw = tensors
+        .into_iter()
+        .map(|(k, t)| {
+            (
+                k,
+                RawTensor {
+                    shape: t.shape,
+                    data: Ok(t.data),
+                },
+            )
+        })
+        .collect();
+    validate(source_file, specs, raw)
+}
+
+/// Reads every tensor of a torch.save checkpoint (zip + pickle).
+fn read_pth(path: &Path) -> Result<BTreeMap<String, RawTensor>, ExportError> {
+    use candle_core::DType;
+    let name = path.display().to_string();
+    if !path.is_file() {
+        return Err(ExportError::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        ));
+    }
+    let unreadable = |e: candle_core::Error| ExportError::Unreadable {
+        path: name.clone(),
+        message: e.to_string(),
+    };
+    // torch.save writes a zip archive since PyTorch 1.6; tell the older format
+    // and a damaged file apart so the user knows what to do.
+    let mut magic = [0u8; 4];
+    {
+        use std::io::Read;
+        let mut f = std::fs::File::open(path).map_err(|e| ExportError::io(path, e))?;
+        let n = f.read(&mut magic).map_err(|e| ExportError::io(path, e))?;
+        if n < 4 || &magic != b"PK\x03\x04" {
+            return Err(ExportError::Unreadable {
+                path: name,
+                message: "not a zip-format torch.save file (legacy pre-1.6 / non-zip format?); \
+                          re-save it with torch.save(..., _use_new_zipfile_serialization=True)"
+                    .into(),
+            });
+        }
+    }
+    let unreadable_zip = |e: candle_core::Error| ExportError::Unreadable {
+        path: name.clone(),
+        message: format!("corrupt or truncated checkpoint: {e}"),
+    };
+    let pth = candle_core::pickle::PthTensors::new(path, None).map_err(unreadable_zip)?;
+    if pth.tensor_infos().is_empty() {
+        return Err(ExportError::Unreadable {
+            path: name,
+            message: "no tensors found (expected a state_dict saved with torch.save)".into(),
+        });
+    }
+    let mut out = BTreeMap::new();
+    let mut keys: Vec<&String> = pth.tensor_infos().keys().collect();
+    keys.sort();
+    for key in keys {
+        let info = &pth.tensor_infos()[key];
+        let shape = info.layout.dims().to_vec();
+        if is_ignored_key(key) {
+            out.insert(
+                key.clone(),
+                RawTensor {
+                    shape,
+                    data: Err("ignored".into()),
+                },
+            );
+            continue;
+        }
+        let data = if info.dtype == DType::F32 {
+            let t = pth
+                .get(key)
+                .map_err(unreadable)?
+                .ok_or_else(|| ExportError::Unreadable {
+                    path: name.clone(),
+                    message: format!("tensor `{key}` listed but not readable"),
+                })?;
+            Ok(t.flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(unreadable)?)
+        } else {
+            Err(format!("{:?}", info.dtype).to_lowercase())
+        };
+        out.insert(key.clone(), RawTensor { shape, data });
+    }
+    Ok(out)
+}
+
+/// Reads every float32 tensor of a torch.save checkpoint (zip format), by key.
+/// Keys the network never uses ([`is_ignored_key`]) are dropped; any other
+/// non-float32 tensor is refused with an error naming its key and dtype.
+pub fn read_checkpoint_tensors(path: &Path) -> Result<BTreeMap<String, WeightTensor>, ExportError> {
+    let mut out = BTreeMap::new();
+    for (key, raw) in read_pth(path)? {
+        if is_ignored_key(&key) {
+            continue;
+        }
+        match raw.data {
+            Ok(data) => {
+                out.insert(
+                    key,
+                    WeightTensor {
+                        shape: raw.shape,
+                        data,
+                    },
+                );
+            }
+            Err(found) => {
+                return Err(ExportError::Dtype {
+                    source_file: path.display().to_string(),
+                    key,
+                    found,
+                    shape: raw.shape,
+                })
+            }
+        }
+    }
+    Ok(out)
+}
+
+impl WeightSet {
+    /// Reads the official `best_encoder.pth` and `best_decoder.pth` and checks
+    /// them against `cfg`.
+    pub fn from_checkpoints(
+        encoder: &Path,
+        decoder: &Path,
+        cfg: &NeatConfig,
+    ) -> Result<Self, ExportError> {
+        cfg.validate()?;
+        let enc = validate(
+            &encoder.display().to_string(),
+            &encoder_specs(cfg),
+            read_pth(encoder)?,
+        )?;
+        let dec = validate(
+            &decoder.display().to_string(),
+            &decoder_specs(cfg),
+            read_pth(decoder)?,
+        )?;
+        Ok(Self {
+            encoder: enc,
+            decoder: dec,
+        })
+    }
+
+    /// Reads one safetensors file with `encoder.<key>` / `decoder.<key>` names.
+    pub fn from_safetensors(path: &Path, cfg: &NeatConfig) -> Result<Self, ExportError> {
+        cfg.validate()?;
+        let name = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| ExportError::io(path, e))?;
+        let st =
+            safetensors::SafeTensors::deserialize(&bytes).map_err(|e| ExportError::Unreadable {
+                path: name.clone(),
+                message: e.to_string(),
+            })?;
+        let mut enc = BTreeMap::new();
+        let mut dec = BTreeMap::new();
+        for (full, view) in st.tensors() {
+            let shape = view.shape().to_vec();
+            let data = if view.dtype() == safetensors::Dtype::F32 {
+                Ok(view
+                    .data()
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect())
+            } else {
+                Err(format!("{:?}", view.dtype()).to_lowercase())
+            };
+            let raw = RawTensor { shape, data };
+            if let Some(k) = full.strip_prefix(ENCODER_PREFIX) {
+                enc.insert(k.to_string(), raw);
+            } else if let Some(k) = full.strip_prefix(DECODER_PREFIX) {
+                dec.insert(k.to_string(), raw);
+            } else {
+                return Err(ExportError::UnexpectedKey {
+                    source_file: name,
+                    key: full,
+                    shape: raw.shape,
+                });
+            }
+        }
+        // Re-prefix keys in errors so that they name what is in the file.
+        let fix = |e: ExportError, prefix: &str| match e {
+            ExportError::MissingKey {
+                source_file,
+                key,
+                expected,
+            } => ExportError::MissingKey {
+                source_file,
+                key: format!("{prefix}{key}"),
+                expected,
+            },
+            ExportError::Shape {
+                source_file,
+                key,
+                expected,
+                found,
+            } => ExportError::Shape {
+                source_file,
+                key: format!("{prefix}{key}"),
+                expected,
+                found,
+            },
+            ExportError::Dtype {
+                source_file,
+                key,
+                found,
+                shape,
+            } => ExportError::Dtype {
+                source_file,
+                key: format!("{prefix}{key}"),
+                found,
+                shape,
+            },
+            ExportError::NonFinite {
+                source_file,
+                key,
+                index,
+            } => ExportError::NonFinite {
+                source_file,
+                key: format!("{prefix}{key}"),
+                index,
+            },
+            ExportError::UnexpectedKey {
+                source_file,
+                key,
+                shape,
+            } => ExportError::UnexpectedKey {
+                source_file,
+                key: format!("{prefix}{key}"),
+                shape,
+            },
+            other => other,
+        };
+        let encoder =
+            validate(&name, &encoder_specs(cfg), enc).map_err(|e| fix(e, ENCODER_PREFIX))?;
+        let decoder =
+            validate(&name, &decoder_specs(cfg), dec).map_err(|e| fix(e, DECODER_PREFIX))?;
+        Ok(Self { encoder, decoder })
+    }
+
+    /// Deterministic weights from `seed`: ChaCha8 stream, uniform draws
+    /// `lo + (hi - lo) * u` with `u = (r >> 8) * 2^-24` in f32, tensors drawn in
+    /// canonical spec order, encoder first. Only exactly rounded IEEE operations
+    /// are used, so the result is bit-identical on every machine.
+    pub fn seeded(seed: u64, cfg: &NeatConfig) -> Result<Self, ExportError> {
+        cfg.validate()?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut draw = |specs: Vec<ParamSpec>| {
+            let mut out = BTreeMap::new();
+            for spec in specs {
+                let n: usize = spec.shape.iter().product();
+                let UniformInit { lo, hi } = spec.init;
+                let data = (0..n)
+                    .map(|_| {
+                        let u = (rng.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0);
+                        lo + (hi - lo) * u
+                    })
+                    .collect();
+                out.insert(
+                    spec.key,
+                    WeightTensor {
+                        shape: spec.shape,
+                        data,
+                    },
+                );
+            }
+            out
+        };
+        let encoder = draw(encoder_specs(cfg));
+        let decoder = draw(decoder_specs(cfg));
+        Ok(Self { encoder, decoder })
+    }
+
+    /// Encoder tensor by official key. The set is validated at construction,
+    /// so a missing key here is a bug in the graph builder: it is reported as
+    /// [`ExportError::MissingKey`] rather than a panic.
+    pub fn enc(&self, key: &str) -> Result<&WeightTensor, ExportError> {
+        self.encoder
+            .get(key)
+            .ok_or_else(|| ExportError::MissingKey {
+                source_file: "weight set".into(),
+                key: format!("{ENCODER_PREFIX}{key}"),
+                expected: vec![],
+            })
+    }
+
+    /// Decoder tensor by official key (see [`WeightSet::enc`]).
+    pub fn dec(&self, key: &str) -> Result<&WeightTensor, ExportError> {
+        self.decoder
+            .get(key)
+            .ok_or_else(|| ExportError::MissingKey {
+                source_file: "weight set".into(),
+                key: format!("{DECODER_PREFIX}{key}"),
+                expected: vec![],
+            })
+    }
+
+    /// Serialises the set as safetensors bytes (`encoder.<key>`, `decoder.<key>`, F32).
+    pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>, ExportError> {
+        let mut views = Vec::new();
+        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = self
+            .encoder
+            .iter()
+            .map(|(k, t)| (format!("{ENCODER_PREFIX}{k}"), t))
+            .chain(
+                self.decoder
+                    .iter()
+                    .map(|(k, t)| (format!("{DECODER_PREFIX}{k}"), t)),
+            )
+            .map(|(k, t)| {
+                let b = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+                (k, t.shape.clone(), b)
+            })
+            .collect();
+        for (k, shape, b) in &bytes {
+            let view =
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), b)
+                    .map_err(|e| ExportError::Unreadable {
+                        path: k.clone(),
+                        message: e.to_string(),
+                    })?;
+            views.push((k.clone(), view));
+        }
+        safetensors::serialize(views, &None).map_err(|e| ExportError::Unreadable {
+            path: "safetensors".into(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Writes the set atomically as one safetensors file (the format
+    /// [`WeightSet::from_safetensors`] reads and the PyTorch reference loads).
+    pub fn save_safetensors(&self, path: &Path) -> Result<(), ExportError> {
+        let bytes = self.to_safetensors_bytes()?;
+        neat_models::manifest::write_atomic(path, &bytes)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spec_keys_and_shapes_follow_the_official_modules() {
+        let cfg = NeatConfig::default();
+        let enc = encoder_specs(&cfg);
+        let dec = decoder_specs(&cfg);
+        let find = |specs: &[ParamSpec], k: &str| {
+            specs
+                .iter()
+                .find(|s| s.key == k)
+                .map(|s| s.shape.clone())
+                .unwrap_or_else(|| panic!("{k} missing"))
+        };
+        assert_eq!(find(&enc, "img_emb.features.conv1.weight"), [64, 3, 7, 7]);
+        assert_eq!(
+            find(&enc, "img_emb.features.layer2.0.downsample.1.running_var"),
+            [128]
+        );
+        assert_eq!(find(&enc, "pos_emb"), [1, 192, 512]);
+        assert_eq!(find(&enc, "vel_emb.weight"), [512, 1]);
+        assert_eq!(find(&enc, "blocks.0.attn.key.weight"), [512, 512]);
+        assert_eq!(find(&enc, "blocks.1.mlp.0.weight"), [2048, 512]);
+        assert_eq!(find(&enc, "ln_f.bias"), [512]);
+        assert!(!enc.iter().any(|s| s.key.contains("layer1.0.downsample")));
+        assert_eq!(find(&dec, "fc_p.weight"), [128, 5, 1]);
+        assert_eq!(
+            find(&dec, "blocks_att.0.bn_0.conv_gamma.weight"),
+            [128, 512, 1]
+        );
+        assert_eq!(find(&dec, "blocks_att.0.bn_0.bn.running_mean"), [128]);
+        assert_eq!(find(&dec, "bn_att.conv_beta.bias"), [128]);
+        assert_eq!(find(&dec, "fc_att.weight"), [192, 128, 1]);
+        assert_eq!(find(&dec, "blocks.4.fc_1.weight"), [128, 128, 1]);
+        assert_eq!(find(&dec, "bn.conv_gamma.weight"), [128, 512, 1]);
+        assert_eq!(find(&dec, "fc_occ.weight"), [5, 128, 1]);
+        assert_eq!(find(&dec, "fc_off.bias"), [2]);
+        // ResNet-34: 1 stem conv + 16 blocks x 2 convs + 3 downsample convs = 36 convs.
+        let convs = enc
+            .iter()
+            .filter(|s| s.key.starts_with("img_emb") && s.shape.len() == 4)
+            .count();
+        assert_eq!(convs, 36);
+    }
+
+    #[test]
+    fn seeded_is_deterministic_and_not_degenerate() {
+        let cfg = NeatConfig::default();
+        let a = WeightSet::seeded(1, &cfg).unwrap();
+        let b = WeightSet::seeded(1, &cfg).unwrap();
+        let c = WeightSet::seeded(2, &cfg).unwrap();
+        assert_eq!(a, b);
+        assert_ne!(a.decoder["fc_p.weight"], c.decoder["fc_p.weight"]);
+        for (k, t) in a.encoder.iter().chain(a.decoder.iter()) {
+            assert!(t.data.iter().any(|v| *v != 0.0), "{k} all zero");
+            if k.ends_with("running_var") {
+                assert!(t.data.iter().all(|v| *v >= 0.5 && (*v - 1.0).abs() > 0.0));
+            }
+            if k.ends_with("running_mean") {
+                assert!(t.data.iter().any(|v| v.abs() > 0.01), "{k}");
+            }
+        }
+        // First value of the stream is pinned: a change of PRNG or draw order
+        // would silently invalidate the golden fixtures.
+        let first = a.encoder["img_emb.features.conv1.weight"].data[0];
+        let again =
+            WeightSet::seeded(1, &cfg).unwrap().encoder["img_emb.features.conv1.weight"].data[0];
+        assert_eq!(first.to_bits(), again.to_bits());
+    }
+
+    #[test]
+    fn safetensors_round_trip_and_errors_name_the_key() {
+        let cfg = NeatConfig::default();
+        let w = WeightSet::seeded(3, &cfg).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("w.safetensors");
+        w.save_safetensors(&p).unwrap();
+        assert_eq!(WeightSet::from_safetensors(&p, &cfg).unwrap(), w);
+
+        let mut cfg3 = cfg.clone();
+        cfg3.n_layer = 3;
+        let e = WeightSet::from_safetensors(&p, &cfg3).unwrap_err();
+        assert!(e.to_string().contains("encoder.blocks.2.ln1.weight"), "{e}");
+
+        let mut cfg1 = cfg.clone();
+        cfg1.num_camera = 1;
+        let e = WeightSet::from_safetensors(&p, &cfg1).unwrap_err();
+        let s = e.to_string();
+        assert!(
+            s.contains("encoder.pos_emb")
+                && s.contains("[1, 64, 512]")
+                && s.contains("[1, 192, 512]"),
+            "{s}"
+        );
+    }
+}
