@@ -15,7 +15,11 @@
 //! asserts that fewer than 5 % of the steps were left out. Some segments
 //! are generated 0..2 mm long (a stopping car) to exercise short vectors.
 //!
-//! Case count: 1e5 sequences (override with `NEAT_CONTROL_CASES`).
+//! Case count: 1e5 sequences (override with `NEAT_CONTROL_CASES`). For the
+//! big run proptest draws a 64-bit seed per sequence and the 200 steps are
+//! expanded from it with a fast generator (same distributions as the
+//! structured strategy): building 1e5 x 200 structured values dominated the
+//! run time. The random-config test uses the structured, shrinkable strategy.
 
 mod common;
 
@@ -64,6 +68,66 @@ fn step_strategy(count: usize) -> impl Strategy<Value = Step> {
                 red,
             }
         })
+}
+
+/// SplitMix64, to expand a proptest-drawn seed into a sequence quickly.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [lo, hi).
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
+    }
+}
+
+/// The distributions of `step_strategy`, drawn from a seed.
+fn sequence_from_seed(seed: u64) -> Vec<Step> {
+    let mut r = SplitMix(seed);
+    let count = if r.next() % 7 < 6 {
+        4
+    } else {
+        2 + (r.next() % 7) as usize
+    };
+    (0..STEPS)
+        .map(|_| {
+            let start = [r.uniform(-2.0, 2.0) as f32, r.uniform(-3.0, 1.0) as f32];
+            let mut p = [start[0] as f64, start[1] as f64];
+            let mut waypoints = vec![start];
+            for _ in 1..count {
+                let len = if r.next() % 10 < 9 {
+                    r.uniform(0.0, 3.5)
+                } else {
+                    r.uniform(0.0, 2e-3)
+                };
+                let pi = std::f64::consts::PI;
+                let h = if r.next() % 4 < 3 {
+                    r.uniform(-0.7, 0.7)
+                } else {
+                    r.uniform(-pi, pi)
+                };
+                p = [p[0] + len * h.sin(), p[1] - len * h.cos()];
+                waypoints.push([p[0] as f32, p[1] as f32]);
+            }
+            let speed = if r.next() % 4 < 3 {
+                r.uniform(0.0, 8.0)
+            } else {
+                r.uniform(0.0, 0.6)
+            };
+            Step {
+                waypoints,
+                speed: speed as f32,
+                target: [r.uniform(-40.0, 40.0) as f32, r.uniform(-60.0, 20.0) as f32],
+                red: r.next().is_multiple_of(10),
+            }
+        })
+        .collect()
 }
 
 fn sequence_strategy() -> impl Strategy<Value = Vec<Step>> {
@@ -163,8 +227,8 @@ fn fixed_matches_float_law_1e5_sequences() {
     });
     let counts = Counts::default();
     let started = std::time::Instant::now();
-    let result = runner.run(&sequence_strategy(), |seq| {
-        run_sequence(&cfg, &seq, &counts)
+    let result = runner.run(&any::<u64>(), |seed| {
+        run_sequence(&cfg, &sequence_from_seed(seed), &counts)
     });
     if let Err(e) = result {
         panic!("{e}");
