@@ -12,7 +12,7 @@ use neat_models::NeatConfig;
 use std::time::Instant;
 use tract_onnx::prelude::*;
 
-fn plan(bytes: &[u8], shapes: &[Vec<usize>]) -> TractResult<TypedRunnableModel<TypedModel>> {
+fn plan(bytes: &[u8], shapes: &[Vec<usize>]) -> TractResult<std::sync::Arc<TypedRunnableModel>> {
     let mut m = tract_onnx::onnx().model_for_read(&mut &bytes[..])?;
     for (i, s) in shapes.iter().enumerate() {
         m = m.with_input_fact(i, f32::fact(s).into())?;
@@ -52,7 +52,7 @@ fn main() -> TractResult<()> {
     for form in [FieldForm::Naive, FieldForm::Factored] {
         let bytes = build_field(&w, &cfg, form)?;
         let p = plan(&bytes, &shapes)?;
-        let mut state = SimpleState::new(p.clone())?;
+        let mut state = p.spawn()?;
         let mut times = Vec::with_capacity(frames);
         for _ in 0..frames + 2 {
             let t0 = Instant::now();

@@ -140,10 +140,17 @@ fn load_with_decoder(decoder: &str) -> Result<WeightSet, ExportError> {
 }
 
 #[test]
-fn partial_encoder_checkpoint_names_the_missing_key() {
+fn small_encoder_checkpoint_is_refused_with_key_and_both_shapes() {
     let e = load_with_decoder("decoder_tiny.pth").unwrap_err();
-    assert!(matches!(e, ExportError::MissingKey { .. }), "{e}");
-    assert!(e.to_string().contains("encoder_small.pth"), "{e}");
+    assert!(matches!(e, ExportError::Shape { .. }), "{e}");
+    let s = e.to_string();
+    assert!(
+        s.contains("encoder_small.pth")
+            && s.contains("img_emb.features.conv1.weight")
+            && s.contains("[64, 3, 7, 7]")
+            && s.contains("[4, 3, 3, 3]"),
+        "{s}"
+    );
 }
 
 #[test]

@@ -5,7 +5,7 @@ use neat_models::NeatConfig;
 use tract_onnx::prelude::*;
 
 /// An optimised, runnable tract plan.
-pub type Plan = TypedRunnableModel<TypedModel>;
+pub type Plan = std::sync::Arc<TypedRunnableModel>;
 
 /// Loads ONNX bytes with concrete input shapes and optimises them.
 pub fn plan(bytes: &[u8], shapes: &[Vec<usize>]) -> Plan {
