@@ -1,1 +1,29 @@
-//! placeholder, replaced by the crate's issue
+//! Vehicle plant model for hardware-in-the-loop (HIL) tests of the NEAT runtime.
+//!
+//! - [`vehicle`]: kinematic bicycle (rear-axle reference) with first-order
+//!   actuator lag on steer, throttle and brake, a steering rate limit, speed
+//!   dynamics with drag, rolling resistance and brake deceleration, no reverse.
+//! - [`route`]: the route as a polyline with arc length; projection gives
+//!   lateral error, heading error and progress.
+//! - [`light`]: a scripted traffic light (stop line on the route, timed phases).
+//! - [`plant`]: [`Plant`] ties them together, advanced by explicit time in
+//!   whole fixed steps (lockstep-friendly, bit-reproducible), and produces the
+//!   route target point and "scripted perception" (waypoints from the route
+//!   geometry plus a red-light flag) in the NEAT ego frame ([`frames`]).
+//!
+//! The model itself is pure Rust without I/O; [`can`] puts it on a CAN bus
+//! like a real vehicle (E2E-protected frames at their DBC rates).
+
+pub mod can;
+pub mod error;
+pub mod frames;
+pub mod light;
+pub mod plant;
+pub mod route;
+pub mod vehicle;
+
+pub use error::PlantError;
+pub use light::{LightPhase, LightSchedule, TrafficLight};
+pub use plant::{Plant, PlantConfig, ScriptedFrame, Tracking};
+pub use route::{Projection, Route, RouteBuilder};
+pub use vehicle::{Actuation, VehicleParams, VehicleState};
