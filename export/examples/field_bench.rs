@@ -65,6 +65,25 @@ fn main() -> TractResult<()> {
             std::hint::black_box(out);
         }
         times.drain(..2);
+        if std::env::var_os("NEAT_PROFILE").is_some() {
+            // Time per op kind over a few frames (tract's eval, wrapped).
+            let mut per_op: std::collections::BTreeMap<String, f64> = Default::default();
+            for _ in 0..3 {
+                let inputs = tvec!(feats.clone(), target.clone().into(), queries.clone().into());
+                state.run_plan_with_eval(inputs, |ctx, st, node, inp| {
+                    let t0 = Instant::now();
+                    let r = tract_onnx::tract_core::plan::eval(ctx, st, node, inp);
+                    let name = node.op().name().to_string();
+                    *per_op.entry(name).or_default() += t0.elapsed().as_secs_f64() * 1e3 / 3.0;
+                    r
+                })?;
+            }
+            let mut v: Vec<_> = per_op.into_iter().collect();
+            v.sort_by(|a, b| b.1.total_cmp(&a.1));
+            for (k, ms) in v.iter().take(8) {
+                println!("    {k:24} {ms:8.2} ms/frame");
+            }
+        }
         times.sort_by(|a, b| a.total_cmp(b));
         let med = times[times.len() / 2];
         println!(
