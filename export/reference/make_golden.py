@@ -137,6 +137,12 @@ def main() -> int:
             "red_light_count": torch.tensor([r["red_light_count"]], dtype=torch.int64),
             "plan_len": torch.tensor([plan_len], dtype=torch.int64),
         }
+        # Margin of the red-light decision per light query: |logit_red - best other logit|.
+        # Below the golden tolerance, an implementation within tolerance may flip that query.
+        red_logit = occ_light[0, cfg.red_light_class]
+        others = torch.cat((occ_light[0, : cfg.red_light_class], occ_light[0, cfg.red_light_class + 1 :]))
+        red_margin = (red_logit - others.max(0).values).abs()
+        tensors["red_light_min_margin"] = red_margin.min().reshape(1)
         att = r["attention"][0]  # [T, P]
         n_tok = att.shape[0]
         s = {
@@ -152,6 +158,8 @@ def main() -> int:
             "attention_entropy_uniform_nats": float(np.log(n_tok)),
             "waypoints_m": r["waypoints_pass1"].tolist(),
             "waypoints_pass2_m": r["waypoints_pass2"].tolist(),
+            "red_light_decision_min_margin": float(red_margin.min()),
+            "red_light_queries_margin_below_1e-4": int((red_margin < 1e-4).sum()),
             "occupancy_argmax_histogram_light": torch.bincount(
                 occ_light.argmax(dim=1).reshape(-1), minlength=cfg.num_class).tolist(),
         }
