@@ -723,12 +723,14 @@ mod tests {
                 assert!(t.data.iter().any(|v| v.abs() > 0.01), "{k}");
             }
         }
-        // First value of the stream is pinned: a change of PRNG or draw order
-        // would silently invalidate the golden fixtures.
-        let first = a.encoder["img_emb.features.conv1.weight"].data[0];
-        let again =
-            WeightSet::seeded(1, &cfg).unwrap().encoder["img_emb.features.conv1.weight"].data[0];
-        assert_eq!(first.to_bits(), again.to_bits());
+        // Values are pinned: a change of PRNG, draw order or distributions
+        // would silently invalidate the golden fixtures made from seed 1.
+        let bits = |t: &WeightTensor| [t.data[0].to_bits(), t.data[1].to_bits()];
+        assert_eq!(
+            bits(&a.encoder["img_emb.features.conv1.weight"]),
+            [0x3813ef08, 0xb89212c0]
+        );
+        assert_eq!(bits(&a.decoder["fc_off.bias"]), [0xbeeab848, 0x3e906134]);
     }
 
     #[test]
