@@ -1,10 +1,271 @@
-//! `neat-rt run` (being built under issue 6).
+//! `neat-rt run --config neat.toml`: the real-time runtime on a vehicle bus.
+//!
+//! Loads and validates the config, the model (or scripted perception), opens
+//! the CAN interface, then runs the task set (control, CAN I/O, perception,
+//! logger) until SIGINT/SIGTERM or `--ticks`; on a signal it sends safe-stop
+//! frames for at least 3 periods and exits 0. Prints a summary with the
+//! control loop's wake-up latency (min/p50/p99/p99.9/max).
+
+use anyhow::Context;
+use neat_runtime::config::RuntimeConfig;
+use neat_runtime::perception::{EgoState, Perceived, PerceptionSource, ScriptedPerception};
+use neat_runtime::realtime::{self, RunOptions, RunSummary};
+use std::path::PathBuf;
 
 /// Arguments of `neat-rt run`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Runtime configuration (TOML).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Stop after this many control ticks (then safe stop and exit).
+    #[arg(long)]
+    pub ticks: Option<u64>,
+    /// Print the example configuration with every default and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// The NEAT network (`neat-perception`) fed by a frame source; the live speed
+/// and route target replace the frame's recorded ones.
+pub struct ModelPerception {
+    engine: neat_perception::Perception,
+    source: Box<dyn neat_perception::FrameSource + Send>,
+    frame: neat_perception::CameraFrame,
+    /// Last error, for the caller's (non-real-time) log.
+    pub last_error: Option<String>,
+}
+
+impl ModelPerception {
+    /// Wraps a loaded engine and a frame source.
+    pub fn new(
+        engine: neat_perception::Perception,
+        source: Box<dyn neat_perception::FrameSource + Send>,
+    ) -> Self {
+        Self {
+            engine,
+            source,
+            frame: neat_perception::CameraFrame::blank(1, 1),
+            last_error: None,
+        }
+    }
+}
+
+impl PerceptionSource for ModelPerception {
+    fn perceive(&mut self, ego: &EgoState) -> Perceived {
+        match self.source.next_frame(&mut self.frame) {
+            Ok(true) => {}
+            Ok(false) => return Perceived::Exhausted,
+            Err(e) => {
+                self.last_error = Some(e.to_string());
+                return Perceived::Failed;
+            }
+        }
+        self.frame.speed_mps = ego.speed_mps;
+        self.frame.target_point_m = ego.target_m;
+        match self.engine.run(&self.frame) {
+            Ok(out) => Perceived::Ok {
+                waypoints: out.waypoints_m,
+                red_light: out.red_light,
+            },
+            Err(e) => {
+                // NaN/inf in the network's outputs (not in its inputs).
+                let nan = matches!(
+                    e,
+                    neat_perception::PerceptionError::Decode(
+                        neat_models::decode::DecodeError::NonFinite { .. }
+                    )
+                );
+                self.last_error = Some(e.to_string());
+                if nan {
+                    Perceived::NonFinite
+                } else {
+                    Perceived::Failed
+                }
+            }
+        }
+    }
+}
+
+/// Straight-road scripted waypoints: four points ahead spaced for the cruise
+/// speed at NEAT's 0.5 s step, red light in a time window after start.
+pub fn straight_script(
+    cruise_mps: f32,
+    red: Option<(f64, f64)>,
+    start_ns: u64,
+) -> impl FnMut(&EgoState) -> Perceived + Send {
+    move |ego| {
+        let t_s = ego.now_ns.saturating_sub(start_ns) as f64 * 1e-9;
+        let red_light = red.is_some_and(|(a, b)| t_s >= a && t_s < b);
+        let mut waypoints = neat_models::Waypoints::new();
+        for i in 1..=4 {
+            let _ = waypoints.push([0.0, -cruise_mps * 0.5 * i as f32]);
+        }
+        Perceived::Ok {
+            waypoints,
+            red_light,
+        }
+    }
+}
+
+/// Builds the configured perception source.
+pub fn perception_from_config(
+    cfg: &RuntimeConfig,
+) -> anyhow::Result<(Box<dyn PerceptionSource>, neat_models::ControllerConfig)> {
+    let p = &cfg.perception;
+    let mut controller = neat_models::ControllerConfig::default();
+    let src: Box<dyn PerceptionSource> = match p.mode.as_str() {
+        "scripted" => {
+            let red = p.scripted_red_from_s.zip(p.scripted_red_to_s);
+            Box::new(ScriptedPerception::new(straight_script(
+                p.scripted_speed_mps,
+                red,
+                neat_runtime::rt::monotonic_ns(),
+            )))
+        }
+        _ => {
+            let engine = neat_perception::Perception::load(
+                &p.model_dir,
+                neat_perception::PerceptionOptions {
+                    threads: p.threads,
+                    ..Default::default()
+                },
+            )
+            .with_context(|| format!("perception.model_dir {}", p.model_dir.display()))?;
+            controller = engine.config().controller;
+            let source: Box<dyn neat_perception::FrameSource + Send> = if p.source == "synthetic" {
+                Box::new(neat_perception::SyntheticSource::new(400, 300, None))
+            } else {
+                Box::new(
+                    neat_perception::DatasetSource::open(
+                        std::path::Path::new(&p.source),
+                        0..u64::MAX,
+                    )
+                    .with_context(|| format!("perception.source {}", p.source))?,
+                )
+            };
+            Box::new(ModelPerception::new(engine, source))
+        }
+    };
+    if let Some(path) = &p.neat_config {
+        controller = neat_models::NeatConfig::from_file(path)
+            .with_context(|| format!("perception.neat_config {}", path.display()))?
+            .controller;
+    }
+    Ok((src, controller))
+}
+
+/// Boxed perception sources are perception sources.
+struct Boxed(Box<dyn PerceptionSource>);
+impl PerceptionSource for Boxed {
+    fn perceive(&mut self, ego: &EgoState) -> Perceived {
+        self.0.perceive(ego)
+    }
+}
+
+/// Run options from a config.
+pub fn options_from_config(
+    cfg: &RuntimeConfig,
+    controller: neat_models::ControllerConfig,
+    ticks: Option<u64>,
+) -> RunOptions {
+    RunOptions {
+        params: cfg.control_params(),
+        controller,
+        rt_control: cfg.realtime.control,
+        rt_perception: cfg.realtime.perception,
+        perception_min_period_ns: (cfg.perception.min_period_ms * 1e6) as u64,
+        exit_safe_stop_periods: cfg.control.exit_safe_stop_periods,
+        max_ticks: ticks,
+        telemetry_path: cfg.logging.telemetry.clone(),
+        log_path: cfg.logging.log.clone(),
+    }
+}
+
+/// Prints a run summary.
+pub fn print_summary(s: &RunSummary, period_ns: u64) {
+    let [min, p50, p99, p999, max] = realtime::percentiles(&s.wake_latency_ns);
+    let secs = s.elapsed_ns as f64 * 1e-9;
+    println!(
+        "ticks              {} in {:.2} s ({:.1} Hz; period {} ms)",
+        s.ticks,
+        secs,
+        s.ticks as f64 / secs.max(1e-9),
+        period_ns / 1_000_000
+    );
+    println!(
+        "frames sent        {} (tx errors {}, tx dropped {})",
+        s.frames_sent, s.tx_errors, s.tx_dropped
+    );
+    println!(
+        "rx events          {} (dropped {})",
+        s.rx_events, s.rx_dropped
+    );
+    println!(
+        "perception         {} results ({:.1} Hz)",
+        s.perception_frames,
+        s.perception_frames as f64 / secs.max(1e-9)
+    );
+    println!(
+        "wake-up latency us min {:.1} p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}",
+        min as f64 / 1e3,
+        p50 as f64 / 1e3,
+        p99 as f64 / 1e3,
+        p999 as f64 / 1e3,
+        max as f64 / 1e3
+    );
+    println!("overruns           {}", s.overruns);
+    println!("faults seen        {}", s.faults_seen);
+    println!(
+        "final state        {}",
+        s.final_state.map(|x| x.name()).unwrap_or("none")
+    );
+    println!(
+        "scheduling         fifo={} mlocked={} pinned={}",
+        s.granted.fifo, s.granted.mlocked, s.granted.pinned
+    );
+    println!("log events dropped {}", s.log_dropped);
+}
 
 /// Runs `neat-rt run`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`neat-rt run` is not available in this build yet (issue 6)")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.print_config {
+        print!("{}", RuntimeConfig::example_toml());
+        return Ok(());
+    }
+    let cfg = match &args.config {
+        Some(p) => RuntimeConfig::from_file(p)?,
+        None => anyhow::bail!("`--config FILE` is required (see `neat-rt run --print-config`)"),
+    };
+    let (src, controller) = perception_from_config(&cfg)?;
+    let opts = options_from_config(&cfg, controller, args.ticks);
+    realtime::install_signal_handlers().context("installing SIGINT/SIGTERM handlers")?;
+    let summary = match cfg.can.transport.as_str() {
+        "virtual" => {
+            let bus = neat_can::VirtualBus::new(1024);
+            realtime::run(&opts, move || Ok(bus.open(&[], true)), Boxed(src))
+        }
+        _ => {
+            let iface = cfg.can.interface.clone();
+            realtime::run(
+                &opts,
+                move || {
+                    let inbox = neat_can::Inbox::for_node(
+                        neat_can::spec::Node::Neat,
+                        Default::default(),
+                        0,
+                    );
+                    let specs: Vec<_> = inbox.specs().collect();
+                    neat_can::socketcan_bus::open(
+                        &neat_can::socketcan_bus::SocketCanConfig::new(&iface)
+                            .with_filters_for(specs),
+                    )
+                },
+                Boxed(src),
+            )
+        }
+    }
+    .with_context(|| format!("can.interface {}", cfg.can.interface))?;
+    print_summary(&summary, opts.params.period_ns);
+    Ok(())
 }
