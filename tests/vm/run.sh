@@ -27,7 +27,7 @@
 # elsewhere (e.g. an exported model) are listed, one path per line relative to
 # the workspace root, in tests/vm/extra-paths.txt, or in VM_EXTRA_PATHS
 # (space-separated); they are copied to the same absolute path. /tmp in the
-# guest is a tmpfs (half the guest memory).
+# guest lives in the RAM-backed root file system.
 #
 # Environment (all optional):
 #   ACCEL=auto|kvm|tcg   accelerator (auto: KVM only with real VT-x/AMD-V)
@@ -279,7 +279,7 @@ export PATH=/usr/bin:/bin HOME=/tmp TMPDIR=/tmp
 mount -t proc proc /proc
 mount -t sysfs sysfs /sys
 mount -t devtmpfs devtmpfs /dev
-mount -t tmpfs tmpfs /tmp
+chmod 1777 /tmp   # rootfs is RAM already; a tmpfs here would hide packed files under /tmp
 mkdir -p /dev/shm && mount -t tmpfs tmpfs /dev/shm
 exec </dev/console >/dev/console 2>&1
 up() { cut -d' ' -f1 /proc/uptime; }
@@ -307,7 +307,7 @@ while read -r exe dir pkg name; do
 done </etc/vm-bins
 echo "VM-TESTS-END uptime=$(up)"
 grep -E 'MemAvailable' /proc/meminfo | tr -s ' ' | sed 's/^/VM-MEM-AFTER /'
-echo "VM-TMPFS-USED $(du -sk /tmp | cut -f1) KiB"
+echo "VM-TMP-USED $(du -sk /tmp | cut -f1) KiB"
 echo "GUEST-EXIT=$rc"
 sync
 poweroff -f
@@ -345,11 +345,11 @@ qrc=${PIPESTATUS[0]}
 set -e
 T_VM=$(el "$T0")
 summarise "$LOG"
-boot=$(sed -n 's/^VM-BOOTED uptime=\([0-9.]*\).*/\1/p' "$LOG" | tail -1)
-tb=$(sed -n 's/^VM-TESTS-BEGIN uptime=\([0-9.]*\).*/\1/p' "$LOG" | tail -1)
-te=$(sed -n 's/^VM-TESTS-END uptime=\([0-9.]*\).*/\1/p' "$LOG" | tail -1)
+boot=$(sed -n 's/.*VM-BOOTED uptime=\([0-9.]*\).*/\1/p' "$LOG" | tail -1)
+tb=$(sed -n 's/.*VM-TESTS-BEGIN uptime=\([0-9.]*\).*/\1/p' "$LOG" | tail -1)
+te=$(sed -n 's/.*VM-TESTS-END uptime=\([0-9.]*\).*/\1/p' "$LOG" | tail -1)
 [[ -n "$tb" && -n "$te" ]] && tests_s=$(awk -v a="$tb" -v b="$te" 'BEGIN{printf "%.1f", b-a}') || tests_s=?
-grep -E '^VM-(MEM|TMPFS)' "$LOG" | sed 's/^/vm: /' || true
+grep -E '^VM-(MEM|TMP)' "$LOG" | sed 's/^/vm: /' || true
 say "TIME build $T_BUILD s, initramfs $T_INITRD s, guest kernel boot ${boot:-?} s, tests $tests_s s, qemu start to exit $T_VM s ($ACCEL), total $(el "$T_ALL") s"
 G=$(sed -n 's/^GUEST-EXIT=\([0-9][0-9]*\).*/\1/p' "$LOG" | tail -1)
 if [[ -z "$G" ]]; then
