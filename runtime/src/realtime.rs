@@ -361,7 +361,8 @@ fn control_task(
             tick,
             deadline_ns: wake.deadline_ns,
             woke_ns: wake.woke_ns,
-            overran: wake.overran,
+            // Late past a whole period (deadlines skipped) is a miss too.
+            overran: wake.overran || wake.skipped > 0,
             perception: perception.latest(),
             shutdown: shutdown_ticks.is_some(),
         };
