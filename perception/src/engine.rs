@@ -1,0 +1,718 @@
+//! The NEAT perception stage on tract: encoder once per frame, field once on the
+//! concatenated plan + light query set, decoding as the official `plan`.
+//!
+//! # Plan passes and batching
+//! The official `plan` runs `plan_iters` passes of the field on the plan grid,
+//! adding the final attention iteration's offsets to the grid after each pass,
+//! and then decodes the light grid in a separate call on the fresh light grid.
+//! The field treats every query independently (per-query attention, per-point
+//! 1x1 convolutions, batch norm in eval mode), so the light logits do not depend
+//! on which plan points share the call. We therefore batch the light grid with
+//! the **first** pass (`Q = plan + light`, one field call) and run passes 2..N on
+//! the plan grid alone with a second plan fixed at `Q = plan`. The light
+//! occupancy is exactly what the official separate call computes (up to the
+//! summation order tract picks for a different `Q`, checked by the golden test).
+//! As in the official code, the red-light count is 0 when `red_light_mult >= 1`.
+//!
+//! # Warm start
+//! The official agent keeps its plan grid across frames and `plan` adds the
+//! offsets to it in place, so each frame's plan queries start from the previous
+//! frame's refined points. [`PlanStart::Warm`] reproduces that (the runtime's
+//! default; call [`Perception::reset`] on engage); [`PlanStart::Fresh`] starts
+//! every frame from the official grid (what `neat-rt infer` does).
+//!
+//! # Determinism
+//! Plans are built once with a fixed executor (`threads`), inputs live in
+//! preallocated tensors and no graph work happens per frame, so the same inputs
+//! give bit-identical outputs across runs and processes on the same machine.
+//! What can change the bits: the CPU instruction set (tract picks AVX-512, AVX2+FMA
+//! or SSE kernels at run time, with different tile shapes and fused multiply-adds)
+//! and the thread count (kernel and split choices may depend on the executor);
+//! the tract version. Results across those stay within float rounding
+//! (the golden test bounds them at 1e-4).
+
+use crate::error::PerceptionError;
+use crate::preprocess::crop_into;
+use crate::source::CameraFrame;
+use neat_models::contract::{
+    GraphContract, ENCODER_FILE, FEATURES, FIELD_FILE, IMAGES, QUERIES, TARGET_POINT, VELOCITY,
+};
+use neat_models::decode::{self, MAX_TOT_LEN};
+use neat_models::grid::{light_grid, plan_grid, Query};
+use neat_models::{Manifest, NeatConfig, Waypoints};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tract_linalg::multithread::Executor;
+use tract_onnx::prelude::*;
+
+/// Where each frame's plan queries start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlanStart {
+    /// From the official plan grid every frame.
+    Fresh,
+    /// From the previous frame's refined grid (official agent behaviour).
+    Warm,
+}
+
+/// Options fixed when a [`Perception`] is built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PerceptionOptions {
+    /// Threads of tract's matrix-multiply executor (1 = single-threaded).
+    pub threads: usize,
+    /// Plan-grid start policy.
+    pub plan_start: PlanStart,
+}
+
+impl Default for PerceptionOptions {
+    fn default() -> Self {
+        Self {
+            threads: 1,
+            plan_start: PlanStart::Warm,
+        }
+    }
+}
+
+/// Wall time of each stage of the last frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimings {
+    /// Centre crop into the encoder input.
+    pub preprocess: Duration,
+    /// Encoder graph.
+    pub encoder: Duration,
+    /// All field calls of the frame (plan passes and light grid).
+    pub field: Duration,
+    /// Offsets, waypoints, red-light count, raw-output copies.
+    pub decode: Duration,
+}
+
+impl StageTimings {
+    /// Sum of all stages.
+    pub fn total(&self) -> Duration {
+        self.preprocess + self.encoder + self.field + self.decode
+    }
+}
+
+/// Decoded result of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerceptionOutput {
+    /// Future waypoints `[x, y]`, metres, official `plan` convention (forward negative y).
+    pub waypoints_m: Waypoints,
+    /// Plan-grid mean for every time step `0..seq_len+pred_len`, metres.
+    pub plan_means_m: heapless::Vec<[f32; 2], MAX_TOT_LEN>,
+    /// Light-grid queries classified red (0 when `red_light_mult >= 1`, as official).
+    pub red_light_count: usize,
+    /// `red_light_count > 0`, the flag the control law uses.
+    pub red_light: bool,
+    /// Stage timings.
+    pub timings: StageTimings,
+}
+
+/// Raw network outputs of the last frame, in the contract layouts (class or
+/// axis major): the final plan pass and the light grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawOutputs {
+    /// Plan-grid occupancy logits `[K][Q_plan]` of the final plan pass.
+    pub plan_occupancy: Vec<f32>,
+    /// Plan-grid offsets `[2][Q_plan]`, BEV pixels, of the final plan pass.
+    pub plan_offsets: Vec<f32>,
+    /// Light-grid occupancy logits `[K][Q_light]`.
+    pub light_occupancy: Vec<f32>,
+    /// Number of plan queries.
+    pub q_plan: usize,
+    /// Number of light queries.
+    pub q_light: usize,
+}
+
+/// Outputs of the field for an arbitrary query list (visualisation).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldMaps {
+    /// Occupancy logits `[K][N]`.
+    pub occupancy: Vec<f32>,
+    /// Offsets `[2][N]`, BEV pixels.
+    pub offsets: Vec<f32>,
+    /// Attention `[tokens][N]` (only when asked for).
+    pub attention: Option<Vec<f32>>,
+}
+
+type Plan = Arc<TypedSimplePlan>;
+
+fn tract_msg(e: impl std::fmt::Display) -> String {
+    format!("{e:#}")
+}
+
+/// One optimised graph with its reusable state.
+struct Graph {
+    state: TypedSimpleState,
+}
+
+impl Graph {
+    fn run(
+        &mut self,
+        name: &'static str,
+        inputs: TVec<TValue>,
+    ) -> Result<TVec<TValue>, PerceptionError> {
+        self.state
+            .run(inputs)
+            .map_err(|e| PerceptionError::run(name, e))
+    }
+}
+
+/// Parses a graph and checks that its inputs and outputs carry the contract names.
+fn parse_graph(path: &Path, contract: &GraphContract) -> Result<InferenceModel, PerceptionError> {
+    let file = path.display().to_string();
+    let mut model = tract_onnx::onnx()
+        .model_for_path(path)
+        .map_err(|e| PerceptionError::Load {
+            file: file.clone(),
+            message: tract_msg(e),
+        })?;
+    let input_names: Vec<String> = model
+        .input_outlets()
+        .map_err(|e| PerceptionError::Load {
+            file: file.clone(),
+            message: tract_msg(e),
+        })?
+        .iter()
+        .map(|o| model.node(o.node).name.clone())
+        .collect();
+    for spec in &contract.inputs {
+        if !input_names.iter().any(|n| n == &spec.name) {
+            return Err(PerceptionError::Contract {
+                file,
+                message: format!("no input `{}` (graph inputs: {input_names:?})", spec.name),
+            });
+        }
+    }
+    let output_names: Vec<String> = model
+        .output_outlets()
+        .map_err(|e| PerceptionError::Load {
+            file: file.clone(),
+            message: tract_msg(e),
+        })?
+        .iter()
+        .map(|o| {
+            model
+                .outlet_label(*o)
+                .map(str::to_string)
+                .unwrap_or_else(|| model.node(o.node).name.clone())
+        })
+        .collect();
+    for spec in &contract.outputs {
+        if !output_names.iter().any(|n| n == &spec.name) {
+            return Err(PerceptionError::Contract {
+                file,
+                message: format!(
+                    "no output `{}` (graph outputs: {output_names:?})",
+                    spec.name
+                ),
+            });
+        }
+    }
+    let map = |e| PerceptionError::Contract {
+        file: file.clone(),
+        message: tract_msg(e),
+    };
+    model
+        .select_inputs_by_name(contract.inputs.iter().map(|s| s.name.as_str()))
+        .map_err(map)?;
+    model
+        .select_outputs_by_name(contract.outputs.iter().map(|s| s.name.as_str()))
+        .map_err(map)?;
+    Ok(model)
+}
+
+/// Fixes the input shapes (symbolic `Q` -> `q`), optimises and builds a plan.
+fn build_plan(
+    model: &InferenceModel,
+    path: &Path,
+    contract: &GraphContract,
+    q: usize,
+    executor: &Executor,
+) -> Result<Plan, PerceptionError> {
+    let file = path.display().to_string();
+    let err = |e: TractError| PerceptionError::Load {
+        file: file.clone(),
+        message: tract_msg(e),
+    };
+    let mut model = model.clone();
+    for (i, spec) in contract.inputs.iter().enumerate() {
+        let shape = spec.concrete_shape(q);
+        model
+            .set_input_fact(i, f32::fact(&shape).into())
+            .map_err(err)?;
+    }
+    let typed = model.into_optimized().map_err(err)?;
+    let options = RunOptions {
+        executor: Some(executor.clone()),
+        ..RunOptions::default()
+    };
+    typed.into_runnable_with_options(&options).map_err(err)
+}
+
+fn spawn(plan: &Plan, path: &Path) -> Result<Graph, PerceptionError> {
+    let state = plan.spawn().map_err(|e| PerceptionError::Load {
+        file: path.display().to_string(),
+        message: tract_msg(e),
+    })?;
+    Ok(Graph { state })
+}
+
+fn zeros(shape: &[usize]) -> Arc<Tensor> {
+    // Tensor::zero only fails for non-numeric datum types.
+    Arc::new(Tensor::zero::<f32>(shape).expect("f32 zero tensor"))
+}
+
+/// Mutable f32 view of a preallocated input tensor. The plan drops its
+/// references at the end of every run, so this does not copy in steady state.
+fn slice_mut(t: &mut Arc<Tensor>) -> &mut [f32] {
+    let t = Arc::make_mut(t);
+    debug_assert_eq!(t.datum_type(), f32::datum_type());
+    // SAFETY: every tensor passed here is created by `zeros` in this module as
+    // a plain host f32 tensor, so its storage holds `len()` f32 values.
+    unsafe { t.as_slice_mut_unchecked::<f32>() }
+}
+
+fn out_slice<'a>(
+    outs: &'a TVec<TValue>,
+    i: usize,
+    graph: &'static str,
+) -> Result<&'a [f32], PerceptionError> {
+    outs.get(i)
+        .ok_or_else(|| PerceptionError::run(graph, format!("missing output {i}")))?
+        .try_as_plain_ram()
+        .and_then(|v| v.as_slice::<f32>())
+        .map_err(|e| PerceptionError::run(graph, e))
+}
+
+fn write_queries(dst: &mut [f32], queries: &[Query]) {
+    for (d, q) in dst.chunks_exact_mut(3).zip(queries) {
+        d.copy_from_slice(q);
+    }
+}
+
+/// NEAT perception on tract. Build once per model; call [`Perception::run`] per frame.
+pub struct Perception {
+    cfg: NeatConfig,
+    manifest: Manifest,
+    dir: PathBuf,
+    options: PerceptionOptions,
+    encoder: Graph,
+    /// Field fixed at `Q = plan + light`.
+    field_full: Graph,
+    /// Field fixed at `Q = plan` for passes 2..plan_iters (None when plan_iters == 1).
+    field_plan: Option<Graph>,
+    images: Arc<Tensor>,
+    velocity: Arc<Tensor>,
+    target: Arc<Tensor>,
+    queries_full: Arc<Tensor>,
+    queries_plan: Arc<Tensor>,
+    features: Option<TValue>,
+    fresh_plan: Vec<Query>,
+    plan: Vec<Query>,
+    raw: RawOutputs,
+    /// Whether the image history holds a frame (seq_len > 1).
+    history_filled: bool,
+    last_target_m: [f32; 2],
+    last_speed_mps: f32,
+}
+
+impl Perception {
+    /// Loads a model directory (manifest verified against the graph hashes),
+    /// fixes concrete shapes, optimises and builds the plans and their states.
+    pub fn load(dir: &Path, options: PerceptionOptions) -> Result<Self, PerceptionError> {
+        let manifest = Manifest::load_verified(dir)?;
+        let cfg = manifest.config.clone();
+        if cfg.scale != 1 {
+            return Err(PerceptionError::Unsupported {
+                field: "scale",
+                value: cfg.scale.to_string(),
+                reason: "only the official scale 1 (no resize before the crop) is implemented",
+            });
+        }
+        if options.threads == 0 || options.threads > 64 {
+            return Err(PerceptionError::Unsupported {
+                field: "threads",
+                value: options.threads.to_string(),
+                reason: "must be in 1..=64",
+            });
+        }
+        let executor = if options.threads == 1 {
+            Executor::SingleThread
+        } else {
+            Executor::multithread_with_name(options.threads, "neat-tract")
+        };
+        let contract = &manifest.contract;
+        let enc_path = dir.join(ENCODER_FILE);
+        let field_path = dir.join(FIELD_FILE);
+        check_contract_names(contract, dir)?;
+
+        let enc_model = parse_graph(&enc_path, &contract.encoder)?;
+        let enc_plan = build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor)?;
+        let encoder = spawn(&enc_plan, &enc_path)?;
+
+        let fresh_plan = plan_grid(&cfg);
+        let light = light_grid(&cfg);
+        let q_plan = fresh_plan.len();
+        let q_light = light.len();
+        let field_model = parse_graph(&field_path, &contract.field)?;
+        let full_plan = build_plan(
+            &field_model,
+            &field_path,
+            &contract.field,
+            q_plan + q_light,
+            &executor,
+        )?;
+        let field_full = spawn(&full_plan, &field_path)?;
+        let field_plan = if cfg.plan_iters > 1 {
+            let p = build_plan(
+                &field_model,
+                &field_path,
+                &contract.field,
+                q_plan,
+                &executor,
+            )?;
+            Some(spawn(&p, &field_path)?)
+        } else {
+            None
+        };
+
+        let shape = |name: &str, q: usize, g: &GraphContract| -> Vec<usize> {
+            g.inputs
+                .iter()
+                .find(|s| s.name == name)
+                .map(|s| s.concrete_shape(q))
+                .unwrap_or_default()
+        };
+        let mut queries_full = zeros(&shape(QUERIES, q_plan + q_light, &contract.field));
+        write_queries(&mut slice_mut(&mut queries_full)[3 * q_plan..], &light);
+        let k = cfg.num_class;
+        Ok(Self {
+            images: zeros(&shape(IMAGES, 0, &contract.encoder)),
+            velocity: zeros(&shape(VELOCITY, 0, &contract.encoder)),
+            target: zeros(&shape(TARGET_POINT, 0, &contract.field)),
+            queries_plan: zeros(&shape(QUERIES, q_plan, &contract.field)),
+            queries_full,
+            features: None,
+            plan: fresh_plan.clone(),
+            fresh_plan,
+
+            raw: RawOutputs {
+                plan_occupancy: vec![0.0; k * q_plan],
+                plan_offsets: vec![0.0; 2 * q_plan],
+                light_occupancy: vec![0.0; k * q_light],
+                q_plan,
+                q_light,
+            },
+            history_filled: false,
+            last_target_m: [0.0; 2],
+            last_speed_mps: 0.0,
+            cfg,
+            manifest,
+            dir: dir.to_path_buf(),
+            options,
+            encoder,
+            field_full,
+            field_plan,
+        })
+    }
+
+    /// The network configuration from the manifest.
+    pub fn config(&self) -> &NeatConfig {
+        &self.cfg
+    }
+
+    /// The verified manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The model directory.
+    pub fn model_dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The options the plans were built with.
+    pub fn options(&self) -> PerceptionOptions {
+        self.options
+    }
+
+    /// Changes the plan-start policy (takes effect on the next frame).
+    pub fn set_plan_start(&mut self, plan_start: PlanStart) {
+        self.options.plan_start = plan_start;
+    }
+
+    /// Forgets the warm-started plan grid and the image history (call on engage).
+    pub fn reset(&mut self) {
+        self.plan.copy_from_slice(&self.fresh_plan);
+        self.history_filled = false;
+    }
+
+    /// The current plan grid (refined by the last frame).
+    pub fn plan_grid(&self) -> &[Query] {
+        &self.plan
+    }
+
+    /// Raw outputs of the last frame.
+    pub fn raw(&self) -> &RawOutputs {
+        &self.raw
+    }
+
+    /// The cropped encoder input of the last frame, `[S][3][crop][crop]`, 0..255.
+    pub fn encoder_images(&self) -> &[f32] {
+        // f32 by construction.
+        // SAFETY: created by `zeros` as a plain host f32 tensor.
+        unsafe { self.images.as_slice_unchecked::<f32>() }
+    }
+
+    /// Runs one frame: preprocess, encoder, field passes, decode.
+    pub fn run(&mut self, frame: &CameraFrame) -> Result<PerceptionOutput, PerceptionError> {
+        check_finite("speed_mps", frame.speed_mps)?;
+        check_finite("target_point_m.x", frame.target_point_m[0])?;
+        check_finite("target_point_m.y", frame.target_point_m[1])?;
+
+        let t0 = Instant::now();
+        self.preprocess(frame)?;
+        slice_mut(&mut self.velocity)[0] = frame.speed_mps;
+        slice_mut(&mut self.target).copy_from_slice(&frame.target_point_m);
+        self.last_target_m = frame.target_point_m;
+        self.last_speed_mps = frame.speed_mps;
+        let t1 = Instant::now();
+
+        let mut enc_out = self.encoder.run(
+            "encoder",
+            tvec![
+                TValue::from_const(self.images.clone()),
+                TValue::from_const(self.velocity.clone()),
+            ],
+        )?;
+        if enc_out.is_empty() {
+            return Err(PerceptionError::run("encoder", "no output"));
+        }
+        let features = enc_out.swap_remove(0);
+        self.features = Some(features.clone());
+        let t2 = Instant::now();
+
+        if self.options.plan_start == PlanStart::Fresh {
+            self.plan.copy_from_slice(&self.fresh_plan);
+        }
+        let mut field_time = Duration::ZERO;
+        let mut decode_time = Duration::ZERO;
+        let q_plan = self.raw.q_plan;
+        let q_full = q_plan + self.raw.q_light;
+        let k = self.cfg.num_class;
+        let mut red_light_count = 0;
+        for pass in 0..self.cfg.plan_iters {
+            let f0 = Instant::now();
+            let (outs, q_total) = if pass == 0 {
+                write_queries(
+                    &mut slice_mut(&mut self.queries_full)[..3 * q_plan],
+                    &self.plan,
+                );
+                let outs = self.field_full.run(
+                    "field",
+                    tvec![
+                        features.clone(),
+                        TValue::from_const(self.target.clone()),
+                        TValue::from_const(self.queries_full.clone()),
+                    ],
+                )?;
+                (outs, q_full)
+            } else {
+                write_queries(slice_mut(&mut self.queries_plan), &self.plan);
+                // Built whenever plan_iters > 1.
+                let graph = self
+                    .field_plan
+                    .as_mut()
+                    .ok_or_else(|| PerceptionError::run("field", "plan-only field missing"))?;
+                let outs = graph.run(
+                    "field",
+                    tvec![
+                        features.clone(),
+                        TValue::from_const(self.target.clone()),
+                        TValue::from_const(self.queries_plan.clone()),
+                    ],
+                )?;
+                (outs, q_plan)
+            };
+            let f1 = Instant::now();
+            field_time += f1 - f0;
+
+            let occ = out_slice(&outs, 0, "field")?;
+            let off = out_slice(&outs, 1, "field")?;
+            decode::apply_plan_offsets(&mut self.plan, off, q_total)?;
+            if pass == 0 {
+                if self.cfg.controller.red_light_mult < 1.0 {
+                    red_light_count = decode::red_light_count(
+                        occ,
+                        k,
+                        q_total,
+                        q_plan..q_full,
+                        self.cfg.red_light_class,
+                    )?;
+                }
+                for c in 0..k {
+                    self.raw.light_occupancy[c * self.raw.q_light..(c + 1) * self.raw.q_light]
+                        .copy_from_slice(&occ[c * q_total + q_plan..c * q_total + q_full]);
+                }
+            }
+            if pass + 1 == self.cfg.plan_iters {
+                for c in 0..k {
+                    self.raw.plan_occupancy[c * q_plan..(c + 1) * q_plan]
+                        .copy_from_slice(&occ[c * q_total..c * q_total + q_plan]);
+                }
+                for a in 0..2 {
+                    self.raw.plan_offsets[a * q_plan..(a + 1) * q_plan]
+                        .copy_from_slice(&off[a * q_total..a * q_total + q_plan]);
+                }
+            }
+            decode_time += f1.elapsed();
+        }
+        let d0 = Instant::now();
+        let plan_means_m = decode::plan_means_m(&self.plan, &self.cfg);
+        let waypoints_m = decode::waypoints_m(&self.plan, &self.cfg);
+        decode_time += d0.elapsed();
+
+        Ok(PerceptionOutput {
+            waypoints_m,
+            plan_means_m,
+            red_light_count,
+            red_light: red_light_count > 0,
+            timings: StageTimings {
+                preprocess: t1 - t0,
+                encoder: t2 - t1,
+                field: field_time,
+                decode: decode_time,
+            },
+        })
+    }
+
+    fn preprocess(&mut self, frame: &CameraFrame) -> Result<(), PerceptionError> {
+        let crop = self.cfg.crop_px;
+        let plane = 3 * (crop as usize) * (crop as usize);
+        let cams = self.cfg.num_camera;
+        let seq = self.cfg.seq_len;
+        let data = slice_mut(&mut self.images);
+        // Slot layout (official): for each time step oldest first, front, left, right.
+        if seq > 1 && self.history_filled {
+            data.copy_within(cams * plane.., 0);
+        }
+        let newest = (seq - 1) * cams * plane;
+        let cameras: [(&image::RgbImage, &str); 3] = [
+            (&frame.front, "front camera"),
+            (&frame.left, "left camera"),
+            (&frame.right, "right camera"),
+        ];
+        for (c, (img, name)) in cameras.iter().take(cams).enumerate() {
+            let at = newest + c * plane;
+            crop_into(img, crop, name, &mut data[at..at + plane])?;
+        }
+        if seq > 1 && !self.history_filled {
+            // First frame after a reset: every past slot holds the current frame.
+            for s in 0..seq - 1 {
+                data.copy_within(newest..newest + cams * plane, s * cams * plane);
+            }
+        }
+        self.history_filled = true;
+        Ok(())
+    }
+
+    /// Runs the field on the last frame's features and target point for any
+    /// query list, in chunks of the plan's fixed `Q` (last chunk padded).
+    /// Not for the real-time path: it allocates its outputs.
+    pub fn field_maps(
+        &mut self,
+        queries: &[Query],
+        with_attention: bool,
+    ) -> Result<FieldMaps, PerceptionError> {
+        let features = self
+            .features
+            .clone()
+            .ok_or_else(|| PerceptionError::run("field", "no frame has been run yet"))?;
+        let chunk = self.raw.q_plan + self.raw.q_light;
+        let n = queries.len();
+        let k = self.cfg.num_class;
+        let tokens = self.cfg.num_tokens();
+        let mut maps = FieldMaps {
+            occupancy: vec![0.0; k * n],
+            offsets: vec![0.0; 2 * n],
+            attention: with_attention.then(|| vec![0.0; tokens * n]),
+        };
+        let saved: Vec<f32> = {
+            // SAFETY: created by `zeros` as a plain host f32 tensor.
+            unsafe { self.queries_full.as_slice_unchecked::<f32>() }.to_vec()
+        };
+        for start in (0..n).step_by(chunk) {
+            let len = chunk.min(n - start);
+            {
+                let dst = slice_mut(&mut self.queries_full);
+                write_queries(&mut dst[..3 * len], &queries[start..start + len]);
+                for q in len..chunk {
+                    dst[3 * q..3 * q + 3].copy_from_slice(&queries[start]);
+                }
+            }
+            let outs = self.field_full.run(
+                "field",
+                tvec![
+                    features.clone(),
+                    TValue::from_const(self.target.clone()),
+                    TValue::from_const(self.queries_full.clone()),
+                ],
+            )?;
+            let occ = out_slice(&outs, 0, "field")?;
+            let off = out_slice(&outs, 1, "field")?;
+            for c in 0..k {
+                maps.occupancy[c * n + start..c * n + start + len]
+                    .copy_from_slice(&occ[c * chunk..c * chunk + len]);
+            }
+            for a in 0..2 {
+                maps.offsets[a * n + start..a * n + start + len]
+                    .copy_from_slice(&off[a * chunk..a * chunk + len]);
+            }
+            if let Some(att) = maps.attention.as_mut() {
+                let src = out_slice(&outs, 2, "field")?;
+                for tok in 0..tokens {
+                    att[tok * n + start..tok * n + start + len]
+                        .copy_from_slice(&src[tok * chunk..tok * chunk + len]);
+                }
+            }
+        }
+        slice_mut(&mut self.queries_full).copy_from_slice(&saved);
+        Ok(maps)
+    }
+
+    /// Target point and speed of the last frame.
+    pub fn last_inputs(&self) -> ([f32; 2], f32) {
+        (self.last_target_m, self.last_speed_mps)
+    }
+}
+
+fn check_finite(name: &'static str, value: f32) -> Result<(), PerceptionError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(PerceptionError::NonFinite { name, value })
+    }
+}
+
+fn check_contract_names(
+    contract: &neat_models::ModelContract,
+    dir: &Path,
+) -> Result<(), PerceptionError> {
+    let need = |g: &GraphContract, file: &str, inputs: &[&str]| -> Result<(), PerceptionError> {
+        let names: Vec<&str> = g.inputs.iter().map(|s| s.name.as_str()).collect();
+        if names != inputs {
+            return Err(PerceptionError::Contract {
+                file: dir.join(file).display().to_string(),
+                message: format!("manifest lists inputs {names:?}, this runtime needs {inputs:?}"),
+            });
+        }
+        Ok(())
+    };
+    need(&contract.encoder, ENCODER_FILE, &[IMAGES, VELOCITY])?;
+    need(
+        &contract.field,
+        FIELD_FILE,
+        &[FEATURES, TARGET_POINT, QUERIES],
+    )
+}

@@ -1,0 +1,110 @@
+//! Errors of the perception crate; each names the input or file that is wrong.
+
+use neat_models::decode::DecodeError;
+use neat_models::ManifestError;
+
+/// Everything that can go wrong between a camera image and decoded waypoints.
+#[derive(Debug, thiserror::Error)]
+pub enum PerceptionError {
+    /// An image file could not be opened or read.
+    #[error("image {path}: cannot read: {source}")]
+    ImageIo {
+        /// The image file.
+        path: String,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// An image file is not a decodable PNG or JPEG.
+    #[error("image {path}: cannot decode: {message}")]
+    ImageDecode {
+        /// The image file.
+        path: String,
+        /// Decoder message.
+        message: String,
+    },
+    /// An image is not 8-bit, 3-channel RGB (the official agent feeds RGB only).
+    #[error("image {name}: pixel format {found}, expected 8-bit RGB (3 channels); convert RGBA/grey images to RGB first")]
+    PixelFormat {
+        /// The image file or camera.
+        name: String,
+        /// The pixel format found, e.g. `Rgba8` or `L8`.
+        found: String,
+    },
+    /// An image is smaller than the centre crop.
+    #[error("image {name}: {width_px}x{height_px} px is smaller than the {crop_px}x{crop_px} centre crop")]
+    TooSmall {
+        /// The image file or camera.
+        name: String,
+        /// Image width.
+        width_px: u32,
+        /// Image height.
+        height_px: u32,
+        /// Side of the crop.
+        crop_px: u32,
+    },
+    /// A scalar input is NaN or infinite.
+    #[error("input `{name}` = {value}: must be finite")]
+    NonFinite {
+        /// The input, e.g. `speed_mps` or `target_point_m.x`.
+        name: &'static str,
+        /// The value received.
+        value: f32,
+    },
+    /// A configuration the runtime does not implement.
+    #[error("unsupported configuration `{field}` = {value}: {reason}")]
+    Unsupported {
+        /// The config field.
+        field: &'static str,
+        /// Its value.
+        value: String,
+        /// Why it is refused.
+        reason: &'static str,
+    },
+    /// The model directory's manifest is missing, invalid or does not match the graphs.
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    /// A graph does not follow the ONNX contract of the manifest.
+    #[error("graph {file}: {message}")]
+    Contract {
+        /// The graph file.
+        file: String,
+        /// What does not match.
+        message: String,
+    },
+    /// tract could not load, type or optimise a graph.
+    #[error("graph {file}: tract cannot load it: {message}")]
+    Load {
+        /// The graph file.
+        file: String,
+        /// tract's error chain.
+        message: String,
+    },
+    /// tract failed while running a graph.
+    #[error("running {graph}: {message}")]
+    Run {
+        /// `encoder` or `field`.
+        graph: &'static str,
+        /// tract's error chain.
+        message: String,
+    },
+    /// The network emitted non-finite or wrongly sized outputs.
+    #[error(transparent)]
+    Decode(#[from] DecodeError),
+    /// A recorded drive is missing files or holds invalid measurements.
+    #[error("dataset {path}: {message}")]
+    Dataset {
+        /// The file or directory concerned.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl PerceptionError {
+    pub(crate) fn run(graph: &'static str, e: impl std::fmt::Display) -> Self {
+        Self::Run {
+            graph,
+            message: format!("{e:#}"),
+        }
+    }
+}
