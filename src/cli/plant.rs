@@ -1,10 +1,119 @@
-//! `neat-rt plant` (being built under issue 7).
+//! `neat-rt plant`: the vehicle plant model on a CAN interface, for HIL benches.
+//!
+//! Acts like the vehicle: follows `NEAT_Actuation` while the runtime is
+//! engaged (or stopping), publishes speed/yaw rate and the driver heartbeat
+//! every 20 ms and the route target every 100 ms, E2E-protected. Prints the
+//! route-following figures every `--report-s` seconds to stderr and a JSON
+//! summary to stdout at the end.
+
+use anyhow::Context;
+use neat_plant::can::{run_on_socketcan, NodeConfig, NodeControls, VehicleNode};
+use neat_plant::{Plant, PlantConfig, Route, TrafficLight, VehicleParams};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
 
 /// Arguments of `neat-rt plant`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// CAN interface (e.g. vcan0, can0).
+    #[arg(long, default_value = "vcan0")]
+    iface: String,
+    /// Route: a file (JSON [[x,y],...] or "x y" lines) or a spec such as
+    /// "straight:50,left:20:90,straight:30" (starts at the origin heading north).
+    #[arg(
+        long,
+        default_value = "straight:40,left:30:90,straight:30,right:30:90,straight:100"
+    )]
+    route: String,
+    /// Scripted traffic light: "<stop line m>@red:<s>,green:<s>[,repeat]".
+    #[arg(long)]
+    light: Option<String>,
+    /// Speed the route planner's waypoints are spaced at, m/s.
+    #[arg(long, default_value_t = 6.0)]
+    cruise_mps: f64,
+    /// Send engage requests in the driver heartbeat (the bench's "driver").
+    #[arg(long)]
+    engage: bool,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Seconds between progress lines on stderr (0: none).
+    #[arg(long, default_value_t = 1.0)]
+    report_s: f64,
+}
 
 /// Runs `neat-rt plant`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`neat-rt plant` is not available in this build yet (issue 7)")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let route = Route::from_arg(&args.route).context("--route")?;
+    let light = args
+        .light
+        .as_deref()
+        .map(TrafficLight::parse_spec)
+        .transpose()
+        .context("--light")?;
+    let cfg = PlantConfig {
+        cruise_speed_mps: args.cruise_mps,
+        ..PlantConfig::default()
+    };
+    let plant = Plant::new(VehicleParams::default(), cfg, route, light).context("plant")?;
+    let duration = match args.duration_s {
+        Some(d) if !(d.is_finite() && d > 0.0) => anyhow::bail!("--duration-s {d} must be > 0"),
+        Some(d) => Some(Duration::from_secs_f64(d)),
+        None => None,
+    };
+    let report_every_ns = if args.report_s.is_finite() && args.report_s > 0.0 {
+        (args.report_s * 1e9) as u64
+    } else {
+        u64::MAX
+    };
+    let controls = NodeControls::default();
+    controls
+        .engage_request
+        .store(args.engage, Ordering::Relaxed);
+    let start = Instant::now();
+    let mut node = VehicleNode::new(plant, NodeConfig::default(), 0);
+    let (mut max_lat, mut sum_lat, mut n_lat) = (0.0f64, 0.0f64, 0u64);
+    let mut next_report_ns = report_every_ns;
+    tracing::info!(iface = %args.iface, route_m = node.plant().route().length_m(), "plant running");
+    run_on_socketcan(&args.iface, &mut node, &controls, duration, start, |n| {
+        let tr = n.plant().tracking();
+        max_lat = max_lat.max(tr.lateral_error_m.abs());
+        sum_lat += tr.lateral_error_m.abs();
+        n_lat += 1;
+        if n.plant().time_ns() >= next_report_ns {
+            next_report_ns = next_report_ns.saturating_add(report_every_ns);
+            tracing::info!(
+                t_s = format_args!("{:.1}", tr.time_s),
+                progress_m = format_args!("{:.1}", tr.progress_m),
+                speed_mps = format_args!("{:.2}", tr.speed_mps),
+                lateral_m = format_args!("{:.3}", tr.lateral_error_m),
+                heading_deg = format_args!("{:.1}", tr.heading_error_rad.to_degrees()),
+                following = n.following_command(),
+                light = ?tr.light,
+                "plant"
+            );
+        }
+    })
+    .with_context(|| format!("CAN interface {}", args.iface))?;
+    let tr = node.plant().tracking();
+    let st = node.stats();
+    let summary = serde_json::json!({
+        "time_s": tr.time_s,
+        "progress_m": tr.progress_m,
+        "progress_frac": tr.progress_frac,
+        "finished": tr.finished,
+        "speed_mps": tr.speed_mps,
+        "stopped": tr.stopped,
+        "lateral_error_m": tr.lateral_error_m,
+        "max_abs_lateral_error_m": max_lat,
+        "mean_abs_lateral_error_m": if n_lat > 0 { sum_lat / n_lat as f64 } else { 0.0 },
+        "to_stop_line_m": tr.to_stop_line_m,
+        "tx_frames": st.tx_frames,
+        "tx_errors": st.tx_errors,
+        "actuation_ok": st.actuation_ok,
+        "actuation_errors": st.actuation_errors,
+        "rx_errors": st.rx_errors,
+    });
+    println!("{summary}");
+    Ok(())
 }
