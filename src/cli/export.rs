@@ -1,10 +1,113 @@
-//! `neat-rt export` (being built under issue 2).
+//! `neat-rt export`: writes `encoder.onnx`, `field.onnx` and `manifest.json`
+//! from the official checkpoints, a safetensors file or a seeded init.
+
+use anyhow::Context;
+use neat_export::export::WeightsInput;
+use neat_export::{export_model, ExportOptions, FieldForm};
+use neat_models::NeatConfig;
+use std::path::PathBuf;
+use std::time::Instant;
 
 /// Arguments of `neat-rt export`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Official `best_encoder.pth` (with `--decoder-checkpoint`).
+    #[arg(long, requires = "decoder_checkpoint", conflicts_with_all = ["safetensors", "seed"])]
+    pub encoder_checkpoint: Option<PathBuf>,
+    /// Official `best_decoder.pth` (with `--encoder-checkpoint`).
+    #[arg(long, requires = "encoder_checkpoint")]
+    pub decoder_checkpoint: Option<PathBuf>,
+    /// One safetensors file with `encoder.<key>` / `decoder.<key>` tensors.
+    #[arg(long, conflicts_with = "seed")]
+    pub safetensors: Option<PathBuf>,
+    /// Deterministic seeded weights (tests, benchmarks, demo).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Output model directory (created; must not exist or be empty).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// NeatConfig TOML; official defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override of `attention_iters` (unrolled attention iterations).
+    #[arg(long)]
+    pub attention_iters: Option<usize>,
+    /// Also save the weight set as safetensors (official keys, `encoder.`/`decoder.` prefixes).
+    #[arg(long)]
+    pub save_weights: Option<PathBuf>,
+    /// Field graph form: `factored` (default, fast) or `naive` (literal official structure).
+    #[arg(long, default_value = "factored")]
+    pub field_form: String,
+    /// Skip loading and optimising the graphs in tract before committing the directory.
+    #[arg(long)]
+    pub no_verify: bool,
+}
+
+fn load_config(args: &Args) -> anyhow::Result<NeatConfig> {
+    let mut cfg = match &args.config {
+        Some(p) => NeatConfig::from_file(p)?,
+        None => NeatConfig::default(),
+    };
+    if let Some(n) = args.attention_iters {
+        cfg.attention_iters = n;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
 
 /// Runs `neat-rt export`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`neat-rt export` is not available in this build yet (issue 2)")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = load_config(&args)?;
+    let t0 = Instant::now();
+    let field_form: FieldForm = args.field_form.parse()?;
+    let input = match (
+        &args.encoder_checkpoint,
+        &args.decoder_checkpoint,
+        &args.safetensors,
+        args.seed,
+    ) {
+        (Some(e), Some(d), None, None) => WeightsInput::Checkpoints {
+            encoder: e.clone(),
+            decoder: d.clone(),
+        },
+        (None, None, Some(s), None) => WeightsInput::Safetensors(s.clone()),
+        (None, None, None, Some(seed)) => WeightsInput::Seed(seed),
+        _ => anyhow::bail!(
+            "give exactly one weights source: --encoder-checkpoint E --decoder-checkpoint D, --safetensors W or --seed N"
+        ),
+    };
+    let (weights, source) = input.load(&cfg)?;
+    if args.out.is_none() && args.save_weights.is_none() {
+        anyhow::bail!("nothing to do: give --out DIR and/or --save-weights FILE");
+    }
+    if let Some(out) = &args.out {
+        let opts = ExportOptions {
+            field_form,
+            verify_with_tract: !args.no_verify,
+        };
+        let manifest = export_model(&weights, source, &cfg, out, opts)
+            .with_context(|| format!("exporting to {}", out.display()))?;
+        for g in &manifest.graphs {
+            println!(
+                "{} ({} bytes, sha256 {})",
+                out.join(&g.file).display(),
+                g.bytes,
+                g.sha256
+            );
+        }
+        println!(
+            "attention_iters {}, field form {}",
+            cfg.attention_iters,
+            field_form.as_str()
+        );
+    }
+    if let Some(p) = &args.save_weights {
+        weights
+            .save_safetensors(p)
+            .with_context(|| format!("saving weights to {}", p.display()))?;
+        let bytes = std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+        println!("weights {} ({} bytes)", p.display(), bytes);
+    }
+    println!("export time {:.2} s", t0.elapsed().as_secs_f64());
+    Ok(())
 }
