@@ -83,3 +83,54 @@ fn vcan_interfaces_are_isolated_and_filters_apply() {
         "no further frame may pass the filter on {a}"
     );
 }
+
+#[test]
+#[ignore = "needs vcan: tests/vm/run.sh"]
+fn vcan_plant_cli_publishes_and_reports() {
+    let name = iface();
+    let rx = open(&name);
+    rx.set_read_timeout(Duration::from_millis(100)).unwrap();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_neat-rt"))
+        .args(["plant", "--iface", &name, "--duration-s", "4", "--engage"])
+        .args(["--route", "straight:50,left:20:90", "--report-s", "0"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start neat-rt plant");
+    // Start-up under emulation takes a while: count for 1 s from the first
+    // frame seen.
+    let first = std::time::Instant::now();
+    let mut t0 = None;
+    let (mut speed, mut heartbeat, mut target) = (0, 0, 0);
+    while first.elapsed() < Duration::from_secs(3) {
+        if t0.is_some_and(|t: std::time::Instant| t.elapsed() >= Duration::from_secs(1)) {
+            break;
+        }
+        if let Ok(f) = rx.read_frame() {
+            t0.get_or_insert_with(std::time::Instant::now);
+            match f.raw_id() {
+                0x0B0 => speed += 1,
+                0x0A0 => heartbeat += 1,
+                0x200 => target += 1,
+                _ => {}
+            }
+        }
+    }
+    let out = child.wait_with_output().expect("neat-rt plant");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "neat-rt plant failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // 1 s of traffic: 20 ms messages 50, 100 ms ones 10. Slack: reads can
+    // lag behind the bus in an emulated guest, so a little backlog counts too.
+    assert!(
+        (40..=60).contains(&speed) && (40..=60).contains(&heartbeat) && (8..=13).contains(&target),
+        "frames in 1 s: speed {speed}, heartbeat {heartbeat}, route target {target}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(stdout.trim()).expect("JSON summary");
+    assert!(summary["tx_frames"].as_u64().unwrap() >= 150, "{summary}");
+    // No runtime on the bus: the plant holds itself with the fallback brake.
+    assert_eq!(summary["speed_mps"].as_f64(), Some(0.0), "{summary}");
+}
