@@ -250,7 +250,10 @@ impl ControlCore {
         let hb = vin.heartbeat;
         let out = self.supervisor.update(&SupervisorInput {
             faults,
-            engage_request: hb.engage_request && !vin.faults.contains(Faults::HEARTBEAT_TIMEOUT),
+            // The last valid heartbeat's request. A lost heartbeat is a fault
+            // (safe stop while engaged, no engagement while faulty), not a
+            // release of the request; and its return is no new press.
+            engage_request: hb.engage_request,
             brake_override: hb.brake_pedal_override,
             steer_override: hb.steering_override,
             command,
@@ -308,5 +311,118 @@ impl ControlCore {
         rec.overruns = self.overruns.count;
         rec.tx_done_ns = clock();
         (frames, rec)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use neat_can::codec::{DriverHeartbeat, RouteTarget, VehicleSpeed};
+    use neat_can::{E2eSender, RxEvent};
+    use std::sync::atomic::AtomicU64;
+
+    const MS: u64 = 1_000_000;
+
+    /// A core fed by a scripted vehicle: speed and heartbeat every 20 ms,
+    /// route target every 100 ms (until `heartbeat_until_ns`), a fresh
+    /// straight-road perception result every tick.
+    struct Rig {
+        core: ControlCore,
+        speed: E2eSender,
+        hb: E2eSender,
+        route: E2eSender,
+        t_ns: u64,
+        tick: u64,
+    }
+
+    impl Rig {
+        fn new() -> Self {
+            Self {
+                core: ControlCore::new(ControlParams::default(), &ControllerConfig::default(), 0),
+                speed: E2eSender::default(),
+                hb: E2eSender::default(),
+                route: E2eSender::default(),
+                t_ns: 0,
+                tick: 0,
+            }
+        }
+
+        /// Runs until `end_ns` in 10 ms steps; returns the last tick's state and actuation.
+        fn run(&mut self, end_ns: u64, engage: bool, heartbeat: bool) -> (State, f32, f32) {
+            let d = AtomicU64::new(0);
+            let mut log = RtLogger::disabled(&d);
+            let mut last = (State::Init, 0.0, 0.0);
+            while self.t_ns < end_ns {
+                self.t_ns += 10 * MS;
+                let t = self.t_ns;
+                let link = self.core.link_mut();
+                if t % (20 * MS) == 0 {
+                    let f = self.speed.protect(&VehicleSpeed {
+                        speed_mps: 3.0,
+                        yaw_rate_radps: 0.0,
+                    });
+                    link.on_event(Ok(RxEvent::Frame(f.unwrap())), t);
+                    if heartbeat {
+                        let h = DriverHeartbeat {
+                            engage_request: engage,
+                            ..Default::default()
+                        };
+                        link.on_event(Ok(RxEvent::Frame(self.hb.protect(&h).unwrap())), t);
+                    }
+                }
+                if t % (100 * MS) == 0 {
+                    let r = RouteTarget {
+                        x_m: 0.0,
+                        y_m: -8.0,
+                    };
+                    link.on_event(Ok(RxEvent::Frame(self.route.protect(&r).unwrap())), t);
+                }
+                if t % (50 * MS) == 0 {
+                    let p = PerceptionResult::new(
+                        self.tick + 1,
+                        t - 10 * MS,
+                        t - 5 * MS,
+                        &[[0.0, -3.0], [0.0, -6.0], [0.0, -9.0], [0.0, -12.0]],
+                        false,
+                    );
+                    let input = TickInput {
+                        tick: self.tick,
+                        deadline_ns: t,
+                        woke_ns: t,
+                        overran: false,
+                        perception: p,
+                        shutdown: false,
+                    };
+                    let mut clock = || t;
+                    let (_, rec) = self.core.tick(&input, &mut clock, &mut log);
+                    self.tick += 1;
+                    last = (self.core.state(), rec.throttle, rec.brake);
+                }
+            }
+            last
+        }
+    }
+
+    #[test]
+    fn heartbeat_loss_while_engaged_is_a_safe_stop_and_its_return_no_new_press() {
+        let mut r = Rig::new();
+        assert_eq!(r.run(500 * MS, false, true).0, State::Standby);
+        assert_eq!(r.run(1000 * MS, true, true).0, State::Engaged);
+        // Heartbeat lost: timeout 60 ms, then the next tick safe-stops (brake on).
+        let (state, throttle, brake) = r.run(1200 * MS, true, false);
+        assert_eq!(state, State::SafeStop);
+        assert_eq!(throttle, 0.0);
+        assert!(brake > 0.0, "brake {brake}");
+        assert!(r
+            .core
+            .link()
+            .last_inputs()
+            .faults
+            .contains(Faults::HEARTBEAT_TIMEOUT));
+        // It comes back with the request still held: stays latched.
+        assert_eq!(r.run(1800 * MS, true, true).0, State::SafeStop);
+        // Release and press again: engaged.
+        r.run(2000 * MS, false, true);
+        assert_eq!(r.run(2300 * MS, true, true).0, State::Engaged);
     }
 }
