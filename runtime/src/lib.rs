@@ -10,7 +10,8 @@
 //!   supervisor, frames, telemetry), shared by real time and lockstep.
 //! - [`supervisor`]: state machine and transmit-path limits.
 //! - [`link`]: the CAN contract side (E2E receivers, sealed frames).
-//! - [`perception`]: results, sources (model, scripted), ego-motion compensation.
+//! - [`perception`]: results, sources (scripted), ego-motion compensation.
+//! - [`model`]: the NEAT network (`neat-perception`) as a perception source.
 //! - [`rt`]: SCHED_FIFO/mlockall/pinning, absolute-deadline timer, overruns.
 //! - [`lockstep`]: simulated-clock mode.
 //! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
@@ -21,6 +22,7 @@ pub mod control;
 pub mod faults;
 pub mod link;
 pub mod lockstep;
+pub mod model;
 pub mod perception;
 pub mod realtime;
 pub mod rt;
@@ -31,6 +33,7 @@ pub mod telemetry;
 pub use control::{ControlCore, ControlParams, TickInput};
 pub use faults::Faults;
 pub use lockstep::Lockstep;
+pub use model::ModelPerception;
 pub use perception::{EgoState, Perceived, PerceptionResult, PerceptionSource, ScriptedPerception};
 pub use supervisor::{Actuation, State, Supervisor, SupervisorConfig};
 pub use telemetry::TickRecord;

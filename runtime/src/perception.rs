@@ -134,6 +134,13 @@ impl PerceptionResult {
     }
 }
 
+/// A boxed source (chosen at run time: model or script) is a source.
+impl<P: PerceptionSource + ?Sized> PerceptionSource for Box<P> {
+    fn perceive(&mut self, ego: &EgoState) -> Perceived {
+        (**self).perceive(ego)
+    }
+}
+
 /// Scripted perception: waypoints and red light from a closure (e.g. the
 /// plant's route geometry and a red-light schedule), without the network's cost.
 pub struct ScriptedPerception<F>

@@ -107,7 +107,8 @@ pub struct RunSummary {
     pub rx_dropped: u64,
     /// Perception results published.
     pub perception_frames: u64,
-    /// Wall time of the run, ns.
+    /// Wall time of the control loop (start to its last tick), ns; the
+    /// tick rate is `ticks / elapsed_ns`.
     pub elapsed_ns: u64,
     /// Deadline overruns.
     pub overruns: u64,
@@ -214,7 +215,6 @@ where
     let (mut tel_prod, mut tel_cons) = tel_q.split();
     let (clog_prod, mut clog_cons) = clog.split();
     let (plog_prod, mut plog_cons) = plog.split();
-    let started = monotonic_ns();
 
     // Open the bus first so that a missing interface is an error, not a hang.
     let (bus_ok_tx, bus_ok_rx) = std::sync::mpsc::channel::<Result<(), CanError>>();
@@ -299,7 +299,7 @@ where
         let _ = io.join();
         let perception_frames = perc.join().unwrap_or(0);
         let (wake, faults_seen, final_state) = logger.join().unwrap_or_default();
-        let (ticks, rx_events, overruns, granted) = ctl.unwrap_or_default();
+        let (ticks, rx_events, overruns, granted, control_ns) = ctl.unwrap_or_default();
         Ok(RunSummary {
             ticks,
             frames_sent: c.frames_sent.load(Ordering::SeqCst),
@@ -308,7 +308,7 @@ where
             rx_events,
             rx_dropped: c.rx_dropped.load(Ordering::SeqCst),
             perception_frames,
-            elapsed_ns: monotonic_ns() - started,
+            elapsed_ns: control_ns,
             overruns,
             wake_latency_ns: wake,
             faults_seen,
@@ -332,7 +332,7 @@ fn control_task(
     log: &mut RtLogger<'_>,
     granted: RtGranted,
     c: &Counters,
-) -> (u64, u64, u64, RtGranted) {
+) -> (u64, u64, u64, RtGranted, u64) {
     let p = opts.params;
     let start = monotonic_ns();
     let mut core = ControlCore::new(p, &opts.controller, start);
@@ -387,7 +387,8 @@ fn control_task(
             }
         }
     }
-    (tick, rx_events, core.overruns().count, granted)
+    let elapsed = monotonic_ns().saturating_sub(start);
+    (tick, rx_events, core.overruns().count, granted, elapsed)
 }
 
 fn perception_task<P: PerceptionSource>(

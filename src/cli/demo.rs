@@ -1,22 +1,30 @@
-//! `neat-rt demo`: the runtime in real time against the simulated vehicle
-//! (`neat-plant`'s CAN vehicle node) on the in-process virtual bus: a curved
-//! route with a traffic light, scripted perception from the route geometry
-//! (waypoints and red light; the network's cost is left out so the 2-core demo
-//! holds its rates), the full task set (control at 20 Hz on absolute
-//! deadlines, CAN I/O on tokio, perception thread, logger), then a summary
-//! and the report PNGs.
+//! `neat-rt demo`: the main job on an embedded default. The runtime runs in
+//! real time against the simulated vehicle (`neat-plant`'s CAN vehicle node)
+//! on the in-process virtual bus, on a curved route with a traffic light, with
+//! the full task set (control at 20 Hz on absolute deadlines, CAN I/O on
+//! tokio, perception thread, logger); then a summary and the report PNGs.
 //!
-//! Not yet: running the seeded NEAT model as the perception stage
-//! (`--perception model`); see the report of issue 6/7.
+//! Perception (`--perception`):
+//! - `model` (default): the NEAT network exported from seeded weights (seed 1,
+//!   exported into `--model` when that directory holds no model yet) on
+//!   synthetic camera frames, fed the live speed and route target. Seeded
+//!   weights have no driving skill: the demo shows the pipeline's rates,
+//!   latencies and supervision, and the car does what the network says (with
+//!   seed 1 most light queries vote red, so it holds at standstill, braking).
+//!   The network takes ~0.5-1 s per frame on 2 cores, so the demo allows
+//!   results up to `--max-perception-age-ms` old (ego-motion compensated).
+//! - `scripted`: waypoints and the red light from the route geometry (no
+//!   network cost), to show route tracking and the red-light stop.
 
 use anyhow::Context;
 use neat_can::CanTx;
 use neat_plant::can::{NodeConfig, NodeControls, VehicleNode};
 use neat_plant::{Plant, PlantConfig, Route, TrafficLight, VehicleParams};
 use neat_runtime::config::RuntimeConfig;
-use neat_runtime::perception::{EgoState, Perceived, ScriptedPerception};
+use neat_runtime::perception::{EgoState, Perceived, PerceptionSource, ScriptedPerception};
 use neat_runtime::realtime;
 use neat_runtime::rt::{monotonic_ns, sleep_until_ns, RtPolicy};
+use neat_runtime::ModelPerception;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -30,6 +38,40 @@ pub struct Args {
     /// Output directory (telemetry, log, report PNGs).
     #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
+    /// Perception: `model` (seeded NEAT network) or `scripted` (route geometry).
+    #[arg(long, default_value = "model")]
+    pub perception: String,
+    /// Model directory; a seeded model (seed 1) is exported there if it holds none.
+    /// Default: `<out>/model-seed1`.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Threads of the network's executor.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Oldest perception result the controller uses, ms (default: 3000 for
+    /// `model`, the runtime default 250 for `scripted`).
+    #[arg(long)]
+    pub max_perception_age_ms: Option<f64>,
+}
+
+/// The seeded model for the demo: `dir` if it holds a manifest, else exported there.
+fn ensure_seeded_model(dir: &std::path::Path) -> anyhow::Result<()> {
+    if dir.join("manifest.json").is_file() {
+        return Ok(());
+    }
+    println!(
+        "exporting the seeded NEAT model (seed 1) to {}",
+        dir.display()
+    );
+    let cfg = neat_models::NeatConfig::default();
+    neat_export::export::export_from(
+        &neat_export::export::WeightsInput::Seed(1),
+        &cfg,
+        dir,
+        neat_export::ExportOptions::default(),
+    )
+    .with_context(|| format!("exporting the seeded model to {}", dir.display()))?;
+    Ok(())
 }
 
 /// Runs `neat-rt demo`.
@@ -37,6 +79,42 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !(args.seconds.is_finite() && args.seconds > 1.0 && args.seconds <= 600.0) {
         anyhow::bail!("--seconds {}: must be in (1, 600]", args.seconds);
     }
+    let use_model = match args.perception.as_str() {
+        "model" => true,
+        "scripted" => false,
+        other => anyhow::bail!("--perception {other}: expected `model` or `scripted`"),
+    };
+    // The network is loaded (and exported if missing) before the vehicle's clock starts.
+    let engine = if use_model {
+        let dir = args
+            .model
+            .clone()
+            .unwrap_or_else(|| args.out.join("model-seed1"));
+        ensure_seeded_model(&dir)?;
+        let t0 = std::time::Instant::now();
+        let engine = neat_perception::Perception::load(
+            &dir,
+            neat_perception::PerceptionOptions {
+                threads: args.threads,
+                ..Default::default()
+            },
+        )
+        .with_context(|| format!("loading the model {}", dir.display()))?;
+        println!(
+            "model              {} loaded in {:.1} s ({} attention iterations, {} thread(s))",
+            dir.display(),
+            t0.elapsed().as_secs_f64(),
+            engine.config().attention_iters,
+            args.threads
+        );
+        Some(engine)
+    } else {
+        None
+    };
+    let controller = engine
+        .as_ref()
+        .map(|e| e.config().controller)
+        .unwrap_or_default();
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     let route = Route::parse_spec("straight:60,left:25:90,straight:150")?;
     let light = TrafficLight::parse_spec("45@red:12,green:1000")?;
@@ -57,16 +135,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     let mut cfg = RuntimeConfig::default();
     cfg.can.transport = "virtual".into();
-    cfg.perception.mode = "scripted".into();
+    cfg.perception.mode = if use_model { "model" } else { "scripted" }.into();
+    if let Some(age) = args.max_perception_age_ms {
+        cfg.control.max_perception_age_ms = age;
+    } else if use_model {
+        cfg.control.max_perception_age_ms = 3000.0;
+    }
     cfg.logging.telemetry = Some(args.out.join("telemetry.bin"));
     cfg.logging.log = Some(args.out.join("rt.log"));
     cfg.validate()?;
     let ticks = (args.seconds * 1e3 / cfg.control.period_ms) as u64;
-    let mut opts = super::run::options_from_config(
-        &cfg,
-        neat_models::ControllerConfig::default(),
-        Some(ticks),
-    );
+    let mut opts = super::run::options_from_config(&cfg, controller, Some(ticks));
     opts.perception_min_period_ns = 50_000_000;
     // Ask for real-time scheduling; refusals are warnings.
     opts.rt_control = RtPolicy {
@@ -74,9 +153,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cpu: Some(0),
         mlockall: true,
     };
+    // The network's executor threads inherit the perception thread's
+    // affinity, so it is pinned only when it runs single-threaded.
     opts.rt_perception = RtPolicy {
         fifo_priority: 0,
-        cpu: Some(1),
+        cpu: (!use_model || args.threads <= 1).then_some(1),
         mlockall: false,
     };
     realtime::install_signal_handlers()?;
@@ -120,24 +201,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             })?
     };
-    let n2 = node.clone();
-    let perception = ScriptedPerception::new(move |_ego: &EgoState| {
-        let s = n2
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .plant()
-            .scripted();
-        Perceived::Ok {
-            waypoints: s.waypoints,
-            red_light: s.red_light,
+    let perception: Box<dyn PerceptionSource> = match engine {
+        Some(engine) => Box::new(ModelPerception::new(
+            engine,
+            Box::new(neat_perception::SyntheticSource::new(400, 300, None)),
+        )),
+        None => {
+            let n2 = node.clone();
+            Box::new(ScriptedPerception::new(move |_ego: &EgoState| {
+                let s = n2
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .plant()
+                    .scripted();
+                Perceived::Ok {
+                    waypoints: s.waypoints,
+                    red_light: s.red_light,
+                }
+            }))
         }
-    });
-    println!("neat-rt demo: {} s on the virtual bus, route 60 m straight + 90 deg turn (r 25 m) + 150 m, red light at 45 m for 12 s", args.seconds);
+    };
+    println!(
+        "neat-rt demo: {} s on the virtual bus, route 60 m straight + 90 deg turn (r 25 m) + 150 m, red light at 45 m for 12 s, perception {} (max age {} ms)",
+        args.seconds, args.perception, cfg.control.max_perception_age_ms
+    );
     let b2 = bus.clone();
     let summary = realtime::run(&opts, move || Ok(b2.open(&[], true)), perception)?;
     stop.store(true, Ordering::SeqCst);
     let _ = vehicle.join();
     super::run::print_summary(&summary, opts.params.period_ns);
+    let recs = neat_runtime::telemetry::read_file(&args.out.join("telemetry.bin"))?;
+    print_perception_stats(&recs);
     let n = node.lock().unwrap_or_else(|e| e.into_inner());
     let tr = n.plant().tracking();
     let lat = lateral.lock().unwrap_or_else(|e| e.into_inner());
@@ -146,9 +240,40 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "vehicle            progress {:.1} m of the route, speed {:.2} m/s, max |lateral error| {:.2} m (after the first 2 s)",
         tr.progress_m, tr.speed_mps, max_lat
     );
-    let recs = neat_runtime::telemetry::read_file(&args.out.join("telemetry.bin"))?;
     for f in super::report::write_report(&recs, &args.out)? {
         println!("wrote {}", f.display());
     }
     Ok(())
+}
+
+/// Perception latency (capture to result) and age at use, from the telemetry:
+/// one latency sample per distinct result, one age sample per tick.
+fn print_perception_stats(recs: &[neat_runtime::TickRecord]) {
+    let mut latency_ns: Vec<u64> = Vec::new();
+    let mut last_seq = 0;
+    for r in recs {
+        if r.perception_seq != 0 && r.perception_seq != last_seq {
+            latency_ns.push(r.perception_latency_ns);
+            last_seq = r.perception_seq;
+        }
+    }
+    let age_ns: Vec<u64> = recs
+        .iter()
+        .filter(|r| r.perception_seq != 0)
+        .map(|r| r.perception_age_ns)
+        .collect();
+    for (name, v) in [
+        ("perception latency", &latency_ns),
+        ("perception age", &age_ns),
+    ] {
+        let [min, p50, p99, _, max] = realtime::percentiles(v);
+        println!(
+            "{name:<18} ms min {:.1} p50 {:.1} p99 {:.1} max {:.1} ({} samples)",
+            min as f64 / 1e6,
+            p50 as f64 / 1e6,
+            p99 as f64 / 1e6,
+            max as f64 / 1e6,
+            v.len()
+        );
+    }
 }

@@ -10,6 +10,7 @@ use anyhow::Context;
 use neat_runtime::config::RuntimeConfig;
 use neat_runtime::perception::{EgoState, Perceived, PerceptionSource, ScriptedPerception};
 use neat_runtime::realtime::{self, RunOptions, RunSummary};
+use neat_runtime::ModelPerception;
 use std::path::PathBuf;
 
 /// Arguments of `neat-rt run`.
@@ -24,67 +25,6 @@ pub struct Args {
     /// Print the example configuration with every default and exit.
     #[arg(long)]
     pub print_config: bool,
-}
-
-/// The NEAT network (`neat-perception`) fed by a frame source; the live speed
-/// and route target replace the frame's recorded ones.
-pub struct ModelPerception {
-    engine: neat_perception::Perception,
-    source: Box<dyn neat_perception::FrameSource + Send>,
-    frame: neat_perception::CameraFrame,
-    /// Last error, for the caller's (non-real-time) log.
-    pub last_error: Option<String>,
-}
-
-impl ModelPerception {
-    /// Wraps a loaded engine and a frame source.
-    pub fn new(
-        engine: neat_perception::Perception,
-        source: Box<dyn neat_perception::FrameSource + Send>,
-    ) -> Self {
-        Self {
-            engine,
-            source,
-            frame: neat_perception::CameraFrame::blank(1, 1),
-            last_error: None,
-        }
-    }
-}
-
-impl PerceptionSource for ModelPerception {
-    fn perceive(&mut self, ego: &EgoState) -> Perceived {
-        match self.source.next_frame(&mut self.frame) {
-            Ok(true) => {}
-            Ok(false) => return Perceived::Exhausted,
-            Err(e) => {
-                self.last_error = Some(e.to_string());
-                return Perceived::Failed;
-            }
-        }
-        self.frame.speed_mps = ego.speed_mps;
-        self.frame.target_point_m = ego.target_m;
-        match self.engine.run(&self.frame) {
-            Ok(out) => Perceived::Ok {
-                waypoints: out.waypoints_m,
-                red_light: out.red_light,
-            },
-            Err(e) => {
-                // NaN/inf in the network's outputs (not in its inputs).
-                let nan = matches!(
-                    e,
-                    neat_perception::PerceptionError::Decode(
-                        neat_models::decode::DecodeError::NonFinite { .. }
-                    )
-                );
-                self.last_error = Some(e.to_string());
-                if nan {
-                    Perceived::NonFinite
-                } else {
-                    Perceived::Failed
-                }
-            }
-        }
-    }
 }
 
 /// Straight-road scripted waypoints: four points ahead spaced for the cruise
@@ -153,14 +93,6 @@ pub fn perception_from_config(
             .controller;
     }
     Ok((src, controller))
-}
-
-/// Boxed perception sources are perception sources.
-struct Boxed(Box<dyn PerceptionSource>);
-impl PerceptionSource for Boxed {
-    fn perceive(&mut self, ego: &EgoState) -> Perceived {
-        self.0.perceive(ego)
-    }
 }
 
 /// Run options from a config.
@@ -243,7 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let summary = match cfg.can.transport.as_str() {
         "virtual" => {
             let bus = neat_can::VirtualBus::new(1024);
-            realtime::run(&opts, move || Ok(bus.open(&[], true)), Boxed(src))
+            realtime::run(&opts, move || Ok(bus.open(&[], true)), src)
         }
         _ => {
             let iface = cfg.can.interface.clone();
@@ -261,7 +193,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                             .with_filters_for(specs),
                     )
                 },
-                Boxed(src),
+                src,
             )
         }
     }

@@ -1,0 +1,87 @@
+//! The NEAT network as a [`PerceptionSource`]: `neat-perception`'s engine fed
+//! by a frame source (recorded drive, synthetic, later a camera driver), with
+//! the live speed and route target from the bus in place of the frame's
+//! recorded ones. Runs on the perception thread (real time) or inside each
+//! lockstep tick; it may allocate (tract does), the control task never calls it.
+
+use crate::perception::{EgoState, Perceived, PerceptionSource};
+use neat_perception::{CameraFrame, FrameSource, Perception, PerceptionError};
+
+/// The network plus its frame source.
+pub struct ModelPerception {
+    engine: Perception,
+    source: Box<dyn FrameSource + Send>,
+    frame: CameraFrame,
+    last_error: Option<String>,
+    frames: u64,
+    errors: u64,
+}
+
+impl ModelPerception {
+    /// Wraps a loaded engine and a frame source.
+    pub fn new(engine: Perception, source: Box<dyn FrameSource + Send>) -> Self {
+        Self {
+            engine,
+            source,
+            frame: CameraFrame::blank(1, 1),
+            last_error: None,
+            frames: 0,
+            errors: 0,
+        }
+    }
+
+    /// The engine (configuration, manifest, last raw outputs).
+    pub fn engine(&self) -> &Perception {
+        &self.engine
+    }
+
+    /// The last error message (for a non-real-time log), if any.
+    pub fn last_error(&self) -> Option<&str> {
+        self.last_error.as_deref()
+    }
+
+    /// Frames run through the network, and how many of them failed.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.frames, self.errors)
+    }
+
+    fn fail(&mut self, message: String) {
+        self.errors += 1;
+        self.last_error = Some(message);
+    }
+}
+
+impl PerceptionSource for ModelPerception {
+    fn perceive(&mut self, ego: &EgoState) -> Perceived {
+        match self.source.next_frame(&mut self.frame) {
+            Ok(true) => {}
+            Ok(false) => return Perceived::Exhausted,
+            Err(e) => {
+                self.fail(format!("frame source: {e}"));
+                return Perceived::Failed;
+            }
+        }
+        self.frames += 1;
+        self.frame.speed_mps = ego.speed_mps;
+        self.frame.target_point_m = ego.target_m;
+        match self.engine.run(&self.frame) {
+            Ok(out) => Perceived::Ok {
+                waypoints: out.waypoints_m,
+                red_light: out.red_light,
+            },
+            Err(e) => {
+                // NaN/inf in the network's outputs (not in its inputs) is its own fault.
+                let non_finite = matches!(
+                    e,
+                    PerceptionError::Decode(neat_models::decode::DecodeError::NonFinite { .. })
+                );
+                self.fail(e.to_string());
+                if non_finite {
+                    Perceived::NonFinite
+                } else {
+                    Perceived::Failed
+                }
+            }
+        }
+    }
+}
