@@ -14,6 +14,9 @@ use tract_onnx::prelude::*;
 
 fn plan(bytes: &[u8], shapes: &[Vec<usize>]) -> TractResult<std::sync::Arc<TypedRunnableModel>> {
     let mut m = tract_onnx::onnx().model_for_read(&mut &bytes[..])?;
+    if std::env::var_os("NEAT_NO_ATTENTION").is_some() && shapes.len() == 3 {
+        m.select_outputs_by_name(["occupancy", "offsets"])?;
+    }
     for (i, s) in shapes.iter().enumerate() {
         m = m.with_input_fact(i, f32::fact(s).into())?;
     }
@@ -68,15 +71,35 @@ fn main() -> TractResult<()> {
         if std::env::var_os("NEAT_PROFILE").is_some() {
             // Time per op kind over a few frames (tract's eval, wrapped).
             let mut per_op: std::collections::BTreeMap<String, f64> = Default::default();
+            let mut per_node: std::collections::BTreeMap<String, f64> = Default::default();
             for _ in 0..3 {
                 let inputs = tvec!(feats.clone(), target.clone().into(), queries.clone().into());
                 state.run_plan_with_eval(inputs, |ctx, st, node, inp| {
+                    let shapes: Vec<String> =
+                        inp.iter().map(|t| format!("{:?}", t.shape())).collect();
                     let t0 = Instant::now();
                     let r = tract_onnx::tract_core::plan::eval(ctx, st, node, inp);
+                    let dt = t0.elapsed().as_secs_f64() * 1e3 / 3.0;
                     let name = node.op().name().to_string();
-                    *per_op.entry(name).or_default() += t0.elapsed().as_secs_f64() * 1e3 / 3.0;
+                    *per_op.entry(name).or_default() += dt;
+                    let key = format!(
+                        "{} {} {:?} {}",
+                        node.id,
+                        node.name,
+                        node.op(),
+                        shapes.join(" ")
+                    );
+                    *per_node.entry(key).or_default() += dt;
                     r
                 })?;
+            }
+            if std::env::var_os("NEAT_PROFILE_NODES").is_some() {
+                let mut v: Vec<_> = per_node.into_iter().collect();
+                v.sort_by(|a, b| b.1.total_cmp(&a.1));
+                for (k, ms) in v.iter().take(25) {
+                    let k: String = k.chars().take(400).collect();
+                    println!("  {ms:8.2} ms {k}");
+                }
             }
             let mut v: Vec<_> = per_op.into_iter().collect();
             v.sort_by(|a, b| b.1.total_cmp(&a.1));

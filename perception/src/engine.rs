@@ -35,7 +35,8 @@ use crate::error::PerceptionError;
 use crate::preprocess::crop_into;
 use crate::source::CameraFrame;
 use neat_models::contract::{
-    GraphContract, ENCODER_FILE, FEATURES, FIELD_FILE, IMAGES, QUERIES, TARGET_POINT, VELOCITY,
+    GraphContract, ENCODER_FILE, FEATURES, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES,
+    TARGET_POINT, VELOCITY,
 };
 use neat_models::decode::{self, MAX_TOT_LEN};
 use neat_models::grid::{light_grid, plan_grid, Query};
@@ -137,6 +138,14 @@ pub struct FieldMaps {
 
 type Plan = Arc<TypedSimplePlan>;
 
+/// The field outputs the per-frame plans compute. The attention weights are a
+/// visualisation output: asking tract for them in the contract layout
+/// (`[1, T, Q]`) makes its optimiser carry the final transpose back through
+/// the softmax, which then reduces over a strided axis on tract's slow path
+/// (measured 5 ms per softmax at Q = 517, against 0.2 ms on the trailing axis).
+/// [`Perception::field_maps`] builds a separate plan with all outputs on first use.
+const HOT_FIELD_OUTPUTS: &[&str] = &[OCCUPANCY, OFFSETS];
+
 fn tract_msg(e: impl std::fmt::Display) -> String {
     format!("{e:#}")
 }
@@ -223,12 +232,14 @@ fn parse_graph(path: &Path, contract: &GraphContract) -> Result<InferenceModel, 
 }
 
 /// Fixes the input shapes (symbolic `Q` -> `q`), optimises and builds a plan.
+/// `outputs`: the subset of the contract outputs the plan computes (`None`: all).
 fn build_plan(
     model: &InferenceModel,
     path: &Path,
     contract: &GraphContract,
     q: usize,
     executor: &Executor,
+    outputs: Option<&[&str]>,
 ) -> Result<Plan, PerceptionError> {
     let file = path.display().to_string();
     let err = |e: TractError| PerceptionError::Load {
@@ -236,6 +247,11 @@ fn build_plan(
         message: tract_msg(e),
     };
     let mut model = model.clone();
+    if let Some(outputs) = outputs {
+        model
+            .select_outputs_by_name(outputs.iter().copied())
+            .map_err(err)?;
+    }
     for (i, spec) in contract.inputs.iter().enumerate() {
         let shape = spec.concrete_shape(q);
         model
@@ -302,6 +318,12 @@ pub struct Perception {
     field_full: Graph,
     /// Field fixed at `Q = plan` for passes 2..plan_iters (None when plan_iters == 1).
     field_plan: Option<Graph>,
+    /// Parsed field graph, kept to build the all-outputs plan for `field_maps`.
+    field_model: InferenceModel,
+    /// Field with all contract outputs (attention included) at `Q = plan + light`,
+    /// built on the first `field_maps` call that asks for attention.
+    field_viz: Option<Graph>,
+    executor: Executor,
     images: Arc<Tensor>,
     velocity: Arc<Tensor>,
     target: Arc<Tensor>,
@@ -348,7 +370,7 @@ impl Perception {
         check_contract_names(contract, dir)?;
 
         let enc_model = parse_graph(&enc_path, &contract.encoder)?;
-        let enc_plan = build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor)?;
+        let enc_plan = build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor, None)?;
         let encoder = spawn(&enc_plan, &enc_path)?;
 
         let fresh_plan = plan_grid(&cfg);
@@ -362,6 +384,7 @@ impl Perception {
             &contract.field,
             q_plan + q_light,
             &executor,
+            Some(HOT_FIELD_OUTPUTS),
         )?;
         let field_full = spawn(&full_plan, &field_path)?;
         let field_plan = if cfg.plan_iters > 1 {
@@ -371,6 +394,7 @@ impl Perception {
                 &contract.field,
                 q_plan,
                 &executor,
+                Some(HOT_FIELD_OUTPUTS),
             )?;
             Some(spawn(&p, &field_path)?)
         } else {
@@ -414,6 +438,9 @@ impl Perception {
             encoder,
             field_full,
             field_plan,
+            field_model,
+            field_viz: None,
+            executor,
         })
     }
 
@@ -642,6 +669,18 @@ impl Perception {
             // SAFETY: created by `zeros` as a plain host f32 tensor.
             unsafe { self.queries_full.as_slice_unchecked::<f32>() }.to_vec()
         };
+        if with_attention && self.field_viz.is_none() {
+            let path = self.dir.join(FIELD_FILE);
+            let plan = build_plan(
+                &self.field_model,
+                &path,
+                &self.manifest.contract.field,
+                chunk,
+                &self.executor,
+                None,
+            )?;
+            self.field_viz = Some(spawn(&plan, &path)?);
+        }
         for start in (0..n).step_by(chunk) {
             let len = chunk.min(n - start);
             {
@@ -651,14 +690,16 @@ impl Perception {
                     dst[3 * q..3 * q + 3].copy_from_slice(&queries[start]);
                 }
             }
-            let outs = self.field_full.run(
-                "field",
+            // Occupancy and offsets from the per-frame plan (bit-identical to
+            // `run`'s outputs); attention from the all-outputs plan.
+            let inputs = || {
                 tvec![
                     features.clone(),
                     TValue::from_const(self.target.clone()),
                     TValue::from_const(self.queries_full.clone()),
-                ],
-            )?;
+                ]
+            };
+            let outs = self.field_full.run("field", inputs())?;
             let occ = out_slice(&outs, 0, "field")?;
             let off = out_slice(&outs, 1, "field")?;
             for c in 0..k {
@@ -669,7 +710,8 @@ impl Perception {
                 maps.offsets[a * n + start..a * n + start + len]
                     .copy_from_slice(&off[a * chunk..a * chunk + len]);
             }
-            if let Some(att) = maps.attention.as_mut() {
+            if let (Some(att), Some(viz)) = (maps.attention.as_mut(), self.field_viz.as_mut()) {
+                let outs = viz.run("field", inputs())?;
                 let src = out_slice(&outs, 2, "field")?;
                 for tok in 0..tokens {
                     att[tok * n + start..tok * n + start + len]

@@ -1,17 +1,34 @@
-//! `neat-rt bench`: per-stage timing of the perception and control path over
-//! N synthetic frames (issue 8 item 1, perception part): min, p50, p99, p99.9
-//! and max of preprocess, encoder, field, decode, the whole frame and the
-//! control step. Background load, allocation counts and wake-up latency are
-//! not measured here yet.
+//! `neat-rt bench`: worst-case timing harness (issue 8 item 1, issue 6's jitter figure).
+//!
+//! Phases, in order, each reported in the one JSON object:
+//! 1. **frames**: `--frames` synthetic frames through perception (preprocess,
+//!    encoder, field, decode) and the control step; min/p50/p99/p99.9/max per stage.
+//! 2. **control steps**: `--control-steps` back-to-back controller steps on the
+//!    control thread (pinned, SCHED_FIFO when permitted), each timed; allocations counted.
+//! 3. **control loop**: `--periods` periods of `--period-us` on absolute
+//!    `CLOCK_MONOTONIC` deadlines (`neat_runtime::rt::PeriodicTimer`, the
+//!    runtime's own timer), as cyclictest measures: wake-up latency per period,
+//!    step time, overruns and allocations per tick. With `--load model` the real
+//!    network runs continuously on the other core meanwhile (its frame times are
+//!    reported too).
+//!
+//! `--load-seconds S` runs only the perception load for S seconds (so a script can
+//! time cyclictest against the same load). `--png FILE` draws the wake-up latency
+//! histogram. Nothing here asserts a time.
 
-use anyhow::bail;
+use anyhow::{bail, Context};
 use neat_control::{ControlInput, ControllerOptions, NeatController};
+use neat_models::Waypoints;
 use neat_perception::{
     CameraFrame, FrameSource, Perception, PerceptionOptions, PlanStart, SyntheticSource,
 };
+use neat_runtime::rt::{apply_realtime, PeriodicTimer, RtGranted, RtPolicy};
 use serde::Serialize;
-use std::path::PathBuf;
-use std::time::Instant;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 /// Arguments of `neat-rt bench`.
 #[derive(clap::Args)]
@@ -31,10 +48,105 @@ pub struct Args {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Back-to-back controller steps timed one by one (0: skip).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub control_steps: usize,
+    /// Control-loop periods timed (wake-up latency; 0: skip).
+    #[arg(long, default_value_t = 10_000)]
+    pub periods: usize,
+    /// Control-loop period, microseconds (cyclictest's default interval is 1000).
+    #[arg(long, default_value_t = 1000)]
+    pub period_us: u64,
+    /// Background load on the other core while the control loop is timed.
+    #[arg(long, value_enum, default_value_t = LoadKind::None)]
+    pub load: LoadKind,
+    /// Core of the control thread.
+    #[arg(long, default_value_t = 0)]
+    pub control_cpu: usize,
+    /// Core of the load thread (default: the next core after `--control-cpu`).
+    #[arg(long)]
+    pub load_cpu: Option<usize>,
+    /// SCHED_FIFO priority of the control thread (0: normal scheduling).
+    #[arg(long, default_value_t = 80)]
+    pub fifo_priority: u8,
+    /// Only run the perception load for this many seconds and report its frames.
+    #[arg(long)]
+    pub load_seconds: Option<f64>,
+    /// Write the wake-up latency histogram here (PNG).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
 }
 
+/// Background load of the control-loop phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LoadKind {
+    /// Nothing else runs.
+    None,
+    /// The perception network runs frame after frame on the other core.
+    Model,
+}
+
+// ---- allocation counting -------------------------------------------------
+
+/// Global allocator that counts the allocations of threads that opted in
+/// (the bench's control thread). Hand-written because it must observe single
+/// threads while others (the perception load) allocate freely: a thread-local
+/// flag, read once per allocation, is its whole cost when nothing counts; the
+/// memory itself comes from the system allocator.
+struct CountingAlloc;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+#[inline]
+fn note_allocation() {
+    // `try_with`: never panics, even during thread teardown.
+    if COUNTING.try_with(Cell::get).unwrap_or(false) {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+    }
+}
+
+/// Allocations counted on this thread so far.
+fn allocations_here() -> u64 {
+    ALLOCATIONS.with(Cell::get)
+}
+
+// SAFETY: every call is forwarded unchanged to `System`; the flag and the
+// counter are const-initialised thread-locals without destructors (no allocation).
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note_allocation();
+        System.alloc(layout)
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note_allocation();
+        System.alloc_zeroed(layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note_allocation();
+        System.realloc(ptr, layout, new_size)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+/// Starts or stops counting this thread's allocations; returns its count now.
+fn count_allocations(on: bool) -> u64 {
+    COUNTING.with(|c| c.set(on));
+    allocations_here()
+}
+
+// ---- statistics ----------------------------------------------------------
+
 /// Order statistics of one stage.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct Stats {
     min: f64,
     p50: f64,
@@ -44,8 +156,17 @@ pub struct Stats {
 }
 
 impl Stats {
-    /// Nearest-rank percentiles of `v` (sorted in place).
+    /// Nearest-rank percentiles of `v` (sorted in place); zeros when empty.
     fn of(v: &mut [f64]) -> Stats {
+        if v.is_empty() {
+            return Stats {
+                min: 0.0,
+                p50: 0.0,
+                p99: 0.0,
+                p999: 0.0,
+                max: 0.0,
+            };
+        }
         v.sort_by(f64::total_cmp);
         let q = |p: f64| {
             let n = v.len();
@@ -63,17 +184,83 @@ impl Stats {
 }
 
 #[derive(Serialize)]
+struct Machine {
+    cpu: String,
+    logical_cpus: usize,
+    kernel: String,
+    load_average_start: String,
+    load_average_end: String,
+}
+
+#[derive(Serialize, Clone, Copy)]
+struct Granted {
+    fifo: bool,
+    mlocked: bool,
+    pinned: bool,
+}
+
+impl From<RtGranted> for Granted {
+    fn from(g: RtGranted) -> Self {
+        Self {
+            fifo: g.fifo,
+            mlocked: g.mlocked,
+            pinned: g.pinned,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct ControlSteps {
+    steps: usize,
+    step_us: Stats,
+    steps_over_5us: usize,
+    allocations: u64,
+    cpu: usize,
+    rt: Granted,
+}
+
+#[derive(Serialize)]
+struct LoadReport {
+    kind: LoadKind,
+    cpu: Option<usize>,
+    frames: usize,
+    frame_ms: Stats,
+}
+
+#[derive(Serialize)]
+struct ControlLoop {
+    periods: usize,
+    period_us: u64,
+    cpu: usize,
+    rt: Granted,
+    /// Wake-up latency: actual wake-up minus the absolute deadline.
+    wakeup_us: Stats,
+    /// Controller step inside the tick.
+    step_us: Stats,
+    overruns: u64,
+    skipped_deadlines: u64,
+    allocations_total: u64,
+    allocations_max_per_tick: u64,
+    load: LoadReport,
+}
+
+#[derive(Serialize)]
 struct Report {
     frames: usize,
     threads: usize,
     cpu: String,
     model: String,
+    machine: Machine,
     frame_ms: Stats,
     preprocess_ms: Stats,
     encoder_ms: Stats,
     field_ms: Stats,
     decode_ms: Stats,
     control_us: Stats,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    control_steps: Option<ControlSteps>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    control_loop: Option<ControlLoop>,
 }
 
 fn cpu_model() -> String {
@@ -88,11 +275,221 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".to_string())
 }
 
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".to_string())
+}
+
+fn kernel() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "unknown".to_string())
+}
+
+fn logical_cpus() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+// ---- control inputs ------------------------------------------------------
+
+/// 1024 varied controller input sets (straight and curved paths, 4 or 8
+/// waypoints, red light now and then), built before any timing.
+fn input_sets() -> Vec<(Waypoints, f32, [f32; 2], bool)> {
+    (0..1024)
+        .map(|k| {
+            let t = k as f32 * 0.37;
+            let mut w = Waypoints::new();
+            let count = if k % 4 == 3 { 8 } else { 4 };
+            for i in 1..=count {
+                let i = i as f32;
+                let _ = w.push([t.sin() * 0.4 * i * i, -(1.5 + t.cos()) * i]);
+            }
+            (
+                w,
+                (t * 0.7).sin().abs() * 7.0,
+                [t.cos() * 10.0, -12.0],
+                k % 17 == 0,
+            )
+        })
+        .collect()
+}
+
+fn step(ctl: &mut NeatController, set: &(Waypoints, f32, [f32; 2], bool)) -> anyhow::Result<()> {
+    let (w, s, t, r) = set;
+    std::hint::black_box(ctl.step(std::hint::black_box(&ControlInput {
+        waypoints_m: w,
+        speed_mps: *s,
+        target_m: *t,
+        red_light: *r,
+    }))?);
+    Ok(())
+}
+
+// ---- phases ---------------------------------------------------------------
+
+fn control_steps(
+    ctl: &mut NeatController,
+    sets: &[(Waypoints, f32, [f32; 2], bool)],
+    n: usize,
+    cpu: usize,
+    rt: Granted,
+) -> anyhow::Result<ControlSteps> {
+    let mut ns = vec![0u32; n];
+    for set in sets.iter().cycle().take(10_000) {
+        step(ctl, set)?;
+    }
+    let a0 = count_allocations(true);
+    for (k, slot) in ns.iter_mut().enumerate() {
+        let t0 = Instant::now();
+        step(ctl, &sets[k % sets.len()])?;
+        *slot = t0.elapsed().as_nanos().min(u32::MAX as u128) as u32;
+    }
+    let allocations = count_allocations(false) - a0;
+    let over = ns.iter().filter(|&&t| t > 5000).count();
+    let mut us: Vec<f64> = ns.iter().map(|&t| t as f64 / 1e3).collect();
+    Ok(ControlSteps {
+        steps: n,
+        step_us: Stats::of(&mut us),
+        steps_over_5us: over,
+        allocations,
+        cpu,
+        rt,
+    })
+}
+
+/// Runs perception frame after frame until `stop`, recording frame times (ms)
+/// into `times` (preallocated; frames beyond its capacity are counted only).
+fn perception_load(
+    perception: &mut Perception,
+    cpu: Option<usize>,
+    stop: &AtomicBool,
+    times: &mut Vec<f64>,
+) -> anyhow::Result<usize> {
+    if let Some(cpu) = cpu {
+        apply_realtime(
+            &RtPolicy {
+                fifo_priority: 0,
+                cpu: Some(cpu),
+                mlockall: false,
+            },
+            "bench-load",
+        );
+    }
+    let mut source = SyntheticSource::new(400, 300, None);
+    let mut frame = CameraFrame::blank(400, 300);
+    let mut n = 0usize;
+    while !stop.load(Ordering::Relaxed) {
+        source.next_frame(&mut frame)?;
+        let t0 = Instant::now();
+        perception.run(&frame)?;
+        if times.len() < times.capacity() {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        n += 1;
+    }
+    Ok(n)
+}
+
+struct LoopSamples {
+    wake_us: Vec<f64>,
+    step_us: Vec<f64>,
+    overruns: u64,
+    skipped: u64,
+    alloc_total: u64,
+    alloc_max: u64,
+}
+
+/// The timed control loop on the calling (already configured) thread.
+fn control_loop(
+    ctl: &mut NeatController,
+    sets: &[(Waypoints, f32, [f32; 2], bool)],
+    periods: usize,
+    period_us: u64,
+) -> anyhow::Result<LoopSamples> {
+    let mut s = LoopSamples {
+        wake_us: Vec::with_capacity(periods),
+        step_us: Vec::with_capacity(periods),
+        overruns: 0,
+        skipped: 0,
+        alloc_total: 0,
+        alloc_max: 0,
+    };
+    let mut timer = PeriodicTimer::new(period_us * 1000);
+    // Warm-up periods (page faults, caches), not recorded.
+    for set in sets.iter().take(20) {
+        timer.wait();
+        step(ctl, set)?;
+    }
+    count_allocations(true);
+    for k in 0..periods {
+        let wake = timer.wait();
+        let a0 = allocations_here();
+        let t0 = Instant::now();
+        step(ctl, &sets[k % sets.len()])?;
+        let dt = t0.elapsed();
+        s.wake_us.push(wake.latency_ns as f64 / 1e3);
+        s.step_us.push(dt.as_nanos() as f64 / 1e3);
+        s.overruns += u64::from(wake.overran);
+        s.skipped += u64::from(wake.skipped);
+        let a = allocations_here() - a0;
+        s.alloc_total += a;
+        s.alloc_max = s.alloc_max.max(a);
+    }
+    count_allocations(false);
+    Ok(s)
+}
+
+/// Spawns the control thread (pinned, FIFO when permitted) and runs `f` on it.
+fn on_control_thread<T: Send>(
+    args: &Args,
+    f: impl FnOnce(Granted) -> anyhow::Result<T> + Send,
+) -> anyhow::Result<T> {
+    let policy = RtPolicy {
+        fifo_priority: args.fifo_priority,
+        cpu: Some(args.control_cpu),
+        mlockall: true,
+    };
+    std::thread::scope(|sc| {
+        std::thread::Builder::new()
+            .name("neat-bench-control".into())
+            .spawn_scoped(sc, move || {
+                let g = apply_realtime(&policy, "bench-control");
+                f(g.into())
+            })
+            .context("spawning the control thread")?
+            .join()
+            .map_err(|_| anyhow::anyhow!("control thread panicked"))?
+    })
+}
+
 /// Runs `neat-rt bench`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.frames == 0 {
         bail!("--frames must be >= 1");
     }
+    if args.period_us == 0 {
+        bail!("--period-us must be >= 1");
+    }
+    let cpus = logical_cpus();
+    if args.control_cpu >= cpus {
+        bail!(
+            "--control-cpu {} does not exist ({cpus} logical CPUs)",
+            args.control_cpu
+        );
+    }
+    let load_cpu = args.load_cpu.unwrap_or((args.control_cpu + 1) % cpus);
+    if load_cpu >= cpus {
+        bail!("--load-cpu {load_cpu} does not exist ({cpus} logical CPUs)");
+    }
+    if let Some(s) = args.load_seconds {
+        if !(s.is_finite() && s > 0.0) {
+            bail!("--load-seconds must be a positive number of seconds, got {s}");
+        }
+    }
+    let load_start = load_average();
     let mut perception = Perception::load(
         &args.model,
         PerceptionOptions {
@@ -100,6 +497,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             plan_start: PlanStart::Warm,
         },
     )?;
+    if let Some(secs) = args.load_seconds {
+        return load_only(&mut perception, load_cpu, secs);
+    }
     let ctrl_cfg = perception.config().controller;
     let mut controller = NeatController::new(&ctrl_cfg, ControllerOptions::default());
     let mut source = SyntheticSource::new(400, 300, None);
@@ -122,7 +522,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             continue;
         }
         let t = out.timings;
-        let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
         cols[0].push(ms(c1 - t0));
         cols[1].push(ms(t.preprocess));
         cols[2].push(ms(t.encoder));
@@ -130,44 +530,305 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cols[4].push(ms(t.decode));
         cols[5].push((c1 - c0).as_secs_f64() * 1e6);
     }
+
+    let sets = input_sets();
+    let steps = if args.control_steps > 0 {
+        let ctl = &mut controller;
+        let sets = &sets;
+        let (n, cpu) = (args.control_steps, args.control_cpu);
+        Some(on_control_thread(&args, move |g| {
+            control_steps(ctl, sets, n, cpu, g)
+        })?)
+    } else {
+        None
+    };
+
+    let (control_loop, wake_us) = if args.periods > 0 {
+        let (l, w) = timed_loop(&args, &mut controller, &sets, &mut perception, load_cpu)?;
+        (Some(l), w)
+    } else {
+        (None, Vec::new())
+    };
+
     let [mut f, mut p, mut e, mut fi, mut d, mut c] = cols;
     let report = Report {
         frames: n,
         threads: args.threads,
         cpu: cpu_model(),
         model: args.model.display().to_string(),
+        machine: Machine {
+            cpu: cpu_model(),
+            logical_cpus: cpus,
+            kernel: kernel(),
+            load_average_start: load_start,
+            load_average_end: load_average(),
+        },
         frame_ms: Stats::of(&mut f),
         preprocess_ms: Stats::of(&mut p),
         encoder_ms: Stats::of(&mut e),
         field_ms: Stats::of(&mut fi),
         decode_ms: Stats::of(&mut d),
         control_us: Stats::of(&mut c),
+        control_steps: steps,
+        control_loop,
     };
+    if let (Some(png), Some(cl)) = (&args.png, &report.control_loop) {
+        latency_png(&wake_us, cl, png)?;
+    }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
-        println!(
-            "{} frames, {} thread(s), {}",
-            report.frames, report.threads, report.cpu
-        );
-        println!(
-            "{:<14} {:>10} {:>10} {:>10} {:>10} {:>10}",
-            "stage", "min", "p50", "p99", "p99.9", "max"
-        );
-        for (name, s) in [
-            ("frame ms", report.frame_ms),
-            ("preprocess ms", report.preprocess_ms),
-            ("encoder ms", report.encoder_ms),
-            ("field ms", report.field_ms),
-            ("decode ms", report.decode_ms),
-            ("control us", report.control_us),
-        ] {
-            println!(
-                "{name:<14} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
-                s.min, s.p50, s.p99, s.p999, s.max
-            );
+        print_table(&report);
+    }
+    Ok(())
+}
+
+fn timed_loop(
+    args: &Args,
+    controller: &mut NeatController,
+    sets: &[(Waypoints, f32, [f32; 2], bool)],
+    perception: &mut Perception,
+    load_cpu: usize,
+) -> anyhow::Result<(ControlLoop, Vec<f64>)> {
+    let stop = AtomicBool::new(false);
+    let mut load_times: Vec<f64> = Vec::with_capacity(1 << 16);
+    let (periods, period_us) = (args.periods, args.period_us);
+    let (samples, granted, load_frames) = std::thread::scope(|sc| -> anyhow::Result<_> {
+        let loader = if args.load == LoadKind::Model {
+            let (stop, times) = (&stop, &mut load_times);
+            let h = std::thread::Builder::new()
+                .name("neat-bench-load".into())
+                .spawn_scoped(sc, move || {
+                    perception_load(perception, Some(load_cpu), stop, times)
+                })
+                .context("spawning the load thread")?;
+            // Let the load reach steady state (plans warm) before timing.
+            std::thread::sleep(Duration::from_millis(500));
+            Some(h)
+        } else {
+            None
+        };
+        let res = on_control_thread(args, move |g| {
+            control_loop(controller, sets, periods, period_us).map(|s| (s, g))
+        });
+        stop.store(true, Ordering::Relaxed);
+        let frames = match loader {
+            Some(h) => h
+                .join()
+                .map_err(|_| anyhow::anyhow!("load thread panicked"))??,
+            None => 0,
+        };
+        let (s, g) = res?;
+        Ok((s, g, frames))
+    })?;
+    let LoopSamples {
+        mut wake_us,
+        mut step_us,
+        overruns,
+        skipped,
+        alloc_total,
+        alloc_max,
+    } = samples;
+    let raw = wake_us.clone();
+    let l = ControlLoop {
+        periods,
+        period_us,
+        cpu: args.control_cpu,
+        rt: granted,
+        wakeup_us: Stats::of(&mut wake_us),
+        step_us: Stats::of(&mut step_us),
+        overruns,
+        skipped_deadlines: skipped,
+        allocations_total: alloc_total,
+        allocations_max_per_tick: alloc_max,
+        load: LoadReport {
+            kind: args.load,
+            cpu: (args.load == LoadKind::Model).then_some(load_cpu),
+            frames: load_frames,
+            frame_ms: Stats::of(&mut load_times),
+        },
+    };
+    Ok((l, raw))
+}
+
+fn load_only(perception: &mut Perception, cpu: usize, secs: f64) -> anyhow::Result<()> {
+    let stop = AtomicBool::new(false);
+    let mut times = Vec::with_capacity(1 << 16);
+    let frames = std::thread::scope(|sc| -> anyhow::Result<usize> {
+        let (stop_ref, t) = (&stop, &mut times);
+        let h = sc.spawn(move || perception_load(perception, Some(cpu), stop_ref, t));
+        std::thread::sleep(Duration::from_secs_f64(secs));
+        stop.store(true, Ordering::Relaxed);
+        h.join()
+            .map_err(|_| anyhow::anyhow!("load thread panicked"))?
+    })?;
+    let r = LoadReport {
+        kind: LoadKind::Model,
+        cpu: Some(cpu),
+        frames,
+        frame_ms: Stats::of(&mut times),
+    };
+    println!("{}", serde_json::to_string(&r)?);
+    Ok(())
+}
+
+fn print_table(report: &Report) {
+    println!(
+        "{} frames, {} thread(s), {} (load {} -> {})",
+        report.frames,
+        report.threads,
+        report.cpu,
+        report.machine.load_average_start,
+        report.machine.load_average_end
+    );
+    println!(
+        "{:<16} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "stage", "min", "p50", "p99", "p99.9", "max"
+    );
+    let mut rows = vec![
+        ("frame ms", report.frame_ms),
+        ("preprocess ms", report.preprocess_ms),
+        ("encoder ms", report.encoder_ms),
+        ("field ms", report.field_ms),
+        ("decode ms", report.decode_ms),
+        ("control us", report.control_us),
+    ];
+    if let Some(s) = &report.control_steps {
+        rows.push(("step us (1e6)", s.step_us));
+    }
+    if let Some(l) = &report.control_loop {
+        rows.push(("wake-up us", l.wakeup_us));
+        rows.push(("tick step us", l.step_us));
+        if l.load.kind == LoadKind::Model {
+            rows.push(("load frame ms", l.load.frame_ms));
         }
     }
+    for (name, s) in rows {
+        println!(
+            "{name:<16} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+            s.min, s.p50, s.p99, s.p999, s.max
+        );
+    }
+    if let Some(s) = &report.control_steps {
+        println!(
+            "control steps: {} over 5 us, {} allocations, rt {:?}",
+            s.steps_over_5us,
+            s.allocations,
+            (s.rt.fifo, s.rt.mlocked, s.rt.pinned)
+        );
+    }
+    if let Some(l) = &report.control_loop {
+        println!(
+            "control loop: {} periods of {} us, {} overruns, {} allocations (max {} per tick), load {:?} ({} frames)",
+            l.periods,
+            l.period_us,
+            l.overruns,
+            l.allocations_total,
+            l.allocations_max_per_tick,
+            l.load.kind,
+            l.load.frames
+        );
+    }
+}
+
+// ---- histogram -------------------------------------------------------------
+
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+fn register_font() -> bool {
+    static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *DONE.get_or_init(|| {
+        for p in FONT_PATHS {
+            if let Ok(bytes) = std::fs::read(p) {
+                // The font must live for the process: leaked once.
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font(
+                    "sans-serif",
+                    plotters::style::FontStyle::Normal,
+                    bytes,
+                )
+                .is_ok()
+                {
+                    return true;
+                }
+            }
+        }
+        tracing::warn!("no TrueType font found; the histogram is drawn without labels");
+        false
+    })
+}
+
+/// Counts per bin of `bins` equal bins over `[0, max]` (values above go to the last).
+fn histogram(v: &[f64], max: f64, bins: usize) -> Vec<u32> {
+    let bw = max / bins as f64;
+    let mut counts = vec![0u32; bins];
+    for x in v {
+        let i = if bw > 0.0 { (x / bw) as usize } else { 0 };
+        counts[i.min(bins - 1)] += 1;
+    }
+    counts
+}
+
+/// Wake-up latency histogram, log-scale counts so that the tail is visible.
+fn latency_png(lat_us: &[f64], cl: &ControlLoop, path: &Path) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    const W: u32 = 1000;
+    const H: u32 = 600;
+    let err = |e: &dyn std::fmt::Debug| anyhow::anyhow!("plotting {}: {e:?}", path.display());
+    let text = register_font();
+    let max = lat_us.iter().copied().fold(1.0, f64::max);
+    let bins = 100usize;
+    let bw = max / bins as f64;
+    let counts = histogram(lat_us, max, bins);
+    let top = counts.iter().copied().max().unwrap_or(1).max(1);
+    let mut buf = vec![0u8; (W * H * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (W, H)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let mut b = ChartBuilder::on(&root);
+        b.margin(20);
+        if text {
+            let caption = format!(
+                "control wake-up latency: {} periods of {} us, load {:?}, max {:.1} us",
+                cl.periods, cl.period_us, cl.load.kind, cl.wakeup_us.max
+            );
+            b.caption(caption, ("sans-serif", 20))
+                .x_label_area_size(40)
+                .y_label_area_size(60);
+        }
+        let mut chart = b
+            .build_cartesian_2d(0.0..max * 1.02, (0.5f64..top as f64 * 2.0).log_scale())
+            .map_err(|e| err(&e))?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("wake-up latency (us)")
+                .y_desc("periods (log)")
+                .draw()
+                .map_err(|e| err(&e))?;
+        }
+        chart
+            .draw_series(
+                counts
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &c)| c > 0)
+                    .map(|(i, &c)| {
+                        let x0 = i as f64 * bw;
+                        Rectangle::new([(x0, 0.5), (x0 + bw, c as f64)], BLUE.filled())
+                    }),
+            )
+            .map_err(|e| err(&e))?;
+        root.present().map_err(|e| err(&e))?;
+    }
+    let img = image::RgbImage::from_raw(W, H, buf).context("plot buffer size")?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    neat_models::manifest::write_atomic(path, &png)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -183,5 +844,48 @@ mod tests {
             (s.min, s.p50, s.p99, s.p999, s.max),
             (1.0, 50.0, 99.0, 100.0, 100.0)
         );
+        assert_eq!(Stats::of(&mut []).max, 0.0);
+    }
+
+    #[test]
+    fn counting_allocator_counts_only_while_opted_in() {
+        let a0 = count_allocations(true);
+        let v: Vec<u8> = std::hint::black_box(Vec::with_capacity(64));
+        let a1 = count_allocations(false);
+        let w: Vec<u8> = std::hint::black_box(Vec::with_capacity(64));
+        assert_eq!(a1 - a0, 1, "one allocation while counting");
+        assert_eq!(allocations_here(), a1, "none counted after opting out");
+        drop((v, w));
+    }
+
+    #[test]
+    fn controller_steps_do_not_allocate() {
+        let sets = input_sets();
+        let mut ctl = NeatController::new(
+            &neat_models::ControllerConfig::default(),
+            ControllerOptions::default(),
+        );
+        let r = control_steps(
+            &mut ctl,
+            &sets,
+            20_000,
+            0,
+            Granted {
+                fifo: false,
+                mlocked: false,
+                pinned: false,
+            },
+        )
+        .unwrap();
+        assert_eq!(r.allocations, 0);
+        assert_eq!(r.steps, 20_000);
+    }
+
+    #[test]
+    fn histogram_bins_cover_the_range() {
+        let c = histogram(&[0.0, 0.5, 1.0, 9.99, 10.0, 50.0], 10.0, 10);
+        assert_eq!(c.iter().sum::<u32>(), 6);
+        assert_eq!(c[0], 2);
+        assert_eq!(c[9], 3);
     }
 }
