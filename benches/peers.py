@@ -15,9 +15,19 @@ writes) or, without the exporter, `--dev-seed N` (Python-side recipe).
     python3 benches/peers.py --weights W.safetensors --frames 100 --threads 1 2 \
         --json benches/results/peers.json [--neat-rt-model DIR]
 
-With `--neat-rt-model DIR` it also runs `cargo run --release -- bench --model DIR
---frames N --threads T --json` and prints the ratio table (ours / peer).
-Nothing here asserts a time; it measures and reports.
+With `--neat-rt-model DIR` it also runs `neat-rt bench --model DIR --frames N
+--threads T --json` (`--neat-rt-bin`, default `cargo run --release --`) and prints the
+ratio table (ours / peer). More, in the same run:
+
+* `--neat-rt-naive-model DIR`: the same bench on a `--field-form naive` export of the
+  same weights, and the field ratio naive / factored per thread count;
+* `--cyclictest`: the jitter anchor (Debian rt-tests `cyclictest -m -p80 -i<period>
+  -l<periods> -a0 -t1 -q`), idle and with the real network running on the other core
+  (`neat-rt bench --load-seconds`), against `neat-rt bench`'s own control loop
+  (`PeriodicTimer`, SCHED_FIFO, same period, same core, same load); ratio ours / cyclictest.
+
+Nothing here asserts a time; it measures and reports. Machine load (`/proc/loadavg`)
+is recorded before and after every timed part.
 """
 
 from __future__ import annotations
@@ -25,6 +35,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+import shlex
 import platform
 import statistics
 import subprocess
@@ -133,9 +145,19 @@ def time_ort(enc_path, field_path, inputs, threads: int, frames: int, warmup: in
     return res
 
 
-def run_neat_rt(model: Path, frames: int, threads: int) -> dict | None:
-    cmd = ["cargo", "run", "--release", "--quiet", "--", "bench", "--model", str(model),
-           "--frames", str(frames), "--threads", str(threads), "--json"]
+def loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "unknown"
+
+
+NEAT_RT = ["cargo", "run", "--release", "--quiet", "--"]
+
+
+def run_neat_rt(model: Path, frames: int, threads: int, extra: list[str] | None = None) -> dict | None:
+    cmd = NEAT_RT + ["bench", "--model", str(model), "--frames", str(frames), "--threads", str(threads),
+                     "--json"] + (extra if extra is not None else ["--periods", "0", "--control-steps", "0"])
     try:
         p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True)
     except (subprocess.CalledProcessError, FileNotFoundError) as e:
@@ -147,6 +169,84 @@ def run_neat_rt(model: Path, frames: int, threads: int) -> dict | None:
             return json.loads(line)
     print("neat-rt bench printed no JSON object", file=sys.stderr)
     return None
+
+
+CYCLIC_RE = re.compile(r"Min:\s*(\d+)\s+Act:\s*(\d+)\s+Avg:\s*(\d+)\s+Max:\s*(\d+)")
+
+
+def cyclictest(periods: int, period_us: int, cpu: int) -> dict | None:
+    """One cyclictest thread, SCHED_FIFO 80, mlockall, pinned; us."""
+    cmd = ["cyclictest", "-m", "-p", "80", "-i", str(period_us), "-l", str(periods), "-a", str(cpu),
+           "-t", "1", "-q"]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    except (subprocess.CalledProcessError, FileNotFoundError) as e:
+        print(f"cyclictest unavailable ({' '.join(cmd)}): {getattr(e, 'stderr', e)}"[:400], file=sys.stderr)
+        return None
+    m = CYCLIC_RE.search(p.stdout)
+    if not m:
+        print(f"cyclictest output not understood: {p.stdout[:400]}", file=sys.stderr)
+        return None
+    mn, _act, avg, mx = (int(x) for x in m.groups())
+    return {"cmd": " ".join(cmd), "min_us": mn, "avg_us": avg, "max_us": mx, "periods": periods,
+            "period_us": period_us}
+
+
+def with_model_load(model: Path, load_cpu: int, seconds: float, fn):
+    """Runs `fn()` while `neat-rt bench --load-seconds` keeps the network busy on `load_cpu`."""
+    cmd = NEAT_RT + ["bench", "--model", str(model), "--threads", "1", "--load-cpu", str(load_cpu),
+                     "--load-seconds", str(seconds)]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in p.stderr:  # plans built and load thread started
+        if "load running" in line:
+            break
+    else:
+        p.wait()
+        print(f"load did not start: {' '.join(cmd)}", file=sys.stderr)
+        return None, None
+    time.sleep(1.0)
+    res = fn()
+    out, _ = p.communicate()
+    load = None
+    for line in reversed(out.splitlines()):
+        if line.strip().startswith("{"):
+            load = json.loads(line)
+            break
+    return res, load
+
+
+def jitter(args) -> dict:
+    """Control-loop wake-up latency vs cyclictest, idle and with the model on the other core."""
+    res: dict = {"period_us": args.period_us, "periods": args.periods, "control_cpu": 0, "load_cpu": 1}
+    # Our loop's whole bench (1e6 control steps + the loop); the loaded run also writes the PNG.
+    common = ["--periods", str(args.periods), "--period-us", str(args.period_us), "--control-cpu", "0",
+              "--load-cpu", "1", "--control-steps", str(args.control_steps)]
+    for load in ("none", "model"):
+        extra = common + ["--load", load]
+        if load == "model" and args.png:
+            extra += ["--png", str(args.png)]
+        la = loadavg()
+        ours = run_neat_rt(args.neat_rt_model, 3, 1, extra)
+        res[f"neat_rt_{load}"] = ours
+        res[f"neat_rt_{load}_loadavg"] = [la, loadavg()]
+    secs = args.periods * args.period_us / 1e6 + 5.0
+    la = loadavg()
+    res["cyclictest_none"] = cyclictest(args.periods, args.period_us, 0)
+    res["cyclictest_none_loadavg"] = [la, loadavg()]
+    la = loadavg()
+    ct, load = with_model_load(args.neat_rt_model, 1, secs, lambda: cyclictest(args.periods, args.period_us, 0))
+    res["cyclictest_model"], res["cyclictest_model_load"] = ct, load
+    res["cyclictest_model_loadavg"] = [la, loadavg()]
+    rows = []
+    for load in ("none", "model"):
+        ours, ct = res.get(f"neat_rt_{load}"), res.get(f"cyclictest_{load}")
+        if ours and ours.get("control_loop") and ct:
+            w = ours["control_loop"]["wakeup_us"]
+            rows.append({"load": load, "ours_max_us": w["max"], "cyclictest_max_us": ct["max_us"],
+                         "ratio_max": w["max"] / max(ct["max_us"], 1), "ours_p50_us": w["p50"],
+                         "ours_p999_us": w["p999"], "cyclictest_avg_us": ct["avg_us"]})
+    res["ratios"] = rows
+    return res
 
 
 def main() -> int:
@@ -162,8 +262,17 @@ def main() -> int:
     ap.add_argument("--onnx-dir", type=Path, default=Path("/tmp/neat-peers-onnx"))
     ap.add_argument("--json", type=Path, help="write the results here (atomically)")
     ap.add_argument("--neat-rt-model", type=Path, help="also run `neat-rt bench` on this model dir")
+    ap.add_argument("--neat-rt-naive-model", type=Path, help="also bench this naive-field export")
+    ap.add_argument("--neat-rt-bin", type=Path, help="neat-rt binary (default: cargo run --release --)")
+    ap.add_argument("--cyclictest", action="store_true", help="jitter anchor (needs --neat-rt-model)")
+    ap.add_argument("--periods", type=int, default=10000, help="control-loop / cyclictest periods")
+    ap.add_argument("--period-us", type=int, default=1000)
+    ap.add_argument("--control-steps", type=int, default=1000000)
+    ap.add_argument("--png", type=Path, help="wake-up histogram of the loaded control loop")
     ap.add_argument("--skip", nargs="*", default=[], choices=["torch", "onnxruntime"])
     args = ap.parse_args()
+    if args.neat_rt_bin:
+        NEAT_RT[:] = [str(args.neat_rt_bin.resolve())]
 
     cfg = ref.NeatRefConfig(attention_iters=args.attention_iters)
     enc, dec = ref.build(cfg)
@@ -186,7 +295,8 @@ def main() -> int:
     expect = {"features": feats.numpy(), "occupancy": occ.numpy(), "offsets": off.numpy(), "attention": att.numpy()}
 
     result = {
-        "machine": {"cpu_model": cpu_model(), "logical_cpus": os.cpu_count(), "platform": platform.platform()},
+        "machine": {"cpu_model": cpu_model(), "logical_cpus": os.cpu_count(), "platform": platform.platform(),
+                    "kernel": platform.release(), "loadavg_start": loadavg()},
         "versions": {"torch": torch.__version__, "python": platform.python_version()},
         "frames": args.frames, "warmup": args.warmup, "attention_iters": args.attention_iters,
         "queries": int(inputs["queries"].shape[1]),
@@ -216,6 +326,13 @@ def main() -> int:
             ours = run_neat_rt(args.neat_rt_model, args.frames, threads)
             if ours is not None:
                 result["peers"].setdefault("neat_rt", {})[str(threads)] = ours
+                print(f"neat-rt        T={threads}: frame p50 {ours['frame_ms']['p50']:.1f} ms "
+                      f"(encoder {ours['encoder_ms']['p50']:.1f}, field {ours['field_ms']['p50']:.1f})", flush=True)
+        if args.neat_rt_naive_model:
+            ours = run_neat_rt(args.neat_rt_naive_model, args.frames, threads)
+            if ours is not None:
+                result["peers"].setdefault("neat_rt_naive_field", {})[str(threads)] = ours
+                print(f"neat-rt naive  T={threads}: field p50 {ours['field_ms']['p50']:.1f} ms", flush=True)
 
     if "neat_rt" in result["peers"]:
         rows = []
@@ -230,17 +347,42 @@ def main() -> int:
                 for stage in ("encoder_ms", "field_ms", "frame_ms"):
                     if stage in ours and "p50" in ours[stage]:
                         rows.append((threads, peer, stage, ours[stage]["p50"], p[stage]["p50"],
-                                     ours[stage]["max"], p[stage]["max"]))
+                                     ours[stage]["max"], p[stage]["max"], ours[stage]["min"], p[stage]["min"]))
         result["ratios"] = [
             {"threads": t, "peer": pe, "stage": st, "ours_p50": a, "peer_p50": b, "ratio_p50": a / b,
-             "ours_max": c, "peer_max": d, "ratio_max": c / d}
-            for t, pe, st, a, b, c, d in rows
+             "ours_max": c, "peer_max": d, "ratio_max": c / d, "ours_min": e, "peer_min": f, "ratio_min": e / f}
+            for t, pe, st, a, b, c, d, e, f in rows
         ]
-        print("\n| threads | peer | stage | ours p50 ms | peer p50 ms | ours/peer p50 | ours/peer max |")
-        print("|---|---|---|---|---|---|---|")
+        print("\n| threads | peer | stage | ours p50 ms | peer p50 ms | ours/peer min | ours/peer p50 | ours/peer max |")
+        print("|---|---|---|---|---|---|---|---|")
         for r in result["ratios"]:
             print(f"| {r['threads']} | {r['peer']} | {r['stage']} | {r['ours_p50']:.1f} | "
-                  f"{r['peer_p50']:.1f} | {r['ratio_p50']:.2f} | {r['ratio_max']:.2f} |")
+                  f"{r['peer_p50']:.1f} | {r['ratio_min']:.2f} | {r['ratio_p50']:.2f} | {r['ratio_max']:.2f} |")
+
+    fact, naive = result["peers"].get("neat_rt", {}), result["peers"].get("neat_rt_naive_field", {})
+    field_rows = []
+    for t in args.threads:
+        a, b = fact.get(str(t)), naive.get(str(t))
+        if a and b:
+            field_rows.append({"threads": t, "naive_p50_ms": b["field_ms"]["p50"],
+                               "factored_p50_ms": a["field_ms"]["p50"],
+                               "naive_over_factored_p50": b["field_ms"]["p50"] / a["field_ms"]["p50"],
+                               "naive_over_factored_min": b["field_ms"]["min"] / a["field_ms"]["min"]})
+    if field_rows:
+        result["field_forms"] = field_rows
+        print("\n| threads | naive field p50 ms | factored field p50 ms | naive / factored p50 | min |")
+        print("|---|---|---|---|---|")
+        for r in field_rows:
+            print(f"| {r['threads']} | {r['naive_p50_ms']:.1f} | {r['factored_p50_ms']:.1f} | "
+                  f"{r['naive_over_factored_p50']:.2f}x | {r['naive_over_factored_min']:.2f}x |")
+
+    if args.cyclictest and args.neat_rt_model:
+        result["jitter"] = jitter(args)
+        print("\n| load | ours wake-up max us | cyclictest max us | ours / cyclictest |")
+        print("|---|---|---|---|")
+        for r in result["jitter"]["ratios"]:
+            print(f"| {r['load']} | {r['ours_max_us']:.1f} | {r['cyclictest_max_us']} | {r['ratio_max']:.2f} |")
+    result["machine"]["loadavg_end"] = loadavg()
 
     text = json.dumps(result, indent=1)
     if args.json:

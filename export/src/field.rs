@@ -11,8 +11,11 @@
 //!
 //! Two forms compute the same function:
 //! * [`FieldForm::Naive`]: the official structure literally: per CBN layer a
-//!   gamma and a beta conv on the conditioning feature, BN with running
-//!   statistics, the attended feature `c = softmax(a) . tokens` per query.
+//!   gamma and a beta conv on the per-query conditioning feature (iteration 0:
+//!   the mean token repeated for every query, as the official `repeat`), BN
+//!   with running statistics, the attended feature `c = softmax(a) . tokens`
+//!   per query. (Non-final occupancy branches are not built: they feed no
+//!   contract output, and tract would prune them anyway.)
 //! * [`FieldForm::Factored`] (default): gamma and beta are linear in `c`,
 //!   and `c` is a softmax-weighted sum of the tokens, so
 //!   `gamma = softmax(a) . (tokens W^T) + b`. The exporter folds the BN
@@ -162,6 +165,13 @@ impl FieldBuilder<'_> {
         }
     }
 
+    fn slice_first(&mut self, x: &str, start: i64, end: i64) -> String {
+        let s = self.g.i64_const("starts", &[start]);
+        let e = self.g.i64_const("ends", &[end]);
+        let a = self.g.i64_const("axes", &[0]);
+        self.g.node("Slice", &[x, &s, &e, &a], &[])
+    }
+
     fn slice_last(&mut self, x: &str, start: i64, end: i64) -> String {
         let s = self.g.i64_const("starts", &[start]);
         let e = self.g.i64_const("ends", &[end]);
@@ -303,7 +313,13 @@ pub fn build_field(
 
     match form {
         FieldForm::Naive => {
-            let mut c = c_mean;
+            // Official: the mean token repeated for every query, `[1, Q, C]`, so
+            // iteration 0's gamma/beta convolutions run per query as in PyTorch.
+            let qshape = b.g.node("Shape", &[&queries], &[]);
+            let q2 = b.slice_first(&qshape, 0, 2); // [1, Q]
+            let cdim = b.g.i64_const("c_dim", &[c_dim as i64]);
+            let shape = b.g.node("Concat", &[&q2, &cdim], &[("axis", Attr::Int(0))]);
+            let mut c = b.g.node("Expand", &[&c_mean, &shape], &[]);
             for i in 0..iters {
                 let net = b.branch(&points, "blocks_att", "bn_att", &Cond::Feature(&c))?;
                 let att = b.head(&net, "fc_att", t)?; // [1, Q, T]

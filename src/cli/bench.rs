@@ -231,6 +231,8 @@ struct LoadReport {
 struct ControlLoop {
     periods: usize,
     period_us: u64,
+    /// `/dev/cpu_dma_latency` held at 0 during the loop (as cyclictest does).
+    cpu_dma_latency_zero: bool,
     cpu: usize,
     rt: Granted,
     /// Wake-up latency: actual wake-up minus the absolute deadline.
@@ -442,6 +444,18 @@ fn control_loop(
     Ok(s)
 }
 
+/// Holds `/dev/cpu_dma_latency` at 0 us while alive (no deep C-states), as
+/// cyclictest does by default; `None` where the file cannot be written.
+fn hold_cpu_dma_latency() -> Option<std::fs::File> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .ok()?;
+    f.write_all(&0i32.to_ne_bytes()).ok()?;
+    Some(f)
+}
+
 /// Spawns the control thread (pinned, FIFO when permitted) and runs `f` on it.
 fn on_control_thread<T: Send>(
     args: &Args,
@@ -592,6 +606,7 @@ fn timed_loop(
 ) -> anyhow::Result<(ControlLoop, Vec<f64>)> {
     let stop = AtomicBool::new(false);
     let mut load_times: Vec<f64> = Vec::with_capacity(1 << 16);
+    let dma = hold_cpu_dma_latency();
     let (periods, period_us) = (args.periods, args.period_us);
     let (samples, granted, load_frames) = std::thread::scope(|sc| -> anyhow::Result<_> {
         let loader = if args.load == LoadKind::Model {
@@ -633,6 +648,7 @@ fn timed_loop(
     let l = ControlLoop {
         periods,
         period_us,
+        cpu_dma_latency_zero: dma.is_some(),
         cpu: args.control_cpu,
         rt: granted,
         wakeup_us: Stats::of(&mut wake_us),
@@ -654,6 +670,8 @@ fn timed_loop(
 fn load_only(perception: &mut Perception, cpu: usize, secs: f64) -> anyhow::Result<()> {
     let stop = AtomicBool::new(false);
     let mut times = Vec::with_capacity(1 << 16);
+    // Scripts wait for this line before timing anything against the load.
+    eprintln!("neat-rt bench: load running on cpu {cpu} for {secs} s");
     let frames = std::thread::scope(|sc| -> anyhow::Result<usize> {
         let (stop_ref, t) = (&stop, &mut times);
         let h = sc.spawn(move || perception_load(perception, Some(cpu), stop_ref, t));
