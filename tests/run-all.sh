@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 need_pkgs=()
-for p in can-utils; do dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p"); done
+for p in can-utils fonts-dejavu-core; do dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p"); done
 if ((${#need_pkgs[@]})); then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -q >/dev/null && apt-get install -y -q --no-install-recommends "${need_pkgs[@]}" >/dev/null

@@ -92,6 +92,10 @@ pub fn perception_from_config(
             .with_context(|| format!("perception.neat_config {}", path.display()))?
             .controller;
     }
+    // The control task repairs an invalid configuration rather than fail in
+    // the loop; refuse one here, before anything runs, with the field named.
+    neat_control::NeatController::try_new(&controller, Default::default())
+        .context("controller configuration")?;
     Ok((src, controller))
 }
 
