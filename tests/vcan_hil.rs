@@ -425,8 +425,28 @@ struct PerceptionCtl {
     last_good_capture_ns: AtomicU64,
     /// Monotonic ns when the first faulty result was produced / the stall began.
     first_bad_ns: AtomicU64,
+    /// Capture time of the last good result before the first fault.
+    last_good_before_fault_ns: AtomicU64,
     /// The run is over: end any stall.
     done: AtomicBool,
+}
+
+impl PerceptionCtl {
+    /// On the first faulty call: remembers when, and the last good capture
+    /// before it (calls are sequential on the perception thread).
+    fn note_first_bad(&self) {
+        let now = monotonic_ns();
+        if self
+            .first_bad_ns
+            .compare_exchange(0, now, Ordering::SeqCst, Ordering::SeqCst)
+            .is_ok()
+        {
+            self.last_good_before_fault_ns.store(
+                self.last_good_capture_ns.load(Ordering::SeqCst),
+                Ordering::SeqCst,
+            );
+        }
+    }
 }
 
 fn scripted_perception(
@@ -437,21 +457,11 @@ fn scripted_perception(
         let mode = ctl.mode.load(Ordering::SeqCst);
         match mode {
             PERC_NAN => {
-                let _ = ctl.first_bad_ns.compare_exchange(
-                    0,
-                    monotonic_ns(),
-                    Ordering::SeqCst,
-                    Ordering::SeqCst,
-                );
+                ctl.note_first_bad();
                 return Perceived::NonFinite;
             }
             PERC_STALL => {
-                let _ = ctl.first_bad_ns.compare_exchange(
-                    0,
-                    monotonic_ns(),
-                    Ordering::SeqCst,
-                    Ordering::SeqCst,
-                );
+                ctl.note_first_bad();
                 // The injected delay: this call does not return until the
                 // stall is lifted (or the run ends).
                 while ctl.mode.load(Ordering::SeqCst) == PERC_STALL
@@ -846,7 +856,15 @@ fn run_scenario(setup: Setup, script: impl FnOnce(&Ctl) + Send) -> Outcome {
     let mut child_output = String::new();
     let summary = std::thread::scope(|s| {
         let ctl = &ctl;
-        let script = s.spawn(move || script(ctl));
+        let script = s.spawn(move || {
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| script(ctl)));
+            // End an injected perception stall: the runtime joins its
+            // perception thread before it returns.
+            ctl.perception.mode.store(PERC_OK, Ordering::SeqCst);
+            if let Err(e) = r {
+                std::panic::resume_unwind(e);
+            }
+        });
         let summary = match setup.runtime {
             RuntimeMode::InProcess { ticks } => {
                 let opts = runtime_options(ticks, &telemetry_path);
@@ -935,7 +953,10 @@ fn run_scenario(setup: Setup, script: impl FnOnce(&Ctl) + Send) -> Outcome {
         samples: vout.samples,
         marks,
         offset_us,
-        perc_last_good_capture_ns: ctl.perception.last_good_capture_ns.load(Ordering::SeqCst),
+        perc_last_good_capture_ns: ctl
+            .perception
+            .last_good_before_fault_ns
+            .load(Ordering::SeqCst),
         perc_first_bad_ns: ctl.perception.first_bad_ns.load(Ordering::SeqCst),
         child_exit,
         child_output,
