@@ -6,9 +6,10 @@
 //! runs must give byte-identical candump logs, and each frame must arrive over
 //! the bus exactly as it was sent.
 //!
-//! Needs vcan (run by tests/vm/run.sh). Under emulation a network frame takes
-//! tens of seconds, so the drive is short: 1.5 s simulated, the network every
-//! 10th tick (3 frames per run).
+//! Needs vcan (run by tests/vm/run.sh). Under emulation (QEMU TCG) loading the
+//! network and each frame take minutes, so the network is loaded once and
+//! reused (reset) for the second run, and the drive is short: 1 s simulated,
+//! the network every 10th tick (2 frames per run).
 
 use neat_can::candump::LogRecord;
 use neat_can::codec::{decode_any, AnyMessage, RuntimeState};
@@ -27,11 +28,11 @@ fn iface() -> String {
 }
 
 /// One frame as it crossed the bus, read back by the other node.
-fn recv_one(rt: &tokio::runtime::Runtime, rx: &mut SocketCanRx, what: &str) -> CanFrame {
+fn recv_one(rt: &tokio::runtime::Runtime, rx: &mut impl CanRx, what: &str) -> CanFrame {
     match rt.block_on(tokio::time::timeout(Duration::from_secs(10), rx.recv())) {
         Ok(Ok(RxEvent::Frame(f))) => f,
         Ok(other) => panic!("{what}: expected a data frame, got {other:?}"),
-        Err(_) => panic!("{what}: frame lost on vcan (nothing within 10 s)"),
+        Err(_) => panic!("{what}: frame lost on the bus (nothing within 10 s)"),
     }
 }
 
@@ -43,31 +44,53 @@ struct Run {
     perception_errors: u64,
 }
 
-fn drive(model: &std::path::Path, seconds_sim: f64) -> Run {
+/// Both nodes' ends of the bus: (runtime tx, runtime rx), (vehicle tx, vehicle rx).
+type Ends<T, R> = ((T, R), (T, R));
+
+/// The runtime's end with the product's kernel filters, the vehicle's end
+/// with a filter for the actuation frame only, on vcan.
+fn vcan_ends() -> Ends<SocketCanTx, SocketCanRx> {
     let name = iface();
+    let inbox = Inbox::for_node(Node::Neat, Default::default(), 0);
+    let neat = socketcan_bus::open(&SocketCanConfig::new(&name).with_filters_for(inbox.specs()))
+        .unwrap_or_else(|e| panic!("open {name} for the runtime (run tests/vm/run.sh): {e}"));
+    let vehicle = socketcan_bus::open(&SocketCanConfig::new(&name).with_filters_for([&ACTUATION]))
+        .expect("open the vehicle's socket");
+    (neat, vehicle)
+}
+
+/// The same on the in-process virtual bus.
+fn virtual_ends() -> Ends<neat_can::VirtualTx, neat_can::VirtualRx> {
+    let bus = neat_can::VirtualBus::new(1024);
+    let inbox = Inbox::for_node(Node::Neat, Default::default(), 0);
+    let filters: Vec<_> = inbox
+        .specs()
+        .map(|m| neat_can::IdFilter::standard_and_mixups(m.id))
+        .collect();
+    let neat = bus.open(&filters, false);
+    let vehicle = bus.open(
+        &[neat_can::IdFilter::standard_and_mixups(ACTUATION.id)],
+        false,
+    );
+    (neat, vehicle)
+}
+
+fn drive<T: CanTx, R: CanRx>(
+    open: impl FnOnce() -> Ends<T, R>,
+    perception: ModelPerception,
+    seconds_sim: f64,
+) -> (Run, ModelPerception) {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .expect("tokio runtime");
     let _guard = rt.enter();
-    // The runtime's end with the product's kernel filters, the vehicle's end
-    // with a filter for the actuation frame only.
-    let inbox = Inbox::for_node(Node::Neat, Default::default(), 0);
-    let (mut neat_tx, mut neat_rx): (SocketCanTx, SocketCanRx) =
-        socketcan_bus::open(&SocketCanConfig::new(&name).with_filters_for(inbox.specs()))
-            .unwrap_or_else(|e| panic!("open {name} for the runtime (run tests/vm/run.sh): {e}"));
-    let (mut veh_tx, mut veh_rx) =
-        socketcan_bus::open(&SocketCanConfig::new(&name).with_filters_for([&ACTUATION]))
-            .expect("open the vehicle's socket");
+    let ((mut neat_tx, mut neat_rx), (mut veh_tx, mut veh_rx)) = open();
 
-    let engine = neat_perception::Perception::load(model, Default::default())
-        .expect("load the seeded model");
-    let controller = engine.config().controller;
-    let perception = ModelPerception::new(
-        engine,
-        Box::new(neat_perception::SyntheticSource::new(400, 300, Some(1))),
-    );
-    let params = ControlParams::default();
+    let controller = perception.engine().config().controller;
+    // The network runs every 10th tick (500 ms): results may be up to 1 s old.
+    let mut params = ControlParams::default();
+    params.max_perception_age_ns = 1_000_000_000;
     let period_ns = params.period_ns;
     // Perception every 10th tick; results stamped 40 ms after capture.
     let mut ls = Lockstep::new(params, &controller, perception, 0, 10, 40_000_000);
@@ -102,10 +125,10 @@ fn drive(model: &std::path::Path, seconds_sim: f64) -> Run {
     let mut sent: Vec<CanFrame> = Vec::new();
     while t_us < end_us {
         t_us += step_us;
-        // The driver asks to engage after 0.2 s.
+        // The driver asks to engage after 0.4 s (inputs healthy by then).
         controls
             .engage_request
-            .store(t_us >= 200_000, Ordering::SeqCst);
+            .store(t_us >= 400_000, Ordering::SeqCst);
         sent.clear();
         node.poll(t_us, &controls, |f| {
             sent.push(*f);
@@ -137,8 +160,9 @@ fn drive(model: &std::path::Path, seconds_sim: f64) -> Run {
         end_us * 1000 / period_ns,
         "one record per tick"
     );
-    let (frames, errors) = ls.perception_mut().counts();
-    Run {
+    let perception = ls.into_perception();
+    let (frames, errors) = perception.counts();
+    let run = Run {
         log,
         records,
         actuation_errors: {
@@ -147,12 +171,17 @@ fn drive(model: &std::path::Path, seconds_sim: f64) -> Run {
         },
         perception_frames: frames,
         perception_errors: errors,
-    }
+    };
+    (run, perception)
 }
 
-#[test]
-#[ignore = "needs vcan: tests/vm/run.sh"]
-fn vcan_lockstep_full_seeded_model_is_deterministic_over_the_bus() {
+fn synthetic() -> Box<neat_perception::SyntheticSource> {
+    Box::new(neat_perception::SyntheticSource::new(400, 300, None))
+}
+
+/// Exports the seeded model, loads it once, drives twice on the bus `open`
+/// gives (the second time on the reset network), and checks both runs.
+fn check_two_runs<T: CanTx, R: CanRx>(open: fn() -> Ends<T, R>, bus: &str) {
     let dir = tempfile::tempdir().expect("temp dir");
     let model = dir.path().join("model");
     neat_export::export::export_from(
@@ -167,26 +196,37 @@ fn vcan_lockstep_full_seeded_model_is_deterministic_over_the_bus() {
     .expect("export the seeded model");
 
     let t0 = std::time::Instant::now();
-    let a = drive(&model, 1.5);
+    let engine = neat_perception::Perception::load(
+        &model,
+        neat_perception::PerceptionOptions {
+            threads: 2,
+            ..Default::default()
+        },
+    )
+    .expect("load the seeded model");
+    let load_s = t0.elapsed().as_secs_f64();
+    let t0 = std::time::Instant::now();
+    let (a, mut perception) = drive(open, ModelPerception::new(engine, synthetic()), 1.0);
     let run_s = t0.elapsed().as_secs_f64();
-    let b = drive(&model, 1.5);
+    perception.restart(synthetic());
+    let (b, _) = drive(open, perception, 1.0);
     eprintln!(
-        "lockstep full model over vcan: {} ticks, {} network frames per run, {} log lines, {:.1} s per run",
+        "lockstep full model on {bus}: load {load_s:.1} s; per run {} ticks, {} network frames, {} log lines, {run_s:.1} s",
         a.records.len(),
         a.perception_frames,
         a.log.lines().count(),
-        run_s
     );
 
     // The network ran, without errors, and its results reached the controller.
-    assert_eq!((a.perception_frames, a.perception_errors), (3, 0));
+    assert_eq!((a.perception_frames, a.perception_errors), (2, 0));
+    assert_eq!((b.perception_frames, b.perception_errors), (2, 0));
     let seqs: std::collections::BTreeSet<u64> =
         a.records.iter().map(|r| r.perception_seq).collect();
-    assert!(seqs.contains(&3), "perception results used: {seqs:?}");
+    assert!(seqs.contains(&2), "perception results used: {seqs:?}");
     // Every actuation frame passed the vehicle's E2E check.
     assert_eq!(a.actuation_errors, 0);
     // The runtime engaged on the driver's request and commanded the car from
-    // the network's output (seed 1 votes red: throttle 0, brake applied).
+    // the network's output; never throttle and brake together.
     let engaged: Vec<_> = a
         .log
         .lines()
@@ -209,6 +249,18 @@ fn vcan_lockstep_full_seeded_model_is_deterministic_over_the_bus() {
 
     // Byte-identical bus traffic across runs.
     assert_eq!(a.log.lines().count(), b.log.lines().count());
-    assert!(a.log == b.log, "lockstep runs over vcan differ");
+    assert!(a.log == b.log, "lockstep runs on {bus} differ");
     assert_eq!(a.records, b.records);
+}
+
+#[test]
+#[ignore = "needs vcan: tests/vm/run.sh"]
+fn vcan_lockstep_full_seeded_model_is_deterministic_over_the_bus() {
+    check_two_runs(vcan_ends, "vcan");
+}
+
+/// The same scenario on the in-process virtual bus, in every `cargo test`.
+#[test]
+fn lockstep_full_seeded_model_is_deterministic_on_the_virtual_bus() {
+    check_two_runs(virtual_ends, "the virtual bus");
 }

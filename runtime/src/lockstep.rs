@@ -71,6 +71,12 @@ impl<P: PerceptionSource> Lockstep<P> {
         &mut self.perception
     }
 
+    /// Ends the run and hands the perception source back (e.g. to reuse a
+    /// loaded network for another run).
+    pub fn into_perception(self) -> P {
+        self.perception
+    }
+
     /// The control task.
     pub fn core(&self) -> &ControlCore {
         &self.core

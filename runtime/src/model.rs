@@ -45,6 +45,16 @@ impl ModelPerception {
         (self.frames, self.errors)
     }
 
+    /// Starts over on `source` as if just loaded (engine state, counts), without
+    /// reloading the network: replaying a drive, or a second lockstep run.
+    pub fn restart(&mut self, source: Box<dyn FrameSource + Send>) {
+        self.engine.reset();
+        self.source = source;
+        self.last_error = None;
+        self.frames = 0;
+        self.errors = 0;
+    }
+
     fn fail(&mut self, message: String) {
         self.errors += 1;
         self.last_error = Some(message);
