@@ -214,6 +214,9 @@ struct ControlSteps {
     steps: usize,
     step_us: Stats,
     steps_over_5us: usize,
+    /// Index (into the 1024 input sets) of the set with the slowest median step.
+    slowest_input_set: usize,
+    slowest_input_set_p50_us: f64,
     allocations: u64,
     cpu: usize,
     rt: Granted,
@@ -332,6 +335,9 @@ fn step(ctl: &mut NeatController, set: &(Waypoints, f32, [f32; 2], bool)) -> any
 
 // ---- phases ---------------------------------------------------------------
 
+/// Back-to-back steps between two untimed pauses (about 10 ms of work).
+const STEPS_PER_BURST: usize = 10_000;
+
 fn control_steps(
     ctl: &mut NeatController,
     sets: &[(Waypoints, f32, [f32; 2], bool)],
@@ -345,17 +351,40 @@ fn control_steps(
     }
     let a0 = count_allocations(true);
     for (k, slot) in ns.iter_mut().enumerate() {
+        if k % STEPS_PER_BURST == 0 && k > 0 {
+            // Untimed pause: a SCHED_FIFO thread busy for longer than the
+            // kernel's RT budget (sched_rt_runtime_us, 0.95 s per 1 s) is
+            // throttled for the rest of the second, which would time the
+            // throttle, not the step.
+            std::thread::sleep(Duration::from_millis(1));
+        }
         let t0 = Instant::now();
         step(ctl, &sets[k % sets.len()])?;
         *slot = t0.elapsed().as_nanos().min(u32::MAX as u128) as u32;
     }
     let allocations = count_allocations(false) - a0;
     let over = ns.iter().filter(|&&t| t > 5000).count();
+    // Per input set: the median of its steps, to tell a slow input from preemption.
+    let mut per_set: Vec<Vec<u32>> = vec![Vec::new(); sets.len()];
+    for (k, &t) in ns.iter().enumerate() {
+        per_set[k % sets.len()].push(t);
+    }
+    let (slowest_set, slowest_ns) = per_set
+        .iter_mut()
+        .enumerate()
+        .map(|(i, v)| {
+            v.sort_unstable();
+            (i, v.get(v.len() / 2).copied().unwrap_or(0))
+        })
+        .max_by_key(|&(_, m)| m)
+        .unwrap_or((0, 0));
     let mut us: Vec<f64> = ns.iter().map(|&t| t as f64 / 1e3).collect();
     Ok(ControlSteps {
         steps: n,
         step_us: Stats::of(&mut us),
         steps_over_5us: over,
+        slowest_input_set: slowest_set,
+        slowest_input_set_p50_us: slowest_ns as f64 / 1e3,
         allocations,
         cpu,
         rt,

@@ -1,0 +1,76 @@
+#!/usr/bin/env bash
+# One measurement run for issue 8 / issue 6: everything the results JSON holds,
+# in one go on one machine, so that every ratio compares numbers taken minutes apart.
+#
+#   benches/perf_run.sh OUT.json [BEFORE_BIN]
+#
+# Needs: a release neat-rt (NEAT_RT, default target/release/neat-rt or
+# $CARGO_TARGET_DIR/release/neat-rt), python3 with torch + onnxruntime + numpy,
+# cyclictest (Debian rt-tests). BEFORE_BIN: an older neat-rt for the before/after rows.
+# Writes the models and the torch-exported ONNX under $WORK (default /tmp/neat-perf).
+# Nothing here asserts a time.
+set -euo pipefail
+out=${1:?usage: perf_run.sh OUT.json [BEFORE_BIN]}
+before=${2:-}
+root=$(cd "$(dirname "$0")/.." && pwd)
+tgt=${CARGO_TARGET_DIR:-$root/target}
+bin=${NEAT_RT:-$tgt/release/neat-rt}
+work=${WORK:-/tmp/neat-perf}
+frames=${FRAMES:-30}
+periods=${PERIODS:-10000}
+mkdir -p "$work"
+[ -x "$bin" ] || { echo "no neat-rt binary at $bin (cargo build --release)" >&2; exit 2; }
+
+rm -rf "$work/fact" "$work/naive" "$work/naive-before"
+"$bin" export --seed 1 --out "$work/fact" --save-weights "$work/seed1.safetensors" >/dev/null
+"$bin" export --seed 1 --field-form naive --out "$work/naive" >/dev/null
+
+# Before/after rows first (same load period as the peers below).
+if [ -n "$before" ]; then
+  "$before" export --seed 1 --field-form naive --out "$work/naive-before" >/dev/null
+  for t in 1 2; do
+    echo "{\"threads\": $t, \"loadavg\": \"$(cut -d' ' -f1-3 /proc/loadavg)\", \"factored\": " > "$work/before-$t.json"
+    "$before" bench --model "$work/fact" --frames "$frames" --threads $t --json >> "$work/before-$t.json"
+    echo ", \"naive_field_before\": " >> "$work/before-$t.json"
+    "$before" bench --model "$work/naive-before" --frames "$frames" --threads $t --json >> "$work/before-$t.json"
+    echo "}" >> "$work/before-$t.json"
+  done
+fi
+
+python3 "$root/benches/peers.py" --weights "$work/seed1.safetensors" --frames "$frames" --threads 1 2 \
+  --onnx-dir "$work/onnx" --neat-rt-bin "$bin" --neat-rt-model "$work/fact" \
+  --neat-rt-naive-model "$work/naive" --cyclictest --periods "$periods" \
+  --png "${out%.json}-wakeup.png" --json "$work/peers.json"
+
+# Merge: peers JSON + before rows + versions.
+ROOT="$root" python3 - "$work" "$out" "$bin" <<'EOF'
+import json, os, subprocess, sys
+from pathlib import Path
+work, out, bin_ = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
+res = json.loads((work / "peers.json").read_text())
+before = {}
+for t in (1, 2):
+    p = work / f"before-{t}.json"
+    if p.exists():
+        before[str(t)] = json.loads(p.read_text())
+if before:
+    res["before"] = before
+def cmd(*a):
+    try:
+        return subprocess.run(a, capture_output=True, text=True, check=True).stdout.strip().splitlines()[0]
+    except Exception as e:  # noqa: BLE001 - recorded as text
+        return f"unavailable: {e}"
+v = res.setdefault("versions", {})
+v["rustc"] = cmd("rustc", "--version")
+v["rt_tests"] = cmd("dpkg-query", "-W", "rt-tests")
+v["tract_onnx"] = cmd("sh", "-c", f"grep -A1 'name = \"tract-onnx\"' {Path(os.environ['ROOT']) / 'Cargo.lock'} | tail -1")
+v["neat_rt_bin"] = bin_
+res["machine"]["cpu_flags"] = " ".join(sorted({f for l in Path("/proc/cpuinfo").read_text().splitlines()
+                                              if l.startswith("flags") for f in l.split(":")[1].split()
+                                              if f.startswith(("avx", "fma", "sse4"))}))
+out.parent.mkdir(parents=True, exist_ok=True)
+tmp = out.with_name(out.name + ".tmp")
+tmp.write_text(json.dumps(res, indent=1) + "\n")
+os.replace(tmp, out)
+print(f"wrote {out}")
+EOF
