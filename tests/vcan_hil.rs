@@ -365,6 +365,18 @@ fn drive_vehicle<T: CanTx, R: CanRx>(
     snapshot: &Mutex<Snapshot>,
     stop: &AtomicBool,
 ) -> VehicleOut {
+    // The vehicle stands for an ECU with its own hard timing: real-time
+    // priority (below the runtime's control task) where permitted, so that
+    // its 20 ms messages stay punctual in a loaded guest. Refusal is a
+    // warning; the bus-gap figures in the report show the punctuality.
+    let _ = neat_runtime::rt::apply_realtime(
+        &neat_runtime::rt::RtPolicy {
+            fifo_priority: 70,
+            cpu: None,
+            mlockall: false,
+        },
+        "hil-vehicle",
+    );
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -652,7 +664,55 @@ impl Outcome {
                 s.granted.fifo,
                 self.vehicle_actuation_ok,
             ));
+            report(&format!(
+                "{}: faults seen {}; final state {:?}",
+                self.name, s.faults_seen, s.final_state
+            ));
         }
+        // Input punctuality on the bus: the vehicle's 20 ms messages.
+        let gap = |id: u16| {
+            let t: Vec<u64> = self.log.with_id(id).map(|f| f.t_us).collect();
+            t.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0)
+        };
+        let (a, b) = self.log.span_us();
+        report(&format!(
+            "{}: bus log {:.1} s, {} frames; largest gap speed {:.1} ms, heartbeat {:.1} ms, actuation {:.1} ms (includes injected silences); status fault changes: {}",
+            self.name,
+            (b - a) as f64 * 1e-6,
+            self.log.frames.len(),
+            gap(VEHICLE_SPEED.id) as f64 / 1e3,
+            gap(DRIVER_HEARTBEAT.id) as f64 / 1e3,
+            gap(ACTUATION.id) as f64 / 1e3,
+            self.fault_changes(8)
+        ));
+    }
+
+    /// The first `n` changes of the fault set in the status frames, relative
+    /// to engagement (or the log start).
+    fn fault_changes(&self, n: usize) -> String {
+        let t0 = self
+            .marks
+            .get("engaged")
+            .map(|m| m.1)
+            .unwrap_or(self.log.span_us().0);
+        let mut out = String::new();
+        let mut last = None;
+        let mut k = 0;
+        for (t, st) in self.log.statuses() {
+            if last != Some(st.fault_bits) {
+                last = Some(st.fault_bits);
+                if k < n {
+                    out.push_str(&format!(
+                        "[{:+.2} s {:?} {}] ",
+                        (t as f64 - t0 as f64) * 1e-6,
+                        st.state,
+                        Faults(u32::from(st.fault_bits))
+                    ));
+                }
+                k += 1;
+            }
+        }
+        out
     }
 
     /// Asserts no panic, a full run, and frames on the bus from before `t_us`.
@@ -926,13 +986,9 @@ fn run_scenario(setup: Setup, script: impl FnOnce(&Ctl) + Send) -> Outcome {
                 None
             }
         };
-        if let Err(e) = script.join() {
-            // Finish the vehicle before failing.
-            vstop.store(true, Ordering::SeqCst);
-            std::panic::resume_unwind(e);
-        }
-        summary
+        (summary, script.join())
     });
+    let (summary, script_result) = summary;
     vstop.store(true, Ordering::SeqCst);
     let vout = vehicle.join().expect("vehicle thread");
     // Let the last frames reach the recorder.
@@ -945,7 +1001,7 @@ fn run_scenario(setup: Setup, script: impl FnOnce(&Ctl) + Send) -> Outcome {
     };
     let marks = ctl.marks.lock().unwrap_or_else(|e| e.into_inner()).clone();
     let child_exit = *ctl.child_exit.lock().unwrap_or_else(|e| e.into_inner());
-    Outcome {
+    let o = Outcome {
         name: setup.name,
         log,
         summary,
@@ -962,7 +1018,13 @@ fn run_scenario(setup: Setup, script: impl FnOnce(&Ctl) + Send) -> Outcome {
         child_output,
         vehicle_tx_errors: vout.tx_errors,
         vehicle_actuation_ok: vout.actuation_ok,
+    };
+    if let Err(e) = script_result {
+        // The script failed (e.g. timed out waiting): show what the bus saw.
+        o.report_timing();
+        std::panic::resume_unwind(e);
     }
+    o
 }
 
 /// Ticks of a fault-injection run: engagement and speed-up take 3-6 s in an
