@@ -509,6 +509,7 @@ fn scripted_perception(
 // ------------------------------------------------------------------ scenario
 
 /// How the runtime runs in a scenario.
+#[derive(Clone, Copy)]
 enum RuntimeMode {
     /// `realtime::run` in this process for this many ticks.
     InProcess { ticks: u64 },
@@ -517,6 +518,7 @@ enum RuntimeMode {
 }
 
 /// A scenario: route, light, vehicle start, runtime.
+#[derive(Clone, Copy)]
 struct Setup {
     name: &'static str,
     route: &'static str,
@@ -524,7 +526,37 @@ struct Setup {
     /// Lateral offset of the vehicle at start, metres, positive right.
     start_offset_m: f64,
     runtime: RuntimeMode,
+    /// The vehicle stream whose punctuality tells a guest stall (one the
+    /// scenario does not fault): `VEHICLE_SPEED.id` or `DRIVER_HEARTBEAT.id`.
+    stall_ref_id: u16,
+    /// The precondition window ends at this mark (the injection); `None`:
+    /// the whole run is the measurement (closed loop).
+    quiet_until: Option<&'static str>,
 }
+
+impl Setup {
+    /// A scenario on `route` with the runtime in process for `ticks`.
+    fn new(name: &'static str, route: &'static str, ticks: u64) -> Self {
+        Self {
+            name,
+            route,
+            light: None,
+            start_offset_m: 0.0,
+            runtime: RuntimeMode::InProcess { ticks },
+            stall_ref_id: VEHICLE_SPEED.id,
+            quiet_until: Some("fault"),
+        }
+    }
+}
+
+/// Attempts per scenario: a repeat is made only when the guest stalled.
+const MAX_ATTEMPTS: usize = 3;
+
+/// A silence of the reference stream longer than the E2E timeout (3 cycles
+/// of 20 ms) is a guest stall: the vehicle thread runs at FIFO priority and
+/// does nothing else, so only a descheduled guest (an overloaded host)
+/// silences it that long, and the runtime then rightly sees a vehicle fault.
+const STALL_US: u64 = 60_000;
 
 /// What the scenario script can reach while the run goes on.
 struct Ctl {
@@ -687,6 +719,18 @@ impl Outcome {
         ));
     }
 
+    /// The largest silence of frames `id` within `[from_us, until_us]` and
+    /// where it ended.
+    fn largest_gap(&self, id: u16, from_us: u64, until_us: u64) -> Option<(u64, u64)> {
+        let t: Vec<u64> = self
+            .log
+            .with_id(id)
+            .map(|f| f.t_us)
+            .filter(|t| *t >= from_us && *t <= until_us)
+            .collect();
+        t.windows(2).map(|w| (w[1] - w[0], w[1])).max()
+    }
+
     /// The first `n` changes of the fault set in the status frames, relative
     /// to engagement (or the log start).
     fn fault_changes(&self, n: usize) -> String {
@@ -834,9 +878,61 @@ fn runtime_in_process(
     .expect("realtime::run")
 }
 
-/// Runs one scenario: recorder, vehicle, runtime, and `script` (the driver
-/// and the fault injection) on its own thread.
-fn run_scenario(setup: Setup, script: impl FnOnce(&Ctl) + Send) -> Outcome {
+/// Runs a scenario: up to [`MAX_ATTEMPTS`] attempts, repeating only an
+/// attempt whose precondition window (engagement to `quiet_until`, or the
+/// whole run) shows a guest stall; each discarded attempt is reported with
+/// its numbers. A script failure in an unspoiled attempt fails the test.
+fn run_scenario(setup: Setup, script: impl Fn(&Ctl) + Sync) -> Outcome {
+    let mut stalls = Vec::new();
+    for attempt in 1..=MAX_ATTEMPTS {
+        let (o, failure) = run_attempt(setup, &script);
+        let until = setup
+            .quiet_until
+            .and_then(|m| o.marks.get(m).map(|x| x.1))
+            .unwrap_or(o.log.span_us().1);
+        let from = o.marks.get("engaged").map_or(o.log.span_us().0, |x| x.1);
+        match o.largest_gap(setup.stall_ref_id, from, until) {
+            Some((gap, at)) if gap > STALL_US => {
+                let what = format!(
+                    "attempt {attempt}: guest stall, frames {:#x} silent {:.1} ms at {:+.2} s after engaging{}",
+                    setup.stall_ref_id,
+                    gap as f64 / 1e3,
+                    (at as f64 - from as f64) * 1e-6,
+                    if failure.is_some() { " (script failed)" } else { "" }
+                );
+                report(&format!("{}: {what}; discarded", setup.name));
+                o.report_timing();
+                stalls.push(what);
+            }
+            _ => {
+                if let Some(e) = failure {
+                    std::panic::resume_unwind(e);
+                }
+                if attempt > 1 {
+                    report(&format!(
+                        "{}: attempt {attempt} used ({} discarded)",
+                        setup.name,
+                        attempt - 1
+                    ));
+                }
+                return o;
+            }
+        }
+    }
+    panic!(
+        "{}: the guest stalled in every attempt (it cannot hold the 20 ms input cycle; host overloaded?): {}",
+        setup.name,
+        stalls.join("; ")
+    );
+}
+
+/// One attempt: recorder, vehicle, runtime, and `script` (the driver and the
+/// fault injection) on its own thread. Returns the outcome and the script's
+/// panic, if any.
+fn run_attempt(
+    setup: Setup,
+    script: &(impl Fn(&Ctl) + Sync),
+) -> (Outcome, Option<Box<dyn std::any::Any + Send>>) {
     count_panics();
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // Counted per scenario (an earlier failing test panicked on purpose).
@@ -1019,12 +1115,12 @@ fn run_scenario(setup: Setup, script: impl FnOnce(&Ctl) + Send) -> Outcome {
         vehicle_tx_errors: vout.tx_errors,
         vehicle_actuation_ok: vout.actuation_ok,
     };
-    if let Err(e) = script_result {
+    let failure = script_result.err();
+    if failure.is_some() {
         // The script failed (e.g. timed out waiting): show what the bus saw.
         o.report_timing();
-        std::panic::resume_unwind(e);
     }
-    o
+    (o, failure)
 }
 
 /// Ticks of a fault-injection run: engagement and speed-up take 3-6 s in an
@@ -1033,16 +1129,11 @@ const FAULT_RUN_TICKS: u64 = 240;
 
 /// Drives, then calls `inject` once the vehicle is engaged and moving; keeps
 /// the fault for 1.5 s. Returns the injection's bus time via the mark `fault`.
-fn fault_run(name: &'static str, inject: impl Fn(&Ctl) + Send) -> Outcome {
+fn fault_run(name: &'static str, stall_ref_id: u16, inject: impl Fn(&Ctl) + Sync) -> Outcome {
     run_scenario(
         Setup {
-            name,
-            route: "straight:300",
-            light: None,
-            start_offset_m: 0.0,
-            runtime: RuntimeMode::InProcess {
-                ticks: FAULT_RUN_TICKS,
-            },
+            stall_ref_id,
+            ..Setup::new(name, "straight:300", FAULT_RUN_TICKS)
         },
         move |c| {
             c.engage(3.0);
@@ -1061,7 +1152,12 @@ fn fault_run(name: &'static str, inject: impl Fn(&Ctl) + Send) -> Outcome {
 /// "Frames stop" faults: mute `msg`, detectable at the last good frame plus
 /// the configured timeout.
 fn frames_stop(name: &'static str, msg: u8, id: u16, cycle_ms: u32, fault: Faults) {
-    let o = fault_run(name, move |c| {
+    let stall_ref = if id == VEHICLE_SPEED.id {
+        DRIVER_HEARTBEAT.id
+    } else {
+        VEHICLE_SPEED.id
+    };
+    let o = fault_run(name, stall_ref, move |c| {
         NodeControls::set(&c.controls.mute, msg, true)
     });
     let t_fault = o.mark_us("fault");
@@ -1083,11 +1179,16 @@ fn frames_stop(name: &'static str, msg: u8, id: u16, cycle_ms: u32, fault: Fault
 fn bad_frames(
     name: &'static str,
     id: u16,
-    inject: impl Fn(&Ctl) + Send,
+    inject: impl Fn(&Ctl) + Sync,
     is_bad: impl Fn(&CanFrame, &CanFrame) -> bool,
     fault: Faults,
 ) {
-    let o = fault_run(name, inject);
+    let stall_ref = if id == VEHICLE_SPEED.id {
+        DRIVER_HEARTBEAT.id
+    } else {
+        VEHICLE_SPEED.id
+    };
+    let o = fault_run(name, stall_ref, inject);
     let t_fault = o.mark_us("fault");
     let frames: Vec<&BusFrame> = o.log.with_id(id).collect();
     let first_bad = frames
@@ -1182,7 +1283,7 @@ fn vcan_fault_route_target_counter_jumps() {
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_driver_brake_override() {
     let name = "driver brake override";
-    let o = fault_run(name, |c| {
+    let o = fault_run(name, VEHICLE_SPEED.id, |c| {
         c.controls.brake_override.store(true, Ordering::SeqCst)
     });
     let t_fault = o.mark_us("fault");
@@ -1233,7 +1334,7 @@ fn vcan_fault_driver_brake_override() {
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_perception_stalls() {
     let name = "perception stalls";
-    let o = fault_run(name, |c| {
+    let o = fault_run(name, VEHICLE_SPEED.id, |c| {
         c.perception.mode.store(PERC_STALL, Ordering::SeqCst)
     });
     let last_capture = o.perc_last_good_capture_ns;
@@ -1252,7 +1353,7 @@ fn vcan_fault_perception_stalls() {
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_perception_nan() {
     let name = "perception NaN";
-    let o = fault_run(name, |c| {
+    let o = fault_run(name, VEHICLE_SPEED.id, |c| {
         c.perception.mode.store(PERC_NAN, Ordering::SeqCst)
     });
     assert!(o.perc_first_bad_ns > 0, "{name}: no NaN result produced");
@@ -1269,11 +1370,8 @@ fn vcan_fault_interface_down_and_up() {
     let name = "interface down/up";
     let o = run_scenario(
         Setup {
-            name,
-            route: "straight:300",
-            light: None,
-            start_offset_m: 0.0,
-            runtime: RuntimeMode::InProcess { ticks: 400 },
+            quiet_until: Some("down"),
+            ..Setup::new(name, "straight:300", 400)
         },
         |c| {
             c.engage(3.0);
@@ -1396,11 +1494,9 @@ fn vcan_sigterm_sends_safe_stop_then_exits_0() {
     let name = "SIGTERM";
     let o = run_scenario(
         Setup {
-            name,
-            route: "straight:300",
-            light: None,
-            start_offset_m: 0.0,
             runtime: RuntimeMode::Child,
+            quiet_until: Some("sigterm"),
+            ..Setup::new(name, "straight:300", 0)
         },
         |c| {
             // Process start-up in an emulated guest is slow: engage() waits.
@@ -1504,11 +1600,9 @@ fn trace(o: &Outcome) {
 fn closed_loop(name: &'static str, route: &'static str, offset_m: f64, ticks: u64) -> Outcome {
     run_scenario(
         Setup {
-            name,
-            route,
-            light: None,
             start_offset_m: offset_m,
-            runtime: RuntimeMode::InProcess { ticks },
+            quiet_until: None,
+            ..Setup::new(name, route, ticks)
         },
         |c| {
             c.engage(0.0);
@@ -1657,11 +1751,9 @@ fn vcan_closed_loop_red_light() {
     let name = "closed loop red light";
     let o = run_scenario(
         Setup {
-            name,
-            route: "straight:150",
             light: Some("30@red:14,green:1000"),
-            start_offset_m: 0.0,
-            runtime: RuntimeMode::InProcess { ticks: 400 },
+            quiet_until: None,
+            ..Setup::new(name, "straight:150", 400)
         },
         |c| {
             c.engage(0.0);
