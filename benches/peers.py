@@ -216,35 +216,64 @@ def with_model_load(model: Path, load_cpu: int, seconds: float, fn):
 
 
 def jitter(args) -> dict:
-    """Control-loop wake-up latency vs cyclictest, idle and with the model on the other core."""
-    res: dict = {"period_us": args.period_us, "periods": args.periods, "control_cpu": 0, "load_cpu": 1}
-    # Our loop's whole bench (1e6 control steps + the loop); the loaded run also writes the PNG.
-    common = ["--periods", str(args.periods), "--period-us", str(args.period_us), "--control-cpu", "0",
-              "--load-cpu", "1", "--control-steps", str(args.control_steps)]
-    for load in ("none", "model"):
-        extra = common + ["--load", load]
-        if load == "model" and args.png:
+    """Control-loop wake-up latency vs cyclictest, idle and with the model on the other core.
+
+    The periods are split into `--jitter-chunks` chunks and the four measurements
+    (ours idle, cyclictest idle, ours loaded, cyclictest loaded) alternate chunk by
+    chunk, so that all four see the same background load on a shared machine.
+    Aggregates: max = max over chunks, p50 = median of the chunk p50s (cyclictest:
+    of the chunk averages), p99.9 = max of the chunk p99.9s.
+    """
+    n = max(1, args.jitter_chunks)
+    per = max(1, args.periods // n)
+    res: dict = {"period_us": args.period_us, "periods": per * n, "chunks": n, "control_cpu": 0,
+                 "load_cpu": 1, "chunk_results": []}
+    la = loadavg()
+    steps = run_neat_rt(args.neat_rt_model, 1, 1, ["--periods", "0", "--control-steps", str(args.control_steps),
+                                                   "--control-cpu", "0"])
+    res["control_steps"] = steps.get("control_steps") if steps else None
+    res["control_steps_loadavg"] = [la, loadavg()]
+    common = ["--periods", str(per), "--period-us", str(args.period_us), "--control-cpu", "0",
+              "--load-cpu", "1", "--control-steps", "0", "--warmup", "0"]
+    secs = per * args.period_us / 1e6 + 3.0
+    for c in range(n):
+        chunk: dict = {"loadavg_start": loadavg()}
+        ours = run_neat_rt(args.neat_rt_model, 1, 1, common + ["--load", "none"])
+        chunk["neat_rt_none"] = ours.get("control_loop") if ours else None
+        chunk["cyclictest_none"] = cyclictest(per, args.period_us, 0)
+        extra = common + ["--load", "model"]
+        if c == n - 1 and args.png:
             extra += ["--png", str(args.png)]
-        la = loadavg()
-        ours = run_neat_rt(args.neat_rt_model, 3, 1, extra)
-        res[f"neat_rt_{load}"] = ours
-        res[f"neat_rt_{load}_loadavg"] = [la, loadavg()]
-    secs = args.periods * args.period_us / 1e6 + 5.0
-    la = loadavg()
-    res["cyclictest_none"] = cyclictest(args.periods, args.period_us, 0)
-    res["cyclictest_none_loadavg"] = [la, loadavg()]
-    la = loadavg()
-    ct, load = with_model_load(args.neat_rt_model, 1, secs, lambda: cyclictest(args.periods, args.period_us, 0))
-    res["cyclictest_model"], res["cyclictest_model_load"] = ct, load
-    res["cyclictest_model_loadavg"] = [la, loadavg()]
+        ours = run_neat_rt(args.neat_rt_model, 1, 1, extra)
+        chunk["neat_rt_model"] = ours.get("control_loop") if ours else None
+        ct, load = with_model_load(args.neat_rt_model, 1, secs, lambda: cyclictest(per, args.period_us, 0))
+        chunk["cyclictest_model"], chunk["cyclictest_model_load"] = ct, load
+        chunk["loadavg_end"] = loadavg()
+        res["chunk_results"].append(chunk)
+        print(f"jitter chunk {c + 1}/{n}: ours idle max "
+              f"{(chunk['neat_rt_none'] or {}).get('wakeup_us', {}).get('max')} us, cyclictest idle max "
+              f"{(chunk['cyclictest_none'] or {}).get('max_us')} us, ours loaded max "
+              f"{(chunk['neat_rt_model'] or {}).get('wakeup_us', {}).get('max')} us, cyclictest loaded max "
+              f"{(ct or {}).get('max_us')} us", flush=True)
     rows = []
     for load in ("none", "model"):
-        ours, ct = res.get(f"neat_rt_{load}"), res.get(f"cyclictest_{load}")
-        if ours and ours.get("control_loop") and ct:
-            w = ours["control_loop"]["wakeup_us"]
-            rows.append({"load": load, "ours_max_us": w["max"], "cyclictest_max_us": ct["max_us"],
-                         "ratio_max": w["max"] / max(ct["max_us"], 1), "ours_p50_us": w["p50"],
-                         "ours_p999_us": w["p999"], "cyclictest_avg_us": ct["avg_us"]})
+        ours = [ch[f"neat_rt_{load}"] for ch in res["chunk_results"] if ch.get(f"neat_rt_{load}")]
+        cts = [ch[f"cyclictest_{load}"] for ch in res["chunk_results"] if ch.get(f"cyclictest_{load}")]
+        if not ours or not cts:
+            continue
+        o_max = max(o["wakeup_us"]["max"] for o in ours)
+        c_max = max(c["max_us"] for c in cts)
+        rows.append({"load": load, "ours_max_us": o_max, "cyclictest_max_us": c_max,
+                     "ratio_max": o_max / max(c_max, 1),
+                     "ours_min_us": min(o["wakeup_us"]["min"] for o in ours),
+                     "ours_p50_us": statistics.median(o["wakeup_us"]["p50"] for o in ours),
+                     "ours_p999_us": max(o["wakeup_us"]["p999"] for o in ours),
+                     "cyclictest_min_us": min(c["min_us"] for c in cts),
+                     "cyclictest_avg_us": statistics.median(c["avg_us"] for c in cts),
+                     "ours_overruns": sum(o["overruns"] for o in ours),
+                     "ours_allocations": sum(o["allocations_total"] for o in ours),
+                     "ours_steal_ms": sum(o.get("steal_ms") or 0.0 for o in ours),
+                     "load_frames": sum(o["load"]["frames"] for o in ours)})
     res["ratios"] = rows
     return res
 
@@ -268,6 +297,7 @@ def main() -> int:
     ap.add_argument("--periods", type=int, default=10000, help="control-loop / cyclictest periods")
     ap.add_argument("--period-us", type=int, default=1000)
     ap.add_argument("--control-steps", type=int, default=1000000)
+    ap.add_argument("--jitter-chunks", type=int, default=5, help="alternating jitter chunks")
     ap.add_argument("--png", type=Path, help="wake-up histogram of the loaded control loop")
     ap.add_argument("--skip", nargs="*", default=[], choices=["torch", "onnxruntime"])
     args = ap.parse_args()
@@ -323,16 +353,17 @@ def main() -> int:
                   f"(encoder {r['encoder_ms']['p50']:.1f}, field {r['field_ms']['p50']:.1f}); "
                   f"max|diff| vs eager {r['max_abs_diff_vs_torch']}", flush=True)
         if args.neat_rt_model:
-            ours = run_neat_rt(args.neat_rt_model, args.frames, threads)
+            extra = ["--periods", "0", "--control-steps", "0"]
+            if args.neat_rt_naive_model:  # timed interleaved, frame by frame, in the same process
+                extra += ["--baseline-model", str(args.neat_rt_naive_model)]
+            ours = run_neat_rt(args.neat_rt_model, args.frames, threads, extra)
             if ours is not None:
                 result["peers"].setdefault("neat_rt", {})[str(threads)] = ours
                 print(f"neat-rt        T={threads}: frame p50 {ours['frame_ms']['p50']:.1f} ms "
                       f"(encoder {ours['encoder_ms']['p50']:.1f}, field {ours['field_ms']['p50']:.1f})", flush=True)
-        if args.neat_rt_naive_model:
-            ours = run_neat_rt(args.neat_rt_naive_model, args.frames, threads)
-            if ours is not None:
-                result["peers"].setdefault("neat_rt_naive_field", {})[str(threads)] = ours
-                print(f"neat-rt naive  T={threads}: field p50 {ours['field_ms']['p50']:.1f} ms", flush=True)
+                if ours.get("baseline"):
+                    print(f"neat-rt naive  T={threads}: field p50 {ours['baseline']['field_ms']['p50']:.1f} ms "
+                          f"(interleaved)", flush=True)
 
     if "neat_rt" in result["peers"]:
         rows = []
@@ -359,15 +390,16 @@ def main() -> int:
             print(f"| {r['threads']} | {r['peer']} | {r['stage']} | {r['ours_p50']:.1f} | "
                   f"{r['peer_p50']:.1f} | {r['ratio_min']:.2f} | {r['ratio_p50']:.2f} | {r['ratio_max']:.2f} |")
 
-    fact, naive = result["peers"].get("neat_rt", {}), result["peers"].get("neat_rt_naive_field", {})
+    fact = result["peers"].get("neat_rt", {})
     field_rows = []
     for t in args.threads:
-        a, b = fact.get(str(t)), naive.get(str(t))
+        a = fact.get(str(t))
+        b = a.get("baseline") if a else None
         if a and b:
             field_rows.append({"threads": t, "naive_p50_ms": b["field_ms"]["p50"],
                                "factored_p50_ms": a["field_ms"]["p50"],
-                               "naive_over_factored_p50": b["field_ms"]["p50"] / a["field_ms"]["p50"],
-                               "naive_over_factored_min": b["field_ms"]["min"] / a["field_ms"]["min"]})
+                               "naive_over_factored_p50": b["field_ratio_p50"],
+                               "naive_over_factored_min": b["field_ratio_min"]})
     if field_rows:
         result["field_forms"] = field_rows
         print("\n| threads | naive field p50 ms | factored field p50 ms | naive / factored p50 | min |")

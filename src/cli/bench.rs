@@ -75,6 +75,11 @@ pub struct Args {
     /// Write the wake-up latency histogram here (PNG).
     #[arg(long)]
     pub png: Option<PathBuf>,
+    /// A second model directory timed on the same frames, interleaved frame by
+    /// frame with `--model` (e.g. a `--field-form naive` export), so that both
+    /// see the same background load; reported under `baseline` with ratios.
+    #[arg(long)]
+    pub baseline_model: Option<PathBuf>,
 }
 
 /// Background load of the control-loop phase.
@@ -236,6 +241,8 @@ struct ControlLoop {
     period_us: u64,
     /// `/dev/cpu_dma_latency` held at 0 during the loop (as cyclictest does).
     cpu_dma_latency_zero: bool,
+    /// Time the hypervisor took the control CPU away during the loop, ms.
+    steal_ms: Option<f64>,
     cpu: usize,
     rt: Granted,
     /// Wake-up latency: actual wake-up minus the absolute deadline.
@@ -247,6 +254,20 @@ struct ControlLoop {
     allocations_total: u64,
     allocations_max_per_tick: u64,
     load: LoadReport,
+}
+
+/// The `--baseline-model` timed interleaved with the model.
+#[derive(Serialize)]
+struct Baseline {
+    model: String,
+    encoder_ms: Stats,
+    field_ms: Stats,
+    frame_ms: Stats,
+    /// baseline / model, per statistic, of the field stage.
+    field_ratio_p50: f64,
+    field_ratio_min: f64,
+    /// baseline / model of the whole perception frame (p50).
+    frame_ratio_p50: f64,
 }
 
 #[derive(Serialize)]
@@ -262,6 +283,8 @@ struct Report {
     field_ms: Stats,
     decode_ms: Stats,
     control_us: Stats,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    baseline: Option<Baseline>,
     #[serde(skip_serializing_if = "Option::is_none")]
     control_steps: Option<ControlSteps>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -290,6 +313,19 @@ fn kernel() -> String {
     std::fs::read_to_string("/proc/sys/kernel/osrelease")
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|_| "unknown".to_string())
+}
+
+/// Hypervisor steal time of `cpu` so far, ms (`/proc/stat`, USER_HZ = 100 assumed
+/// as on every Linux ABI Rust targets); `None` where unreadable.
+fn steal_ms(cpu: usize) -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let name = format!("cpu{cpu}");
+    let line = stat
+        .lines()
+        .find(|l| l.split_whitespace().next() == Some(name.as_str()))?;
+    // cpuN user nice system idle iowait irq softirq steal ...
+    let ticks: f64 = line.split_whitespace().nth(8)?.parse().ok()?;
+    Some(ticks * 10.0)
 }
 
 fn logical_cpus() -> usize {
@@ -548,9 +584,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut source = SyntheticSource::new(400, 300, None);
     let mut frame = CameraFrame::blank(400, 300);
     let n = args.frames;
+    let mut base = match &args.baseline_model {
+        Some(dir) => Some(Perception::load(
+            dir,
+            PerceptionOptions {
+                threads: args.threads,
+                plan_start: PlanStart::Warm,
+            },
+        )?),
+        None => None,
+    };
     let mut cols: [Vec<f64>; 6] = std::array::from_fn(|_| Vec::with_capacity(n));
+    let mut base_cols: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(n));
     for i in 0..args.warmup + n {
         source.next_frame(&mut frame)?;
+        // Alternate which model runs first so neither always gets the warmer cache.
+        let base_out = match base.as_mut() {
+            Some(b) if i % 2 == 0 => Some(b.run(&frame)?.timings),
+            _ => None,
+        };
         let t0 = Instant::now();
         let out = perception.run(&frame)?;
         let c0 = Instant::now();
@@ -561,11 +613,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             red_light: out.red_light,
         })?;
         let c1 = Instant::now();
+        let base_out = match (base.as_mut(), base_out) {
+            (Some(b), None) => Some(b.run(&frame)?.timings),
+            (_, done) => done,
+        };
         if i < args.warmup {
             continue;
         }
         let t = out.timings;
         let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        if let Some(bt) = base_out {
+            base_cols[0].push(ms(bt.encoder));
+            base_cols[1].push(ms(bt.field));
+            base_cols[2].push(ms(bt.total()));
+        }
         cols[0].push(ms(c1 - t0));
         cols[1].push(ms(t.preprocess));
         cols[2].push(ms(t.encoder));
@@ -594,6 +655,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
 
     let [mut f, mut p, mut e, mut fi, mut d, mut c] = cols;
+    let baseline = args.baseline_model.as_ref().map(|dir| {
+        let [mut be, mut bf, mut bt] = base_cols;
+        // The model's own perception frame (without the control step) for the ratio.
+        let mut own: Vec<f64> = (0..p.len()).map(|k| p[k] + e[k] + fi[k] + d[k]).collect();
+        let (bf, own_field) = (Stats::of(&mut bf), Stats::of(&mut fi.clone()));
+        let (bt, own_frame) = (Stats::of(&mut bt), Stats::of(&mut own));
+        Baseline {
+            model: dir.display().to_string(),
+            encoder_ms: Stats::of(&mut be),
+            field_ratio_p50: bf.p50 / own_field.p50,
+            field_ratio_min: bf.min / own_field.min,
+            frame_ratio_p50: bt.p50 / own_frame.p50,
+            field_ms: bf,
+            frame_ms: bt,
+        }
+    });
     let report = Report {
         frames: n,
         threads: args.threads,
@@ -612,6 +689,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         field_ms: Stats::of(&mut fi),
         decode_ms: Stats::of(&mut d),
         control_us: Stats::of(&mut c),
+        baseline,
         control_steps: steps,
         control_loop,
     };
@@ -636,6 +714,7 @@ fn timed_loop(
     let stop = AtomicBool::new(false);
     let mut load_times: Vec<f64> = Vec::with_capacity(1 << 16);
     let dma = hold_cpu_dma_latency();
+    let steal0 = steal_ms(args.control_cpu);
     let (periods, period_us) = (args.periods, args.period_us);
     let (samples, granted, load_frames) = std::thread::scope(|sc| -> anyhow::Result<_> {
         let loader = if args.load == LoadKind::Model {
@@ -678,6 +757,7 @@ fn timed_loop(
         periods,
         period_us,
         cpu_dma_latency_zero: dma.is_some(),
+        steal_ms: steal0.zip(steal_ms(args.control_cpu)).map(|(a, b)| b - a),
         cpu: args.control_cpu,
         rt: granted,
         wakeup_us: Stats::of(&mut wake_us),
@@ -740,6 +820,10 @@ fn print_table(report: &Report) {
         ("decode ms", report.decode_ms),
         ("control us", report.control_us),
     ];
+    if let Some(b) = &report.baseline {
+        rows.push(("base field ms", b.field_ms));
+        rows.push(("base frame ms", b.frame_ms));
+    }
     if let Some(s) = &report.control_steps {
         rows.push(("step us (1e6)", s.step_us));
     }
