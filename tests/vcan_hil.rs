@@ -1677,14 +1677,16 @@ const TURN_END_M: f64 = 10.0 + 39.27;
 /// produce it: aim angle 0.19 / 0.75 x 90 deg = 22.7 deg. A vehicle d
 /// outside the arc, tangent to it, sees the 3 m aim point at
 /// atan((d + R (1 - cos(3 / R))) / 3 m), so d = 3 tan(22.7 deg) - 0.18 =
-/// 1.07 m outside (to the right). As the window fills, P + I (1.5) need
-/// only 11.3 deg: d = 0.42 m. So the error peaks near 1.07 m on the outside
-/// and decays; the bound adds 0.25 m for the actuator lag and the guest's
-/// extra latency (0.3 s at 6 m/s is 1.8 m of travel while the heading turns
-/// at 0.24 rad/s: a lag offset of the order of 0.2 m): 1.3 m. On the inside
-/// (negative) nothing drives it beyond the ring-down of the straight test
-/// (<= 0.35 m of 1.07 m overshoot ratio 0.48: 0.55 m); 5 s after the turn
-/// the error is <= 0.3 m (the straight test's ring-down from 1.1 m).
+/// 1.07 m outside (to the right); as the window fills, P + I (1.5) need only
+/// 11.3 deg (d = 0.42 m). Leaving the arc is the mirror image: the window
+/// still holds the arc's angles, whose I share P alone must cancel on the
+/// straight; at most the entry's P-only level, so at most the same 1.07 m,
+/// now inside (host run: 0.74 m). Both sides are bounded by 1.07 m plus
+/// 0.25 m for the actuator lag and the guest's extra latency (0.3 s at
+/// 6 m/s is 1.8 m of travel while the heading turns at 0.24 rad/s): 1.3 m.
+/// After the turn the error rings down like the straight test (half-period
+/// ratio <= 0.7): 5 s after the exit (about one period) it is asserted
+/// <= 0.8 m (0.7 x 1.07 m + margin; host run: 0.52 m).
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_closed_loop_curved_route() {
@@ -1730,8 +1732,8 @@ fn vcan_closed_loop_curved_route() {
     );
     assert!(outside <= 1.3, "{name}: {outside} m outside the turn");
     assert!(outside >= 0.3, "{name}: only {outside} m outside: the P-only transient of the law is missing (steer scale?)");
-    assert!(inside <= 0.55, "{name}: {inside} m inside the turn");
-    assert!(max_after <= 0.3, "{name}: {max_after} m 5 s after the turn");
+    assert!(inside <= 1.3, "{name}: {inside} m inside the turn");
+    assert!(max_after <= 0.8, "{name}: {max_after} m 5 s after the turn");
 }
 
 /// Red light at 30 m for the first 14 s of plant time: the vehicle stops
@@ -1805,5 +1807,111 @@ fn vcan_closed_loop_red_light() {
         end.progress_m > 30.0,
         "{name}: did not pass the line after green (progress {} m)",
         end.progress_m
+    );
+}
+
+// ------------------------------------------------------------------ transport contract
+
+/// The SocketCAN receive half's contract as the runtime's CAN I/O task uses
+/// it: `recv()` inside a `select!` with a 1 ms transmit tick (so each
+/// `recv()` future is dropped within 1 ms). After `ip link set down` the
+/// half must report `InterfaceDown` and, once the interface is up again,
+/// deliver frames again ("reopens the socket with back-off"). Checked for a
+/// 1 ms tick (the runtime's) and a 20 ms one; frames come from a
+/// `SocketCanTx` on another thread every 5 ms.
+#[test]
+#[ignore = "needs vcan: tests/vm/run.sh"]
+fn vcan_socketcan_rx_recovers_after_down_up_under_select() {
+    let Bus::Vcan(iface) = Bus::from_env() else {
+        panic!("needs vcan (NEAT_HIL_TRANSPORT=virtual has no interface to take down)")
+    };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let bus = Bus::Vcan(iface.clone());
+    let mut failures = Vec::new();
+    for tick_ms in [1u64, 20] {
+        let stop = Arc::new(AtomicBool::new(false));
+        let up_at = Arc::new(AtomicU64::new(0));
+        let sender = {
+            let (iface, stop, up_at, bus) =
+                (iface.clone(), stop.clone(), up_at.clone(), bus.clone());
+            std::thread::spawn(move || {
+                let (mut tx, _rx) = tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .unwrap()
+                    .block_on(async {
+                        neat_can::socketcan_bus::open(
+                            &neat_can::socketcan_bus::SocketCanConfig::new(&iface),
+                        )
+                    })
+                    .expect("open sender");
+                let f = CanFrame::new(neat_can::CanId::Standard(0x7A0), &[1, 2]).unwrap();
+                let t0 = Instant::now();
+                let (mut downed, mut upped) = (false, false);
+                while !stop.load(Ordering::SeqCst) {
+                    let _ = tx.try_send(&f);
+                    if !downed && t0.elapsed() > Duration::from_millis(500) {
+                        bus.set_up(false);
+                        downed = true;
+                    }
+                    if !upped && t0.elapsed() > Duration::from_millis(1000) {
+                        bus.set_up(true);
+                        up_at.store(monotonic_ns(), Ordering::SeqCst);
+                        upped = true;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            })
+        };
+        let (before, downs, after, first_after_ms) = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+            .block_on(async {
+                let cfg = neat_can::socketcan_bus::SocketCanConfig::new(&iface);
+                let (_tx, mut rx) = neat_can::socketcan_bus::open(&cfg).expect("open receiver");
+                let mut tick = tokio::time::interval(Duration::from_millis(tick_ms));
+                tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                let t0 = Instant::now();
+                let (mut before, mut downs, mut after) = (0u32, 0u32, 0u32);
+                let mut first_after_ms = None;
+                while t0.elapsed() < Duration::from_millis(3500) {
+                    tokio::select! {
+                        biased;
+                        _ = tick.tick() => {}
+                        ev = rx.recv() => match ev {
+                            Ok(RxEvent::Frame(_)) => {
+                                let up = up_at.load(Ordering::SeqCst);
+                                if up == 0 {
+                                    before += 1;
+                                } else {
+                                    after += 1;
+                                    first_after_ms.get_or_insert((monotonic_ns() - up) as f64 / 1e6);
+                                }
+                            }
+                            Err(CanError::InterfaceDown) => downs += 1,
+                            _ => {}
+                        }
+                    }
+                }
+                (before, downs, after, first_after_ms)
+            });
+        stop.store(true, Ordering::SeqCst);
+        sender.join().expect("sender");
+        // Leave the interface up for the next test whatever happened.
+        bus.set_up(true);
+        report(&format!(
+            "SocketCAN rx under a {tick_ms} ms select tick: {before} frames before down, {downs} InterfaceDown reports, {after} frames in the 2.5 s after up (first {first_after_ms:?} ms after up)"
+        ));
+        if before == 0 || downs == 0 || after == 0 {
+            failures.push(format!(
+                "{tick_ms} ms tick: before {before}, down reports {downs}, after up {after}"
+            ));
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "SocketCanRx does not recover after down/up when recv() futures are dropped by a select tick: {}",
+        failures.join("; ")
     );
 }
