@@ -708,7 +708,7 @@ impl Outcome {
         };
         let (a, b) = self.log.span_us();
         report(&format!(
-            "{}: bus log {:.1} s, {} frames; largest gap speed {:.1} ms, heartbeat {:.1} ms, actuation {:.1} ms (includes injected silences); status fault changes: {}",
+            "{}: bus log {:.1} s, {} frames; largest gap speed {:.1} ms, heartbeat {:.1} ms, actuation {:.1} ms (includes injected silences); status changes: {}",
             self.name,
             (b - a) as f64 * 1e-6,
             self.log.frames.len(),
@@ -731,7 +731,7 @@ impl Outcome {
         t.windows(2).map(|w| (w[1] - w[0], w[1])).max()
     }
 
-    /// The first `n` changes of the fault set in the status frames, relative
+    /// The first `n` changes of state or fault set in the status frames, relative
     /// to engagement (or the log start).
     fn fault_changes(&self, n: usize) -> String {
         let t0 = self
@@ -743,8 +743,8 @@ impl Outcome {
         let mut last = None;
         let mut k = 0;
         for (t, st) in self.log.statuses() {
-            if last != Some(st.fault_bits) {
-                last = Some(st.fault_bits);
+            if last != Some((st.fault_bits, st.state)) {
+                last = Some((st.fault_bits, st.state));
                 if k < n {
                     out.push_str(&format!(
                         "[{:+.2} s {:?} {}] ",
@@ -1835,32 +1835,34 @@ fn vcan_socketcan_rx_recovers_after_down_up_under_select() {
             let (iface, stop, up_at, bus) =
                 (iface.clone(), stop.clone(), up_at.clone(), bus.clone());
             std::thread::spawn(move || {
-                let (mut tx, _rx) = tokio::runtime::Builder::new_current_thread()
+                // Inside a runtime: the transmit half reopens its (tokio)
+                // socket after the interface comes back.
+                let rt = tokio::runtime::Builder::new_current_thread()
                     .enable_all()
                     .build()
-                    .unwrap()
-                    .block_on(async {
-                        neat_can::socketcan_bus::open(
-                            &neat_can::socketcan_bus::SocketCanConfig::new(&iface),
-                        )
-                    })
+                    .unwrap();
+                rt.block_on(async {
+                    let (mut tx, _rx) = neat_can::socketcan_bus::open(
+                        &neat_can::socketcan_bus::SocketCanConfig::new(&iface),
+                    )
                     .expect("open sender");
-                let f = CanFrame::new(neat_can::CanId::Standard(0x7A0), &[1, 2]).unwrap();
-                let t0 = Instant::now();
-                let (mut downed, mut upped) = (false, false);
-                while !stop.load(Ordering::SeqCst) {
-                    let _ = tx.try_send(&f);
-                    if !downed && t0.elapsed() > Duration::from_millis(500) {
-                        bus.set_up(false);
-                        downed = true;
+                    let f = CanFrame::new(neat_can::CanId::Standard(0x7A0), &[1, 2]).unwrap();
+                    let t0 = Instant::now();
+                    let (mut downed, mut upped) = (false, false);
+                    while !stop.load(Ordering::SeqCst) {
+                        let _ = tx.try_send(&f);
+                        if !downed && t0.elapsed() > Duration::from_millis(500) {
+                            bus.set_up(false);
+                            downed = true;
+                        }
+                        if !upped && t0.elapsed() > Duration::from_millis(1000) {
+                            bus.set_up(true);
+                            up_at.store(monotonic_ns(), Ordering::SeqCst);
+                            upped = true;
+                        }
+                        tokio::time::sleep(Duration::from_millis(5)).await;
                     }
-                    if !upped && t0.elapsed() > Duration::from_millis(1000) {
-                        bus.set_up(true);
-                        up_at.store(monotonic_ns(), Ordering::SeqCst);
-                        upped = true;
-                    }
-                    std::thread::sleep(Duration::from_millis(5));
-                }
+                })
             })
         };
         let (before, downs, after, first_after_ms) = tokio::runtime::Builder::new_current_thread()
