@@ -1817,8 +1817,9 @@ fn vcan_closed_loop_red_light() {
 /// `recv()` future is dropped within 1 ms). After `ip link set down` the
 /// half must report `InterfaceDown` and, once the interface is up again,
 /// deliver frames again ("reopens the socket with back-off"). Checked for a
-/// 1 ms tick (the runtime's) and a 20 ms one; frames come from a
-/// `SocketCanTx` on another thread every 5 ms.
+/// 1 ms tick (the runtime's), a 20 ms one, and a 2 s one (longer than the
+/// largest back-off, so a `recv()` future lives through a whole reconnect);
+/// frames come from a `SocketCanTx` on another thread every 5 ms.
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_socketcan_rx_recovers_after_down_up_under_select() {
@@ -1828,12 +1829,18 @@ fn vcan_socketcan_rx_recovers_after_down_up_under_select() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let bus = Bus::Vcan(iface.clone());
     let mut failures = Vec::new();
-    for tick_ms in [1u64, 20] {
+    for tick_ms in [1u64, 20, 2000] {
         let stop = Arc::new(AtomicBool::new(false));
         let up_at = Arc::new(AtomicU64::new(0));
+        let sent_after_up = Arc::new(AtomicU64::new(0));
         let sender = {
-            let (iface, stop, up_at, bus) =
-                (iface.clone(), stop.clone(), up_at.clone(), bus.clone());
+            let (iface, stop, up_at, bus, sent_after_up) = (
+                iface.clone(),
+                stop.clone(),
+                up_at.clone(),
+                bus.clone(),
+                sent_after_up.clone(),
+            );
             std::thread::spawn(move || {
                 // Inside a runtime: the transmit half reopens its (tokio)
                 // socket after the interface comes back.
@@ -1850,7 +1857,9 @@ fn vcan_socketcan_rx_recovers_after_down_up_under_select() {
                     let t0 = Instant::now();
                     let (mut downed, mut upped) = (false, false);
                     while !stop.load(Ordering::SeqCst) {
-                        let _ = tx.try_send(&f);
+                        if tx.try_send(&f).is_ok() && upped {
+                            sent_after_up.fetch_add(1, Ordering::SeqCst);
+                        }
                         if !downed && t0.elapsed() > Duration::from_millis(500) {
                             bus.set_up(false);
                             downed = true;
@@ -1903,7 +1912,8 @@ fn vcan_socketcan_rx_recovers_after_down_up_under_select() {
         // Leave the interface up for the next test whatever happened.
         bus.set_up(true);
         report(&format!(
-            "SocketCAN rx under a {tick_ms} ms select tick: {before} frames before down, {downs} InterfaceDown reports, {after} frames in the 2.5 s after up (first {first_after_ms:?} ms after up)"
+            "SocketCAN rx under a {tick_ms} ms select tick: {before} frames before down, {downs} InterfaceDown reports, {after} frames received in the 2.5 s after up (first {first_after_ms:?} ms after up) of {} sent after up",
+            sent_after_up.load(Ordering::SeqCst)
         ));
         if before == 0 || downs == 0 || after == 0 {
             failures.push(format!(
