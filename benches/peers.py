@@ -19,8 +19,9 @@ With `--neat-rt-model DIR` it also runs `neat-rt bench --model DIR --frames N
 --threads T --json` (`--neat-rt-bin`, default `cargo run --release --`) and prints the
 ratio table (ours / peer). More, in the same run:
 
-* `--neat-rt-naive-model DIR`: the same bench on a `--field-form naive` export of the
-  same weights, and the field ratio naive / factored per thread count;
+* `--neat-rt-naive-model DIR`: a `--field-form naive` export of the same weights, timed
+  in the same `neat-rt bench` process interleaved frame by frame (`--baseline-model`), and
+  the field ratio naive / factored per thread count;
 * `--cyclictest`: the jitter anchor (Debian rt-tests `cyclictest -m -p80 -i<period>
   -l<periods> -a0 -t1 -q`), idle and with the real network running on the other core
   (`neat-rt bench --load-seconds`), against `neat-rt bench`'s own control loop
