@@ -719,6 +719,36 @@ impl Outcome {
         ));
     }
 
+    /// A runtime thread descheduled in the precondition window (engagement
+    /// to the `quiet_until` mark), from telemetry: a perception result older
+    /// than `max_perception_age` (the perception thread published nothing
+    /// for that long: the scripted closure is instantaneous) or a control
+    /// deadline overrun. Only the guest's scheduling explains these in a
+    /// run without injection; the runtime then rightly safe-stops.
+    fn runtime_stall(&self, quiet_until: Option<&str>) -> Option<String> {
+        let from = self.marks.get("engaged")?.0;
+        let until = quiet_until
+            .and_then(|m| self.marks.get(m).map(|x| x.0))
+            .unwrap_or(u64::MAX);
+        let max_age = RuntimeConfig::default()
+            .control_params()
+            .max_perception_age_ns;
+        let r = self.telemetry.iter().find(|r| {
+            r.woke_ns > from
+                && r.woke_ns < until
+                && ((r.faults.contains(Faults::PERCEPTION_STALE) && r.perception_age_ns > max_age)
+                    || r.faults.contains(Faults::OVERRUN))
+        })?;
+        Some(format!(
+            "tick at {:+.2} s after engaging: faults {}, perception result {:.1} ms old, {} overruns so far, wake-up {:.1} ms late",
+            (r.woke_ns - from) as f64 * 1e-9,
+            r.faults,
+            r.perception_age_ns as f64 / 1e6,
+            r.overruns,
+            r.woke_ns.saturating_sub(r.deadline_ns) as f64 / 1e6
+        ))
+    }
+
     /// The largest silence of frames `id` within `[from_us, until_us]` and
     /// where it ended.
     fn largest_gap(&self, id: u16, from_us: u64, until_us: u64) -> Option<(u64, u64)> {
@@ -833,8 +863,17 @@ fn runtime_options(ticks: u64, telemetry: &Path) -> RunOptions {
     RunOptions {
         params: cfg.control_params(),
         controller: neat_models::ControllerConfig::default(),
-        rt_control: cfg.realtime.control,
-        rt_perception: cfg.realtime.perception,
+        // The configured priorities, but no core pinning: in a TCG guest the
+        // host deschedules single vCPUs for up to hundreds of ms, and a
+        // pinned thread cannot move to the other vCPU meanwhile.
+        rt_control: neat_runtime::rt::RtPolicy {
+            cpu: None,
+            ..cfg.realtime.control
+        },
+        rt_perception: neat_runtime::rt::RtPolicy {
+            cpu: None,
+            ..cfg.realtime.perception
+        },
         // Scripted perception at the control rate (the model's rate on the
         // vehicle computer is lower; the age check covers that).
         perception_min_period_ns: 50_000_000,
@@ -891,14 +930,24 @@ fn run_scenario(setup: Setup, script: impl Fn(&Ctl) + Sync) -> Outcome {
             .and_then(|m| o.marks.get(m).map(|x| x.1))
             .unwrap_or(o.log.span_us().1);
         let from = o.marks.get("engaged").map_or(o.log.span_us().0, |x| x.1);
-        match o.largest_gap(setup.stall_ref_id, from, until) {
-            Some((gap, at)) if gap > STALL_US => {
+        let stall = match o.largest_gap(setup.stall_ref_id, from, until) {
+            Some((gap, at)) if gap > STALL_US => Some(format!(
+                "frames {:#x} silent {:.1} ms at {:+.2} s after engaging",
+                setup.stall_ref_id,
+                gap as f64 / 1e3,
+                (at as f64 - from as f64) * 1e-6
+            )),
+            _ => o.runtime_stall(setup.quiet_until),
+        };
+        match stall {
+            Some(stall) => {
                 let what = format!(
-                    "attempt {attempt}: guest stall, frames {:#x} silent {:.1} ms at {:+.2} s after engaging{}",
-                    setup.stall_ref_id,
-                    gap as f64 / 1e3,
-                    (at as f64 - from as f64) * 1e-6,
-                    if failure.is_some() { " (script failed)" } else { "" }
+                    "attempt {attempt}: guest stall, {stall}{}",
+                    if failure.is_some() {
+                        " (script failed)"
+                    } else {
+                        ""
+                    }
                 );
                 report(&format!("{}: {what}; discarded", setup.name));
                 o.report_timing();
