@@ -46,6 +46,22 @@
 //! Every measured number is written to stderr (uncaptured, so the VM's
 //! console log keeps it) on lines starting with `HIL `.
 //!
+//! # Guest stalls
+//!
+//! A TCG guest on a loaded host is descheduled for up to hundreds of ms at a
+//! time (seen: 100-800 ms, whole guest or one vCPU). The runtime then
+//! rightly safe-stops (inputs time out, perception goes stale), which spoils
+//! the precondition of a fault test (engaged and healthy until the
+//! injection) or a closed-loop run. Such an attempt is discarded and the
+//! scenario repeated, at most [`MAX_ATTEMPTS`] times, each discard reported
+//! with its numbers; the criterion is objective and taken before the
+//! injection only: a silence of the vehicle's 20 ms stream longer than the
+//! E2E timeout (the vehicle thread runs at FIFO priority), or in telemetry
+//! any runtime fault (late inputs, stale perception, overrun) before it.
+//! Nothing after the injection is excused. The runtime's threads keep their
+//! configured priorities but are not pinned to cores in these tests, so a
+//! stalled vCPU does not hold them.
+//!
 //! Development without vcan: `NEAT_HIL_TRANSPORT=virtual cargo test --test
 //! vcan_hil -- --ignored --test-threads=1` runs the same scenarios on the
 //! in-process virtual bus (bus times are then taken by a recorder thread;
@@ -719,28 +735,24 @@ impl Outcome {
         ));
     }
 
-    /// A runtime thread descheduled in the precondition window (engagement
-    /// to the `quiet_until` mark), from telemetry: a perception result older
-    /// than `max_perception_age` (the perception thread published nothing
-    /// for that long: the scripted closure is instantaneous) or a control
-    /// deadline overrun. Only the guest's scheduling explains these in a
-    /// run without injection; the runtime then rightly safe-stops.
+    /// The precondition (engaged and healthy until the injection, or for the
+    /// whole closed-loop run) broken, from telemetry: any fault before the
+    /// `quiet_until` mark. Without injection only the guest's scheduling
+    /// explains one (inputs seen late by the runtime's I/O thread, a stale
+    /// perception result, an overrun); the runtime then rightly safe-stops.
+    /// A runtime that faulted by itself would fail every attempt, reported.
     fn runtime_stall(&self, quiet_until: Option<&str>) -> Option<String> {
         let from = self.marks.get("engaged")?.0;
         let until = quiet_until
             .and_then(|m| self.marks.get(m).map(|x| x.0))
             .unwrap_or(u64::MAX);
-        let max_age = RuntimeConfig::default()
-            .control_params()
-            .max_perception_age_ns;
         let r = self.telemetry.iter().find(|r| {
             r.woke_ns > from
                 && r.woke_ns < until
-                && ((r.faults.contains(Faults::PERCEPTION_STALE) && r.perception_age_ns > max_age)
-                    || r.faults.contains(Faults::OVERRUN))
+                && Faults(r.faults.0 & !Faults::SHUTDOWN.0) != Faults::NONE
         })?;
         Some(format!(
-            "tick at {:+.2} s after engaging: faults {}, perception result {:.1} ms old, {} overruns so far, wake-up {:.1} ms late",
+            "fault before the injection, tick at {:+.2} s after engaging: faults {}, perception result {:.1} ms old, {} overruns so far, wake-up {:.1} ms late",
             (r.woke_ns - from) as f64 * 1e-9,
             r.faults,
             r.perception_age_ns as f64 / 1e6,
