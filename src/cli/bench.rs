@@ -3,6 +3,8 @@
 //! Phases, in order, each reported in the one JSON object:
 //! 1. **frames**: `--frames` synthetic frames through perception (preprocess,
 //!    encoder, field, decode) and the control step; min/p50/p99/p99.9/max per stage.
+//!    With `--baseline-model DIR` a second model (e.g. the naive field export) runs
+//!    on the same frames, interleaved frame by frame, so both see the same load.
 //! 2. **control steps**: `--control-steps` back-to-back controller steps on the
 //!    control thread (pinned, SCHED_FIFO when permitted), each timed; allocations counted.
 //! 3. **control loop**: `--periods` periods of `--period-us` on absolute
