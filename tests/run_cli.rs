@@ -60,13 +60,12 @@ telemetry = "{tel}"
     path
 }
 
-/// The value after `key` on the summary line starting with `key`.
+/// The number after `key` on the first summary line that starts with `key` and a number.
 fn summary_field(stdout: &str, key: &str) -> Option<u64> {
     stdout
         .lines()
-        .find(|l| l.starts_with(key))
-        .and_then(|l| l[key.len()..].split_whitespace().next())
-        .and_then(|v| v.parse().ok())
+        .filter_map(|l| l.strip_prefix(key))
+        .find_map(|rest| rest.split_whitespace().next()?.parse().ok())
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! | task | thread | priority | period |
 //! |---|---|---|---|
 //! | control | dedicated, SCHED_FIFO `rt_control.fifo_priority`, pinned | highest | `period` (50 ms), absolute deadlines |
-//! | CAN I/O | tokio current-thread runtime on its own thread | normal | event-driven rx, tx drained every 1 ms |
+//! | CAN I/O | tokio current-thread runtime on its own thread | SCHED_FIFO control - 10 (when control has FIFO) | event-driven rx, tx drained every 1 ms |
 //! | perception | dedicated, pinned to another core | normal (or FIFO below control) | as fast as it can |
 //! | logger | dedicated, niced | lowest | drains rings every 20 ms |
 //!
@@ -224,7 +224,10 @@ where
         // --- CAN I/O: tokio current-thread runtime.
         let io = std::thread::Builder::new()
             .name("neat-can-io".into())
-            .spawn_scoped(s, move || can_io(open_bus, rx_prod, tx_cons, c, bus_ok_tx))
+            .spawn_scoped(s, move || {
+                let _ = apply_realtime(&can_io_policy(&opts.rt_control), "CAN I/O");
+                can_io(open_bus, rx_prod, tx_cons, c, bus_ok_tx)
+            })
             .map_err(|_| CanError::InterfaceDown)?;
         match bus_ok_rx.recv() {
             Ok(Ok(())) => {}
@@ -319,6 +322,23 @@ where
         })
     });
     result
+}
+
+/// The CAN I/O task's scheduling: static priority just below the control
+/// task (SCHED_FIFO control - 10) when control runs SCHED_FIFO, so that input
+/// frames reach the control task and its frames reach the bus on a busy
+/// machine; unpinned, normal scheduling otherwise. It sleeps in epoll between
+/// events, so it never starves lower tasks.
+pub fn can_io_policy(control: &RtPolicy) -> RtPolicy {
+    RtPolicy {
+        fifo_priority: if control.fifo_priority > 10 {
+            control.fifo_priority - 10
+        } else {
+            control.fifo_priority.min(1)
+        },
+        cpu: None,
+        mlockall: false,
+    }
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -11,8 +11,9 @@
 //!   weights have no driving skill: the demo shows the pipeline's rates,
 //!   latencies and supervision, and the car does what the network says (with
 //!   seed 1 most light queries vote red, so it holds at standstill, braking).
-//!   The network takes ~0.5-1 s per frame on 2 cores, so the demo allows
-//!   results up to `--max-perception-age-ms` old (ego-motion compensated).
+//!   The network takes ~1 s per frame on 2 cores, so the demo allows results
+//!   up to `--max-perception-age-ms` old (default 3x the latency measured on
+//!   two warm-up frames; ego-motion compensated).
 //! - `scripted`: waypoints and the red light from the route geometry (no
 //!   network cost), to show route tracking and the red-light stop.
 
@@ -48,8 +49,9 @@ pub struct Args {
     /// Threads of the network's executor.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Oldest perception result the controller uses, ms (default: 3000 for
-    /// `model`, the runtime default 250 for `scripted`).
+    /// Oldest perception result the controller uses, ms (default: 3x the
+    /// network's warm-up latency, 1-10 s, for `model`; the runtime default
+    /// 250 for `scripted`).
     #[arg(long)]
     pub max_perception_age_ms: Option<f64>,
 }
@@ -85,6 +87,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         other => anyhow::bail!("--perception {other}: expected `model` or `scripted`"),
     };
     // The network is loaded (and exported if missing) before the vehicle's clock starts.
+    let mut warm_latency_ms = 0.0f64;
+    let mut warm_up = |mut engine: neat_perception::Perception| -> anyhow::Result<_> {
+        // Two untimed frames (caches, allocator), then the plan grid is reset.
+        let mut src = neat_perception::SyntheticSource::new(400, 300, None);
+        let mut frame = neat_perception::CameraFrame::blank(400, 300);
+        for _ in 0..2 {
+            use neat_perception::FrameSource;
+            src.next_frame(&mut frame)?;
+            let t0 = std::time::Instant::now();
+            engine.run(&frame)?;
+            warm_latency_ms = warm_latency_ms.max(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        engine.reset();
+        Ok(engine)
+    };
     let engine = if use_model {
         let dir = args
             .model
@@ -107,7 +124,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             engine.config().attention_iters,
             args.threads
         );
-        Some(engine)
+        Some(warm_up(engine)?)
     } else {
         None
     };
@@ -139,7 +156,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(age) = args.max_perception_age_ms {
         cfg.control.max_perception_age_ms = age;
     } else if use_model {
-        cfg.control.max_perception_age_ms = 3000.0;
+        // A result is used until the next one lands: age up to about two
+        // frame latencies. Allow 3x the warm-up latency (1..10 s), so the
+        // demo shows the pipeline rather than a stale-perception stop on a
+        // slow machine; a car would configure a measured, fixed limit.
+        cfg.control.max_perception_age_ms = (3.0 * warm_latency_ms).clamp(1000.0, 10_000.0).ceil();
+        println!(
+            "perception warm-up {:.0} ms per frame: max perception age {} ms",
+            warm_latency_ms, cfg.control.max_perception_age_ms
+        );
     }
     cfg.logging.telemetry = Some(args.out.join("telemetry.bin"));
     cfg.logging.log = Some(args.out.join("rt.log"));
@@ -176,15 +201,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::thread::Builder::new()
             .name("demo-vehicle".into())
             .spawn(move || {
+                // The simulated vehicle stands in for ECUs with their own
+                // hardware: real-time priority below the control task, so a
+                // busy machine does not starve it into input timeouts.
+                let _ = neat_runtime::rt::apply_realtime(
+                    &RtPolicy {
+                        fifo_priority: 70,
+                        cpu: None,
+                        mlockall: false,
+                    },
+                    "demo vehicle",
+                );
                 let t0 = monotonic_ns();
                 let mut k = 0u64;
+                let mut driver = Driver::default();
                 while !stop.load(Ordering::SeqCst) {
                     k += 1;
                     sleep_until_ns(t0 + k * 5_000_000);
                     let now_us = monotonic_ns() / 1000;
-                    // The driver presses engage after 1 s.
-                    controls.engage_request.store(k >= 200, Ordering::SeqCst);
                     let mut n = node.lock().unwrap_or_else(|e| e.into_inner());
+                    let shown = n.last_command().map(|c| c.state);
+                    controls
+                        .engage_request
+                        .store(driver.engage(k, shown), Ordering::SeqCst);
                     while let Some(ev) = vrx.try_recv() {
                         match ev {
                             Ok(neat_can::RxEvent::Frame(f)) => n.receive(&f, now_us),
@@ -231,7 +270,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let _ = vehicle.join();
     super::run::print_summary(&summary, opts.params.period_ns);
     let recs = neat_runtime::telemetry::read_file(&args.out.join("telemetry.bin"))?;
-    print_perception_stats(&recs);
+    print_perception_stats(&recs, opts.params.period_ns);
     let n = node.lock().unwrap_or_else(|e| e.into_inner());
     let tr = n.plant().tracking();
     let lat = lateral.lock().unwrap_or_else(|e| e.into_inner());
@@ -246,9 +285,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Perception latency (capture to result) and age at use, from the telemetry:
-/// one latency sample per distinct result, one age sample per tick.
-fn print_perception_stats(recs: &[neat_runtime::TickRecord]) {
+/// Time in each runtime state, perception latency (capture to result) and age
+/// at use, from the telemetry: one latency sample per distinct result, one age
+/// sample per tick.
+fn print_perception_stats(recs: &[neat_runtime::TickRecord], period_ns: u64) {
+    let mut ticks_in = [0u64; 4];
+    for r in recs {
+        if let Some(st) = r.state() {
+            ticks_in[st as usize] += 1;
+        }
+    }
+    let s = |n: u64| n as f64 * period_ns as f64 * 1e-9;
+    println!(
+        "time in state      init {:.1} s, standby {:.1} s, engaged {:.1} s, safe_stop {:.1} s",
+        s(ticks_in[0]),
+        s(ticks_in[1]),
+        s(ticks_in[2]),
+        s(ticks_in[3])
+    );
     let mut latency_ns: Vec<u64> = Vec::new();
     let mut last_seq = 0;
     for r in recs {
@@ -275,5 +329,40 @@ fn print_perception_stats(recs: &[neat_runtime::TickRecord]) {
             max as f64 / 1e6,
             v.len()
         );
+    }
+}
+
+/// The demo's driver at the engage button, polled every 5 ms (`k` counts
+/// polls): from 1 s on, presses engage while the runtime shows Standby; a
+/// press that did not engage within 1 s (the runtime was not healthy yet, and
+/// only a rising edge engages) is released for 0.2 s and tried again. While
+/// engaged the button is held; in SafeStop it is released, so the runtime
+/// drops to Standby once its faults clear, and the driver engages again.
+#[derive(Debug, Default)]
+struct Driver {
+    pressed_at: Option<u64>,
+    released_until: u64,
+}
+
+impl Driver {
+    fn engage(&mut self, k: u64, shown: Option<neat_can::codec::RuntimeState>) -> bool {
+        use neat_can::codec::RuntimeState as S;
+        let press = match shown {
+            Some(S::Engaged) => true,
+            Some(S::Standby) if k >= 200 && k >= self.released_until => match self.pressed_at {
+                Some(t) if k - t > 200 => {
+                    self.released_until = k + 40;
+                    false
+                }
+                _ => true,
+            },
+            _ => false,
+        };
+        if press {
+            self.pressed_at.get_or_insert(k);
+        } else {
+            self.pressed_at = None;
+        }
+        press
     }
 }
