@@ -1571,6 +1571,8 @@ fn vcan_sigterm_sends_safe_stop_then_exits_0() {
                 .status()
                 .expect("run kill");
             assert!(st.success(), "kill -TERM {pid}: {st}");
+            // Delivered by now (spawning `kill` takes a while in the guest).
+            c.mark("sigterm sent");
         },
     );
     let t_sig = o.mark_us("sigterm");
@@ -1589,9 +1591,14 @@ fn vcan_sigterm_sends_safe_stop_then_exits_0() {
             *t >= t_sig && Faults(u32::from(s.fault_bits)).contains(Faults::SHUTDOWN)
         });
     let exit_after_last = o.mark_us("child exited") - after.last().map_or(t_sig, |(t, _)| *t);
+    let t_sent = o.mark_us("sigterm sent");
+    // Frames of ticks that began before the signal was delivered may still
+    // show the old state; from the first safe-stop frame on, nothing else.
+    let from_first: Vec<_> = after.iter().filter(|(t, _)| *t >= first).collect();
     report(&format!(
-        "{name}: first safe-stop frame {:.1} ms after kill -TERM; {stops} safe-stop frames, {} actuation frames in all after the signal; status names shutdown: {shutdown_named}; exit {status} {:.1} ms after the last frame",
+        "{name}: first safe-stop frame {:.1} ms after starting kill -TERM ({:.1} ms after it returned); {stops} safe-stop frames, {} actuation frames in all after the signal; status names shutdown: {shutdown_named}; exit {status} {:.1} ms after the last frame",
         (first - t_sig) as f64 / 1e3,
+        (first as f64 - t_sent as f64) / 1e3,
         after.len(),
         exit_after_last as f64 / 1e3,
     ));
@@ -1607,8 +1614,12 @@ fn vcan_sigterm_sends_safe_stop_then_exits_0() {
     );
     assert!(stops >= 3, "{name}: {stops} safe-stop periods (< 3)");
     assert!(
-        after.iter().all(|(_, a)| is_safe_stop(a)),
-        "{name}: a non-safe-stop actuation frame after the signal"
+        from_first.iter().all(|(_, a)| is_safe_stop(a)),
+        "{name}: a non-safe-stop actuation frame after the first safe-stop one"
+    );
+    assert!(
+        after.iter().filter(|(t, _)| *t >= t_sent).count() <= from_first.len() + 1,
+        "{name}: more than one control period of old frames after the signal was delivered"
     );
     assert!(shutdown_named, "{name}: no status frame names shutdown");
     assert!(

@@ -53,12 +53,13 @@ pub struct VehicleLink {
     bus_hold_us: u64,
     counters: LinkCounters,
     /// Per input message (speed, route, heartbeat): a frame failed its
-    /// checks since the last valid one (kept through a later timeout, so the
-    /// status still names the cause).
+    /// checks since the message was last healthy (kept through a later
+    /// timeout and its recovery, so the status still names the cause).
     invalid_since_valid: [bool; 3],
 }
 
 const INPUT_IDS: [u16; 3] = [VEHICLE_SPEED.id, ROUTE_TARGET.id, DRIVER_HEARTBEAT.id];
+const INPUT_SPECS: [&neat_can::MessageSpec; 3] = [&VEHICLE_SPEED, &ROUTE_TARGET, &DRIVER_HEARTBEAT];
 
 fn input_index(raw_id: u32) -> Option<usize> {
     INPUT_IDS.iter().position(|&id| u32::from(id) == raw_id)
@@ -111,8 +112,18 @@ impl VehicleLink {
                 match self.inbox.on_frame(&f, now_us) {
                     Ok((msg, _)) => {
                         self.counters.rx_ok += 1;
+                        // Only a healthy message forgets its bad frames: a
+                        // frame accepted while recovering (e.g. the first one
+                        // after a timeout, taken as initial whatever its
+                        // counter) must not hide the cause from the status.
                         if let Some(i) = idx {
-                            self.invalid_since_valid[i] = false;
+                            let healthy = self
+                                .inbox
+                                .receiver(INPUT_SPECS[i])
+                                .is_some_and(|r| r.health() == Health::Valid);
+                            if healthy {
+                                self.invalid_since_valid[i] = false;
+                            }
                         }
                         match msg {
                             AnyMessage::VehicleSpeed(VehicleSpeed {
@@ -226,5 +237,56 @@ impl VehicleLink {
             perception_age_ms: perception_age_ms.min(1023),
             perception_latency_ms: perception_latency_ms.min(1023),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use neat_can::codec::DriverHeartbeat;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn frozen_counter_stays_named_through_timeout_and_reinitial_frames() {
+        let cfg = E2eConfig {
+            max_consecutive_errors: 1,
+            ..E2eConfig::default()
+        };
+        let mut link = VehicleLink::new(cfg, 0, 0);
+        let hb = DriverHeartbeat::default();
+        let mut t = 0;
+        // Healthy heartbeat every 20 ms for 200 ms.
+        for c in 0..10u8 {
+            t += 20 * MS;
+            let f = neat_can::encode(&hb, c).unwrap();
+            link.on_event(Ok(RxEvent::Frame(f)), t);
+        }
+        assert!(!link.inputs(t).faults.contains(Faults::HEARTBEAT_INVALID));
+        // Frozen counter: the same counter on every frame. Past the 60 ms
+        // timeout the receiver takes one of them as initial again; the cause
+        // must still be named at every tick.
+        for k in 0..20 {
+            t += 20 * MS;
+            let f = neat_can::encode(&hb, 9).unwrap();
+            link.on_event(Ok(RxEvent::Frame(f)), t);
+            let faults = link.inputs(t).faults;
+            assert!(
+                faults.contains(Faults::HEARTBEAT_INVALID),
+                "frame {k}: faults {faults}"
+            );
+        }
+        // A healthy counter again: after recovery the fault clears.
+        for c in 10..16u8 {
+            t += 20 * MS;
+            let f = neat_can::encode(&hb, c).unwrap();
+            link.on_event(Ok(RxEvent::Frame(f)), t);
+        }
+        let faults = link.inputs(t).faults;
+        assert!(
+            !faults.contains(Faults::HEARTBEAT_INVALID)
+                && !faults.contains(Faults::HEARTBEAT_TIMEOUT),
+            "{faults}"
+        );
     }
 }
