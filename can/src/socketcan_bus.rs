@@ -74,6 +74,7 @@ pub fn open(cfg: &SocketCanConfig) -> Result<(SocketCanTx, SocketCanRx), CanErro
         cfg: cfg.clone(),
         sock: Some(open_rx(cfg)?),
         backoff: cfg.backoff_min,
+        retry_at: None,
         reconnects: 0,
         down_events: 0,
     };
@@ -291,6 +292,10 @@ pub struct SocketCanRx {
     cfg: SocketCanConfig,
     sock: Option<AsyncFd<socketcan::CanSocket>>,
     backoff: Duration,
+    /// When the next reopen is due. Kept here, not in the waiting future, so
+    /// that a caller which drops `recv()` futures (a `select!` with a faster
+    /// branch) still reaches the deadline.
+    retry_at: Option<tokio::time::Instant>,
     reconnects: u64,
     down_events: u64,
 }
@@ -306,10 +311,17 @@ impl SocketCanRx {
         self.down_events
     }
 
+    /// Waits for the stored reopen deadline, then tries once per back-off
+    /// step. Cancel-safe: the only await is the sleep to a deadline that is
+    /// kept in `self`; everything after it is synchronous.
     async fn reconnect(&mut self) {
         loop {
-            tokio::time::sleep(self.backoff).await;
-            self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
+            let backoff = self.backoff;
+            let at = *self
+                .retry_at
+                .get_or_insert_with(|| tokio::time::Instant::now() + backoff);
+            tokio::time::sleep_until(at).await;
+            self.retry_at = None;
             if iface_is_up(&self.cfg.iface) {
                 if let Ok(s) = open_rx(&self.cfg) {
                     self.sock = Some(s);
@@ -318,6 +330,7 @@ impl SocketCanRx {
                     return;
                 }
             }
+            self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
         }
     }
 }

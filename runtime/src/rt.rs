@@ -275,10 +275,15 @@ mod tests {
         let period = 2_000_000;
         let start = monotonic_ns() + period;
         let mut t = PeriodicTimer::starting_at(period, start);
-        for i in 0..5 {
+        let mut next = start;
+        for _ in 0..5 {
             let w = t.wait();
-            assert_eq!(w.deadline_ns, start + i * period);
+            // On the absolute grid; a wake-up later than a whole period
+            // (a loaded machine) skips deadlines but never shifts the phase.
+            assert_eq!(w.deadline_ns, next, "{w:?}");
+            assert_eq!((w.deadline_ns - start) % period, 0, "{w:?}");
             assert!(w.woke_ns >= w.deadline_ns);
+            next = w.deadline_ns + (1 + u64::from(w.skipped)) * period;
         }
     }
 
