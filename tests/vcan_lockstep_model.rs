@@ -15,7 +15,7 @@ use neat_can::candump::LogRecord;
 use neat_can::codec::{decode_any, AnyMessage, RuntimeState};
 use neat_can::socketcan_bus::{self, SocketCanConfig, SocketCanRx, SocketCanTx};
 use neat_can::spec::{Node, ACTUATION};
-use neat_can::{CanFrame, CanRx, CanTx, Inbox, RxEvent};
+use neat_can::{CanFrame, CanRx, CanTx, RxEvent};
 use neat_plant::can::{NodeConfig, NodeControls, VehicleNode};
 use neat_plant::{Plant, PlantConfig, Route, VehicleParams};
 use neat_runtime::rtlog::RtLogger;
@@ -51,8 +51,7 @@ type Ends<T, R> = ((T, R), (T, R));
 /// with a filter for the actuation frame only, on vcan.
 fn vcan_ends() -> Ends<SocketCanTx, SocketCanRx> {
     let name = iface();
-    let inbox = Inbox::for_node(Node::Neat, Default::default(), 0);
-    let neat = socketcan_bus::open(&SocketCanConfig::new(&name).with_filters_for(inbox.specs()))
+    let neat = socketcan_bus::open(&SocketCanConfig::for_node(&name, Node::Neat))
         .unwrap_or_else(|e| panic!("open {name} for the runtime (run tests/vm/run.sh): {e}"));
     let vehicle = socketcan_bus::open(&SocketCanConfig::new(&name).with_filters_for([&ACTUATION]))
         .expect("open the vehicle's socket");
@@ -62,9 +61,8 @@ fn vcan_ends() -> Ends<SocketCanTx, SocketCanRx> {
 /// The same on the in-process virtual bus.
 fn virtual_ends() -> Ends<neat_can::VirtualTx, neat_can::VirtualRx> {
     let bus = neat_can::VirtualBus::new(1024);
-    let inbox = Inbox::for_node(Node::Neat, Default::default(), 0);
-    let filters: Vec<_> = inbox
-        .specs()
+    let filters: Vec<_> = Node::Neat
+        .reads()
         .map(|m| neat_can::IdFilter::standard_and_mixups(m.id))
         .collect();
     let neat = bus.open(&filters, false);

@@ -381,7 +381,7 @@ impl Inbox {
     pub fn for_node(node: Node, cfg: E2eConfig, now_us: u64) -> Self {
         let mut receivers = [None; MESSAGES.len()];
         for (slot, m) in receivers.iter_mut().zip(MESSAGES) {
-            if m.sender != node {
+            if node.receives(m) {
                 *slot = Some(E2eReceiver::new(m, cfg, now_us));
             }
         }

@@ -46,6 +46,12 @@ impl SocketCanConfig {
         }
     }
 
+    /// Configuration for `node`'s end of the contract: kernel filters for
+    /// the messages it reads ([`crate::spec::Node::reads`]).
+    pub fn for_node(iface: &str, node: crate::spec::Node) -> Self {
+        Self::new(iface).with_filters_for(node.reads())
+    }
+
     /// The same with kernel filters for exactly the given messages (and
     /// extended-ID mix-ups of them, which the decoder then reports).
     pub fn with_filters_for<'a>(

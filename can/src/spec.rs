@@ -29,6 +29,17 @@ impl Node {
             Node::Vehicle => "VEHICLE",
         }
     }
+
+    /// True if this node receives `m`: every message the other node sends.
+    pub fn receives(self, m: &MessageSpec) -> bool {
+        m.sender != self
+    }
+
+    /// The contract messages this node receives (its inbox, and its kernel
+    /// acceptance filters).
+    pub fn reads(self) -> impl Iterator<Item = &'static MessageSpec> {
+        MESSAGES.into_iter().filter(move |m| self.receives(m))
+    }
 }
 
 /// How a message is sent (`GenMsgSendType`).

@@ -186,15 +186,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             realtime::run(
                 &opts,
                 move || {
-                    let inbox = neat_can::Inbox::for_node(
-                        neat_can::spec::Node::Neat,
-                        Default::default(),
-                        0,
-                    );
-                    let specs: Vec<_> = inbox.specs().collect();
                     neat_can::socketcan_bus::open(
-                        &neat_can::socketcan_bus::SocketCanConfig::new(&iface)
-                            .with_filters_for(specs),
+                        &neat_can::socketcan_bus::SocketCanConfig::for_node(
+                            &iface,
+                            neat_can::Node::Neat,
+                        ),
                     )
                 },
                 src,
