@@ -2,6 +2,8 @@
 //! the control phases (allocation counts, periods), the interleaved baseline, the PNG
 //! and bad arguments. No timing is asserted, only structure and counts.
 
+mod common;
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -9,18 +11,7 @@ use std::process::Command;
 const BIN: &str = env!("CARGO_BIN_EXE_neat-rt");
 
 fn export(dir: &Path) -> PathBuf {
-    let model = dir.join("model");
-    let out = Command::new(BIN)
-        .args(["export", "--seed", "1", "--no-verify", "--out"])
-        .arg(&model)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    model
+    common::export_model(&["--seed", "1", "--no-verify"], &dir.join("model"))
 }
 
 fn stats_ok(v: &Value, key: &str) {

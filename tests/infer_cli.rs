@@ -1,5 +1,7 @@
 //! `neat-rt infer --dataset` and `neat-rt bev` end to end on the seeded model.
 
+mod common;
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -13,18 +15,7 @@ fn fixture(name: &str) -> PathBuf {
 }
 
 fn export(dir: &Path) -> PathBuf {
-    let model = dir.join("model");
-    let out = Command::new(BIN)
-        .args(["export", "--seed", "1", "--out"])
-        .arg(&model)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    model
+    common::export_model(&["--seed", "1"], &dir.join("model"))
 }
 
 fn run(args: &[&std::ffi::OsStr]) -> String {

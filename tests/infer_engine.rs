@@ -2,32 +2,28 @@
 //! plan-start policies, state reuse across frames, the red-light rule, input
 //! checks and the image history for seq_len > 1.
 
+mod common;
+
 use neat_perception::{
     CameraFrame, FrameSource, Perception, PerceptionError, PerceptionOptions, PlanStart,
     SyntheticSource,
 };
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-const BIN: &str = env!("CARGO_BIN_EXE_neat-rt");
 
 fn export(dir: &Path, name: &str, toml: &str) -> PathBuf {
     let model = dir.join(name);
     let cfg = dir.join(format!("{name}.toml"));
     std::fs::write(&cfg, toml).unwrap();
-    let out = Command::new(BIN)
-        .args(["export", "--seed", "1", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&model)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    model
+    common::export_model(
+        &[
+            "--seed".as_ref(),
+            "1".as_ref(),
+            "--config".as_ref(),
+            cfg.as_os_str(),
+        ],
+        &model,
+    )
 }
 
 fn frames(n: u64) -> Vec<CameraFrame> {

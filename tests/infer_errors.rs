@@ -1,6 +1,8 @@
 //! Bad input to `neat-rt infer` / `neat-rt bev`: each case exits non-zero with
 //! an error naming the input, and `bev` writes nothing.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
@@ -18,17 +20,7 @@ fn model() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     &DIR.get_or_init(|| {
         let tmp = tempfile::tempdir().unwrap();
-        let model = tmp.path().join("model");
-        let out = Command::new(BIN)
-            .args(["export", "--seed", "1", "--out"])
-            .arg(&model)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let model = common::export_model(&["--seed", "1"], &tmp.path().join("model"));
         (tmp, model)
     })
     .1

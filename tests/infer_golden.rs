@@ -5,6 +5,8 @@
 //! red-light count exactly; for attention_iters 1, 2, 3 and for plan_iters 2.
 //! Repeated runs (20 processes) must be bit-identical.
 
+mod common;
+
 use neat_perception::preprocess::{crop_into, load_rgb};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -95,21 +97,18 @@ fn export(seed: u64, iters: usize, plan_iters: usize, dir: &Path) -> PathBuf {
     let model = dir.join(format!("model_s{seed}_a{iters}_p{plan_iters}"));
     let cfg = dir.join(format!("cfg_p{plan_iters}.toml"));
     std::fs::write(&cfg, format!("plan_iters = {plan_iters}\n")).unwrap();
-    let out = Command::new(BIN)
-        .args(["export", "--seed", &seed.to_string()])
-        .args(["--attention-iters", &iters.to_string()])
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&model)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "export failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    model
+    let (seed, iters) = (seed.to_string(), iters.to_string());
+    common::export_model(
+        &[
+            "--seed".as_ref(),
+            seed.as_ref(),
+            "--attention-iters".as_ref(),
+            iters.as_ref(),
+            "--config".as_ref(),
+            cfg.as_os_str(),
+        ],
+        &model,
+    )
 }
 
 fn infer(model: &Path, threads: usize) -> Value {

@@ -7,6 +7,8 @@
 //! runtime must do (results used, ticks, states, exit paths, files), never how
 //! fast; the measured figures are printed.
 
+mod common;
+
 use neat_runtime::State;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -18,18 +20,7 @@ fn neat_rt() -> Command {
 
 /// Exports the seeded model (seed 1, default config) into `dir/model`.
 fn seeded_model(dir: &Path) -> PathBuf {
-    let model = dir.join("model");
-    let out = neat_rt()
-        .args(["export", "--seed", "1", "--out"])
-        .arg(&model)
-        .output()
-        .expect("run neat-rt export");
-    assert!(
-        out.status.success(),
-        "export failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    model
+    common::export_model(&["--seed", "1"], &dir.join("model"))
 }
 
 fn write_config(dir: &Path, model: &Path) -> PathBuf {
