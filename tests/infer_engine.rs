@@ -10,7 +10,6 @@ use neat_perception::{
 };
 use std::path::{Path, PathBuf};
 
-
 fn export(dir: &Path, name: &str, toml: &str) -> PathBuf {
     let model = dir.join(name);
     let cfg = dir.join(format!("{name}.toml"));
