@@ -761,6 +761,27 @@ impl Outcome {
         ))
     }
 
+    /// The runtime's own word on the bus, for a runtime without in-process
+    /// telemetry (the child process): an actuation frame in SafeStop after it
+    /// first engaged and before `quiet_until` (the injection) means it
+    /// faulted by itself before the injection, as `runtime_stall` sees in
+    /// telemetry. Only for scenarios with an injection mark.
+    fn bus_stall(&self, quiet_until: Option<&str>) -> Option<String> {
+        let until = self.marks.get(quiet_until?).map_or(u64::MAX, |x| x.1);
+        let acts = self.log.actuations();
+        let engaged = acts
+            .iter()
+            .find(|(_, a)| a.state == RuntimeState::Engaged)?
+            .0;
+        let (t, _) = acts
+            .iter()
+            .find(|(t, a)| *t > engaged && *t < until && a.state == RuntimeState::SafeStop)?;
+        Some(format!(
+            "runtime in SafeStop before the injection, {:+.2} s after first engaging (bus)",
+            (*t - engaged) as f64 * 1e-6
+        ))
+    }
+
     /// The largest silence of frames `id` within `[from_us, until_us]` and
     /// where it ended.
     fn largest_gap(&self, id: u16, from_us: u64, until_us: u64) -> Option<(u64, u64)> {
@@ -945,7 +966,9 @@ fn run_scenario(setup: Setup, script: impl Fn(&Ctl) + Sync) -> Outcome {
                 gap as f64 / 1e3,
                 (at as f64 - from as f64) * 1e-6
             )),
-            _ => o.runtime_stall(setup.quiet_until),
+            _ => o
+                .runtime_stall(setup.quiet_until)
+                .or_else(|| o.bus_stall(setup.quiet_until)),
         };
         match stall {
             Some(stall) => {
