@@ -6,11 +6,22 @@
 //! in f64), adaptive average pool to `vert_anchors x horz_anchors`, tokens
 //! ordered `(B, V, C, A) -> (B, V*A, C)`, plus `pos_emb` and `vel_emb(v)`,
 //! `n_layer` pre-LN GPT blocks and the final LayerNorm.
+//!
+//! The same pieces ([`normalize_imagenet`], [`stem`], [`stage`],
+//! [`pool_tokens`], [`fusion`]) also build the split encoder of
+//! [`neat_models::contract::SplitEncoderContract`]: a per-camera trunk head
+//! (normalisation, stem, `layer1`, `layer2`), a trunk tail (`layer3`,
+//! `layer4`, pool, tokens) and the fusion graph, so a runtime can run the
+//! cameras' trunks on separate cores. The split after `layer2` balances the
+//! work (about 2.2 and 2.6 GMAC per camera at crop 256).
 
 use crate::onnx::{Attr, GraphBuilder, IoDim};
 use crate::weights::{WeightSet, RESNET34_BLOCKS, RESNET34_WIDTHS};
 use crate::ExportError;
-use neat_models::contract::{ModelContract, FEATURES, IMAGES, VELOCITY};
+use neat_models::contract::{
+    camera_tokens_input, GraphContract, ModelContract, SplitEncoderContract, CAMERA, CAMERA_TOKENS,
+    FEATURES, IMAGES, TRUNK_MID, VELOCITY,
+};
 use neat_models::NeatConfig;
 
 /// BatchNorm epsilon of torchvision's ResNet and of NEAT's decoder.
@@ -22,7 +33,8 @@ pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 /// ImageNet channel standard deviations of official `normalize_imagenet`.
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
-/// Conv (no bias) followed by eval BatchNorm, folded: `W' = W * s`,
+/// Conv (no bias) followed by eval BatchNorm, folded (the single place that
+/// emits a conv + BN): `W' = W * s`,
 /// `b' = beta - mean * s`, `s = gamma / sqrt(var + eps)`, in f64.
 fn conv_bn(
     g: &mut GraphBuilder,
@@ -91,8 +103,12 @@ fn linear(
     Ok(g.linear(prefix, x, &wt.data, wt.shape[0], wt.shape[1], Some(&b.data)))
 }
 
-/// Builds `encoder.onnx` for `cfg` from a validated weight set.
-pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+fn io_dims(specs: &[neat_models::TensorSpec], i: usize) -> Vec<IoDim> {
+    specs[i].shape.iter().map(IoDim::from).collect()
+}
+
+/// Checks what the encoder pieces need of `cfg` beyond [`NeatConfig::validate`].
+fn check_config(cfg: &NeatConfig) -> Result<(), ExportError> {
     cfg.validate()?;
     let grid = (cfg.crop_px / 32) as usize;
     if grid % cfg.vert_anchors != 0 || grid % cfg.horz_anchors != 0 {
@@ -101,42 +117,29 @@ pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportE
             cfg.vert_anchors, cfg.horz_anchors
         )));
     }
-    let contract = ModelContract::for_config(cfg);
-    let dims = |i: usize| -> Vec<IoDim> {
-        contract.encoder.inputs[i]
-            .shape
-            .iter()
-            .map(IoDim::from)
-            .collect()
-    };
-    let mut g = GraphBuilder::new();
-    let images = g.input(IMAGES, &dims(0));
-    let velocity = g.input(VELOCITY, &dims(1));
-    let s = cfg.num_images() as i64;
-    let crop = cfg.crop_px as i64;
-    let e = cfg.n_embd;
-    let t = cfg.num_tokens();
+    Ok(())
+}
 
-    // (1, S, 3, H, W) -> (S, 3, H, W); ImageNet normalisation on raw values.
-    let x = g.reshape(&images, &[s, 3, crop, crop]);
+fn split_contract(cfg: &NeatConfig) -> Result<SplitEncoderContract, ExportError> {
+    ModelContract::for_config(cfg)
+        .split_encoder
+        .ok_or_else(|| ExportError::Unsupported("no split encoder contract".into()))
+}
+
+/// ImageNet normalisation of raw 0..255 values `(N, 3, H, W)` (official `normalize_imagenet`).
+pub fn normalize_imagenet(g: &mut GraphBuilder, x: &str) -> String {
     let mean = g.f32_const("imagenet_mean", &[1, 3, 1, 1], &IMAGENET_MEAN);
     let std = g.f32_const("imagenet_std", &[1, 3, 1, 1], &IMAGENET_STD);
-    let x = g.sub(&x, &mean);
-    let x = g.div(&x, &std);
+    let x = g.sub(x, &mean);
+    g.div(&x, &std)
+}
 
-    // ResNet-34 stem and stages.
+/// ResNet-34 stem: `conv1` + `bn1` (7x7 stride 2), ReLU, 3x3 stride-2 max pool.
+pub fn stem(g: &mut GraphBuilder, w: &WeightSet, x: &str) -> Result<String, ExportError> {
     let f = "img_emb.features";
-    let x = conv_bn(
-        &mut g,
-        w,
-        &x,
-        &format!("{f}.conv1"),
-        &format!("{f}.bn1"),
-        2,
-        3,
-    )?;
+    let x = conv_bn(g, w, x, &format!("{f}.conv1"), &format!("{f}.bn1"), 2, 3)?;
     let x = g.relu(&x);
-    let mut x = g.node(
+    Ok(g.node(
         "MaxPool",
         &[&x],
         &[
@@ -144,49 +147,63 @@ pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportE
             ("strides", Attr::Ints(vec![2, 2])),
             ("pads", Attr::Ints(vec![1, 1, 1, 1])),
         ],
-    );
-    for (stage, &blocks) in RESNET34_BLOCKS.iter().enumerate() {
-        for b in 0..blocks {
-            let p = format!("{f}.layer{}.{b}", stage + 1);
-            let stride = if b == 0 && stage > 0 { 2 } else { 1 };
-            let y = conv_bn(
-                &mut g,
+    ))
+}
+
+/// ResNet-34 stage `index` (0-based: `layer{index+1}`), basic blocks with the
+/// stride-2 downsample shortcut in the first block of stages 1..3.
+pub fn stage(
+    g: &mut GraphBuilder,
+    w: &WeightSet,
+    x: &str,
+    index: usize,
+) -> Result<String, ExportError> {
+    let blocks = *RESNET34_BLOCKS
+        .get(index)
+        .ok_or_else(|| ExportError::Unsupported(format!("ResNet-34 has no stage {index}")))?;
+    let f = "img_emb.features";
+    let mut x = x.to_string();
+    for b in 0..blocks {
+        let p = format!("{f}.layer{}.{b}", index + 1);
+        let down = b == 0 && index > 0;
+        let stride = if down { 2 } else { 1 };
+        let y = conv_bn(
+            g,
+            w,
+            &x,
+            &format!("{p}.conv1"),
+            &format!("{p}.bn1"),
+            stride,
+            1,
+        )?;
+        let y = g.relu(&y);
+        let y = conv_bn(g, w, &y, &format!("{p}.conv2"), &format!("{p}.bn2"), 1, 1)?;
+        let shortcut = if down {
+            conv_bn(
+                g,
                 w,
                 &x,
-                &format!("{p}.conv1"),
-                &format!("{p}.bn1"),
-                stride,
-                1,
-            )?;
-            let y = g.relu(&y);
-            let y = conv_bn(
-                &mut g,
-                w,
-                &y,
-                &format!("{p}.conv2"),
-                &format!("{p}.bn2"),
-                1,
-                1,
-            )?;
-            let shortcut = if b == 0 && stage > 0 {
-                conv_bn(
-                    &mut g,
-                    w,
-                    &x,
-                    &format!("{p}.downsample.0"),
-                    &format!("{p}.downsample.1"),
-                    2,
-                    0,
-                )?
-            } else {
-                x.clone()
-            };
-            let y = g.add(&y, &shortcut);
-            x = g.relu(&y);
-        }
+                &format!("{p}.downsample.0"),
+                &format!("{p}.downsample.1"),
+                2,
+                0,
+            )?
+        } else {
+            x.clone()
+        };
+        let y = g.add(&y, &shortcut);
+        x = g.relu(&y);
     }
+    Ok(x)
+}
+
+/// Adaptive average pool of `layer4` output `(n, C, crop/32, crop/32)` to the
+/// anchors and the official token order `(1, n, C, A) -> (1, n, A, C) -> (1, n*A, C)`.
+pub fn pool_tokens(g: &mut GraphBuilder, cfg: &NeatConfig, x: &str, n: usize) -> String {
+    let grid = (cfg.crop_px / 32) as usize;
     let c = RESNET34_WIDTHS[3] as i64;
     let (kh, kw) = (grid / cfg.vert_anchors, grid / cfg.horz_anchors);
+    let mut x = x.to_string();
     if kh > 1 || kw > 1 {
         x = g.node(
             "AveragePool",
@@ -197,40 +214,49 @@ pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportE
             ],
         );
     }
-    // (S, C, h, w) -> (1, S, C, A) -> (1, S, A, C) -> (1, S*A, C): official token order.
     let a = cfg.anchors() as i64;
-    let x = g.reshape(&x, &[1, s, c, a]);
+    let x = g.reshape(&x, &[1, n as i64, c, a]);
     let x = g.transpose(&x, &[0, 1, 3, 2]);
-    let img = g.reshape(&x, &[1, t as i64, c]);
+    g.reshape(&x, &[1, n as i64 * a, c])
+}
 
-    // pos_emb + image tokens + vel_emb(velocity).
+/// The fusion: image tokens `(1, T, C)` + `pos_emb` + `vel_emb(velocity)`,
+/// `n_layer` GPT blocks (`x += attn(ln1(x)); x += mlp(ln2(x))`), `ln_f`.
+pub fn fusion(
+    g: &mut GraphBuilder,
+    w: &WeightSet,
+    cfg: &NeatConfig,
+    img: &str,
+    velocity: &str,
+) -> Result<String, ExportError> {
+    let e = cfg.n_embd;
+    let t = cfg.num_tokens();
     let pos = w.enc("pos_emb")?;
     let pos = g.f32_const("pos_emb", &pos.shape, &pos.data);
-    let x = g.add(&pos, &img);
-    let v = g.reshape(&velocity, &[1, 1, 1]);
+    let x = g.add(&pos, img);
+    let v = g.reshape(velocity, &[1, 1, 1]);
     let vw = g.f32_const("vel_emb_w", &[e], &w.enc("vel_emb.weight")?.data);
     let vb = g.f32_const("vel_emb_b", &[e], &w.enc("vel_emb.bias")?.data);
     let v = g.mul(&v, &vw);
     let v = g.add(&v, &vb);
     let mut x = g.add(&x, &v);
 
-    // GPT blocks: x += attn(ln1(x)); x += mlp(ln2(x)).
     let heads = cfg.n_head as i64;
     let hs = (e / cfg.n_head) as i64;
     let scale = 1.0f32 / (hs as f32).sqrt();
     for l in 0..cfg.n_layer {
         let p = format!("blocks.{l}");
-        let h = layer_norm(&mut g, w, &x, &format!("{p}.ln1"))?;
+        let h = layer_norm(g, w, &x, &format!("{p}.ln1"))?;
         let split = |g: &mut GraphBuilder, y: &str, perm: &[i64]| {
             let y = g.reshape(y, &[1, t as i64, heads, hs]);
             g.transpose(&y, perm)
         };
-        let q = linear(&mut g, w, &h, &format!("{p}.attn.query"))?;
-        let k = linear(&mut g, w, &h, &format!("{p}.attn.key"))?;
-        let v = linear(&mut g, w, &h, &format!("{p}.attn.value"))?;
-        let q = split(&mut g, &q, &[0, 2, 1, 3]); // (1, nh, T, hs)
-        let kt = split(&mut g, &k, &[0, 2, 3, 1]); // (1, nh, hs, T)
-        let v = split(&mut g, &v, &[0, 2, 1, 3]);
+        let q = linear(g, w, &h, &format!("{p}.attn.query"))?;
+        let k = linear(g, w, &h, &format!("{p}.attn.key"))?;
+        let v = linear(g, w, &h, &format!("{p}.attn.value"))?;
+        let q = split(g, &q, &[0, 2, 1, 3]); // (1, nh, T, hs)
+        let kt = split(g, &k, &[0, 2, 3, 1]); // (1, nh, hs, T)
+        let v = split(g, &v, &[0, 2, 1, 3]);
         let att = g.matmul(&q, &kt);
         let sc = g.f32_const("att_scale", &[1], &[scale]);
         let att = g.mul(&att, &sc);
@@ -238,20 +264,89 @@ pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportE
         let y = g.matmul(&att, &v);
         let y = g.transpose(&y, &[0, 2, 1, 3]);
         let y = g.reshape(&y, &[1, t as i64, e as i64]);
-        let y = linear(&mut g, w, &y, &format!("{p}.attn.proj"))?;
+        let y = linear(g, w, &y, &format!("{p}.attn.proj"))?;
         x = g.add(&x, &y);
-        let h = layer_norm(&mut g, w, &x, &format!("{p}.ln2"))?;
-        let h = linear(&mut g, w, &h, &format!("{p}.mlp.0"))?;
+        let h = layer_norm(g, w, &x, &format!("{p}.ln2"))?;
+        let h = linear(g, w, &h, &format!("{p}.mlp.0"))?;
         let h = g.relu(&h);
-        let h = linear(&mut g, w, &h, &format!("{p}.mlp.2"))?;
+        let h = linear(g, w, &h, &format!("{p}.mlp.2"))?;
         x = g.add(&x, &h);
     }
-    let x = layer_norm(&mut g, w, &x, "ln_f")?;
-    let out_dims: Vec<IoDim> = contract.encoder.outputs[0]
-        .shape
-        .iter()
-        .map(IoDim::from)
-        .collect();
-    g.output(&x, FEATURES, &out_dims);
+    layer_norm(g, w, &x, "ln_f")
+}
+
+/// Builds `encoder.onnx` for `cfg` from a validated weight set: all image
+/// slots as one batch through the trunk, then the fusion.
+pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+    check_config(cfg)?;
+    let contract = ModelContract::for_config(cfg).encoder;
+    let mut g = GraphBuilder::new();
+    let images = g.input(IMAGES, &io_dims(&contract.inputs, 0));
+    let velocity = g.input(VELOCITY, &io_dims(&contract.inputs, 1));
+    let s = cfg.num_images();
+    let crop = cfg.crop_px as i64;
+    // (1, S, 3, H, W) -> (S, 3, H, W).
+    let x = g.reshape(&images, &[s as i64, 3, crop, crop]);
+    let x = normalize_imagenet(&mut g, &x);
+    let mut x = stem(&mut g, w, &x)?;
+    for i in 0..RESNET34_BLOCKS.len() {
+        x = stage(&mut g, w, &x, i)?;
+    }
+    let img = pool_tokens(&mut g, cfg, &x, s);
+    let x = fusion(&mut g, w, cfg, &img, &velocity)?;
+    g.output(&x, FEATURES, &io_dims(&contract.outputs, 0));
     Ok(g.finish("neat_encoder", env!("CARGO_PKG_VERSION")))
+}
+
+/// Builds the trunk head graph (`encoder_head.onnx`): one camera crop,
+/// normalisation, stem, `layer1`, `layer2`.
+pub fn build_encoder_head(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+    check_config(cfg)?;
+    let c: GraphContract = split_contract(cfg)?.head;
+    let mut g = GraphBuilder::new();
+    let x = g.input(CAMERA, &io_dims(&c.inputs, 0));
+    let x = normalize_imagenet(&mut g, &x);
+    let mut x = stem(&mut g, w, &x)?;
+    for i in 0..2 {
+        x = stage(&mut g, w, &x, i)?;
+    }
+    g.output(&x, TRUNK_MID, &io_dims(&c.outputs, 0));
+    Ok(g.finish("neat_encoder_head", env!("CARGO_PKG_VERSION")))
+}
+
+/// Builds the trunk tail graph (`encoder_tail.onnx`): `layer3`, `layer4`,
+/// pool and the tokens of one camera.
+pub fn build_encoder_tail(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+    check_config(cfg)?;
+    let c = split_contract(cfg)?.tail;
+    let mut g = GraphBuilder::new();
+    let mut x = g.input(TRUNK_MID, &io_dims(&c.inputs, 0));
+    for i in 2..RESNET34_BLOCKS.len() {
+        x = stage(&mut g, w, &x, i)?;
+    }
+    let x = pool_tokens(&mut g, cfg, &x, 1);
+    g.output(&x, CAMERA_TOKENS, &io_dims(&c.outputs, 0));
+    Ok(g.finish("neat_encoder_tail", env!("CARGO_PKG_VERSION")))
+}
+
+/// Builds the fusion graph (`encoder_fusion.onnx`): the image slots' tokens
+/// concatenated in slot order (the encoder's token order), then [`fusion`].
+pub fn build_encoder_fusion(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+    check_config(cfg)?;
+    let c = split_contract(cfg)?.fusion;
+    let s = cfg.num_images();
+    let mut g = GraphBuilder::new();
+    let tokens: Vec<String> = (0..s)
+        .map(|i| g.input(&camera_tokens_input(i), &io_dims(&c.inputs, i)))
+        .collect();
+    let velocity = g.input(VELOCITY, &io_dims(&c.inputs, s));
+    let img = if s == 1 {
+        tokens[0].clone()
+    } else {
+        let refs: Vec<&str> = tokens.iter().map(String::as_str).collect();
+        g.node("Concat", &refs, &[("axis", Attr::Int(1))])
+    };
+    let x = fusion(&mut g, w, cfg, &img, &velocity)?;
+    g.output(&x, FEATURES, &io_dims(&c.outputs, 0));
+    Ok(g.finish("neat_encoder_fusion", env!("CARGO_PKG_VERSION")))
 }

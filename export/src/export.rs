@@ -1,14 +1,19 @@
-//! Writing a model directory: `encoder.onnx`, `field.onnx`, `manifest.json`.
+//! Writing a model directory: `encoder.onnx`, `field.onnx`, the split encoder
+//! (`encoder_head.onnx`, `encoder_tail.onnx`, `encoder_fusion.onnx`) and
+//! `manifest.json`.
 //!
 //! The directory is assembled in a temporary sibling and renamed into place
 //! at the end, so a failed export leaves nothing behind and a reader never
 //! sees a half-written model.
 
-use crate::encoder::build_encoder;
+use crate::encoder::{build_encoder, build_encoder_fusion, build_encoder_head, build_encoder_tail};
 use crate::field::{build_field, FieldForm};
 use crate::weights::WeightSet;
 use crate::ExportError;
-use neat_models::contract::{ModelContract, ENCODER_FILE, FIELD_FILE, MANIFEST_FILE};
+use neat_models::contract::{
+    ModelContract, ENCODER_FILE, ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE,
+    FIELD_FILE, MANIFEST_FILE,
+};
 use neat_models::manifest::{
     sha256_file, sha256_hex, write_atomic, GraphFile, WeightsSource, MANIFEST_FORMAT,
 };
@@ -137,8 +142,11 @@ pub fn export_model(
     let result = (|| {
         let encoder = build_encoder(weights, cfg)?;
         let field = build_field(weights, cfg, opts.field_form)?;
+        let head = build_encoder_head(weights, cfg)?;
+        let tail = build_encoder_tail(weights, cfg)?;
+        let fusion = build_encoder_fusion(weights, cfg)?;
+        let contract = ModelContract::for_config(cfg);
         if opts.verify_with_tract {
-            let contract = ModelContract::for_config(cfg);
             let shapes = |specs: &[neat_models::TensorSpec]| {
                 specs
                     .iter()
@@ -147,9 +155,20 @@ pub fn export_model(
             };
             tract_check(&encoder, ENCODER_FILE, &shapes(&contract.encoder.inputs))?;
             tract_check(&field, FIELD_FILE, &shapes(&contract.field.inputs))?;
+            if let Some(split) = &contract.split_encoder {
+                tract_check(&head, ENCODER_HEAD_FILE, &shapes(&split.head.inputs))?;
+                tract_check(&tail, ENCODER_TAIL_FILE, &shapes(&split.tail.inputs))?;
+                tract_check(&fusion, ENCODER_FUSION_FILE, &shapes(&split.fusion.inputs))?;
+            }
         }
         let mut graphs = Vec::new();
-        for (file, bytes) in [(ENCODER_FILE, &encoder), (FIELD_FILE, &field)] {
+        for (file, bytes) in [
+            (ENCODER_FILE, &encoder),
+            (FIELD_FILE, &field),
+            (ENCODER_HEAD_FILE, &head),
+            (ENCODER_TAIL_FILE, &tail),
+            (ENCODER_FUSION_FILE, &fusion),
+        ] {
             write_atomic(&tmp.join(file), bytes)?;
             graphs.push(GraphFile {
                 file: file.to_string(),
@@ -161,7 +180,7 @@ pub fn export_model(
             format: MANIFEST_FORMAT,
             exporter: exporter_id(opts.field_form),
             config: cfg.clone(),
-            contract: ModelContract::for_config(cfg),
+            contract,
             graphs,
             weights: source,
         };

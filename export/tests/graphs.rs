@@ -92,7 +92,9 @@ fn export_writes_verified_manifest_and_replaces_previous_export() {
     .unwrap();
     let loaded = Manifest::load_verified(&out).unwrap();
     assert_eq!(loaded, m);
-    assert_eq!(m.graphs.len(), 2);
+    // encoder, field and the split encoder (head, tail, fusion).
+    assert_eq!(m.graphs.len(), 5);
+    assert!(m.has_split_encoder());
     assert!(out.join(ENCODER_FILE).is_file() && out.join(FIELD_FILE).is_file());
     // Re-export over a previous export (naive form this time) replaces it.
     let opts = ExportOptions {

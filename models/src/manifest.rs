@@ -155,6 +155,21 @@ impl Manifest {
         Ok(m)
     }
 
+    /// Whether `file` is one of the listed (and, after [`Manifest::load_verified`], hash-checked) graphs.
+    pub fn lists_graph(&self, file: &str) -> bool {
+        self.graphs.iter().any(|g| g.file == file)
+    }
+
+    /// Whether the split encoder (trunk head, trunk tail, fusion) is in the
+    /// contract and all three graphs are listed; older exports have neither.
+    pub fn has_split_encoder(&self) -> bool {
+        use crate::contract::{ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE};
+        self.contract.split_encoder.is_some()
+            && [ENCODER_HEAD_FILE, ENCODER_TAIL_FILE, ENCODER_FUSION_FILE]
+                .iter()
+                .all(|f| self.lists_graph(f))
+    }
+
     /// Path of a graph file inside `dir`.
     pub fn graph_path(dir: &Path, file: &str) -> PathBuf {
         dir.join(file)
@@ -247,6 +262,26 @@ mod tests {
         let e = Manifest::load_verified(dir.path()).unwrap_err();
         assert!(matches!(e, ManifestError::HashMismatch { .. }), "{e}");
         assert!(e.to_string().contains(FIELD_FILE));
+    }
+
+    #[test]
+    fn manifest_without_split_encoder_loads() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = sample(dir.path());
+        assert!(!m.has_split_encoder(), "split graphs are not listed");
+        let mut v = serde_json::to_value(&m).unwrap();
+        v["contract"]
+            .as_object_mut()
+            .unwrap()
+            .remove("split_encoder");
+        write_atomic(
+            &dir.path().join(MANIFEST_FILE),
+            serde_json::to_string(&v).unwrap().as_bytes(),
+        )
+        .unwrap();
+        let back = Manifest::load_verified(dir.path()).unwrap();
+        assert_eq!(back.contract.split_encoder, None);
+        assert!(!back.has_split_encoder());
     }
 
     #[test]
