@@ -35,8 +35,8 @@ use crate::error::PerceptionError;
 use crate::preprocess::crop_into;
 use crate::source::CameraFrame;
 use neat_models::contract::{
-    GraphContract, ENCODER_FILE, FEATURES, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES,
-    TARGET_POINT, VELOCITY,
+    GraphContract, ENCODER_FILE, ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE,
+    FEATURES, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES, TARGET_POINT, VELOCITY,
 };
 use neat_models::decode::{self, MAX_TOT_LEN};
 use neat_models::grid::{light_grid, plan_grid, Query};
@@ -72,6 +72,63 @@ impl Default for PerceptionOptions {
             plan_start: PlanStart::Warm,
         }
     }
+}
+
+/// How the encoder runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EncoderMode {
+    /// [`EncoderMode::Split`] when `threads >= 2` and the model directory
+    /// holds the split encoder graphs, else [`EncoderMode::Whole`].
+    Auto,
+    /// `encoder.onnx`: all image slots as one batch on the `threads`-thread executor.
+    Whole,
+    /// Per-camera trunk heads and tails on `threads` persistent worker threads
+    /// (single-thread executors), then the fusion graph on the calling thread
+    /// ([`crate::encoder_par`]). Needs the split graphs in the model directory.
+    Split,
+}
+
+enum Encoder {
+    Whole(Graph),
+    Split(crate::encoder_par::ParallelEncoder),
+}
+
+/// The optimised plans of the split encoder.
+pub(crate) struct SplitPlans {
+    /// Trunk head, single-thread executor.
+    pub(crate) head: Plan,
+    /// Trunk tail, single-thread executor.
+    pub(crate) tail: Plan,
+    /// Fusion, the caller's executor.
+    pub(crate) fusion: Plan,
+}
+
+/// Parses and optimises the split encoder graphs listed in `manifest`.
+pub(crate) fn build_split_plans(
+    dir: &Path,
+    manifest: &Manifest,
+    fusion_executor: &Executor,
+) -> Result<SplitPlans, PerceptionError> {
+    let split = manifest
+        .contract
+        .split_encoder
+        .as_ref()
+        .filter(|_| manifest.has_split_encoder())
+        .ok_or_else(|| PerceptionError::Unsupported {
+            field: "encoder",
+            value: "split".into(),
+            reason: "the model directory has no split encoder graphs (re-export it)",
+        })?;
+    let one = |file: &str, c: &GraphContract, ex: &Executor| -> Result<Plan, PerceptionError> {
+        let path = dir.join(file);
+        let model = parse_graph(&path, c)?;
+        build_plan(&model, &path, c, 0, ex, None)
+    };
+    Ok(SplitPlans {
+        head: one(ENCODER_HEAD_FILE, &split.head, &Executor::SingleThread)?,
+        tail: one(ENCODER_TAIL_FILE, &split.tail, &Executor::SingleThread)?,
+        fusion: one(ENCODER_FUSION_FILE, &split.fusion, fusion_executor)?,
+    })
 }
 
 /// Wall time of each stage of the last frame.
@@ -136,7 +193,7 @@ pub struct FieldMaps {
     pub attention: Option<Vec<f32>>,
 }
 
-type Plan = Arc<TypedSimplePlan>;
+pub(crate) type Plan = Arc<TypedSimplePlan>;
 
 /// The field outputs the per-frame plans compute. The attention weights are a
 /// visualisation output: asking tract for them in the contract layout
@@ -313,7 +370,7 @@ pub struct Perception {
     manifest: Manifest,
     dir: PathBuf,
     options: PerceptionOptions,
-    encoder: Graph,
+    encoder: Encoder,
     /// Field fixed at `Q = plan + light`.
     field_full: Graph,
     /// Field fixed at `Q = plan` for passes 2..plan_iters (None when plan_iters == 1).
@@ -342,7 +399,18 @@ pub struct Perception {
 impl Perception {
     /// Loads a model directory (manifest verified against the graph hashes),
     /// fixes concrete shapes, optimises and builds the plans and their states.
+    /// The encoder runs as [`EncoderMode::Auto`] picks.
     pub fn load(dir: &Path, options: PerceptionOptions) -> Result<Self, PerceptionError> {
+        Self::load_with_encoder(dir, options, EncoderMode::Auto)
+    }
+
+    /// As [`Perception::load`] with an explicit encoder mode; `Split` on a
+    /// model directory without the split graphs is an error.
+    pub fn load_with_encoder(
+        dir: &Path,
+        options: PerceptionOptions,
+        mode: EncoderMode,
+    ) -> Result<Self, PerceptionError> {
         let manifest = Manifest::load_verified(dir)?;
         let cfg = manifest.config.clone();
         if cfg.scale != 1 {
@@ -369,9 +437,27 @@ impl Perception {
         let field_path = dir.join(FIELD_FILE);
         check_contract_names(contract, dir)?;
 
-        let enc_model = parse_graph(&enc_path, &contract.encoder)?;
-        let enc_plan = build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor, None)?;
-        let encoder = spawn(&enc_plan, &enc_path)?;
+        let split = match mode {
+            EncoderMode::Auto => options.threads >= 2 && manifest.has_split_encoder(),
+            EncoderMode::Whole => false,
+            EncoderMode::Split => true,
+        };
+        let encoder = if split {
+            let plans = build_split_plans(dir, &manifest, &executor)?;
+            Encoder::Split(crate::encoder_par::ParallelEncoder::new(
+                plans.head,
+                plans.tail,
+                &plans.fusion,
+                cfg.num_images(),
+                cfg.crop_px as usize,
+                options.threads,
+            )?)
+        } else {
+            let enc_model = parse_graph(&enc_path, &contract.encoder)?;
+            let enc_plan =
+                build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor, None)?;
+            Encoder::Whole(spawn(&enc_plan, &enc_path)?)
+        };
 
         let fresh_plan = plan_grid(&cfg);
         let light = light_grid(&cfg);
@@ -464,6 +550,22 @@ impl Perception {
         self.options
     }
 
+    /// How the encoder runs ([`EncoderMode::Whole`] or [`EncoderMode::Split`], never `Auto`).
+    pub fn encoder_mode(&self) -> EncoderMode {
+        match self.encoder {
+            Encoder::Whole(_) => EncoderMode::Whole,
+            Encoder::Split(_) => EncoderMode::Split,
+        }
+    }
+
+    /// Worker threads of the split encoder (0 for the whole-graph encoder).
+    pub fn encoder_workers(&self) -> usize {
+        match &self.encoder {
+            Encoder::Whole(_) => 0,
+            Encoder::Split(enc) => enc.workers(),
+        }
+    }
+
     /// Changes the plan-start policy (takes effect on the next frame).
     pub fn set_plan_start(&mut self, plan_start: PlanStart) {
         self.options.plan_start = plan_start;
@@ -478,6 +580,14 @@ impl Perception {
     /// The current plan grid (refined by the last frame).
     pub fn plan_grid(&self) -> &[Query] {
         &self.plan
+    }
+
+    /// The encoder's `features` of the last frame (`[tokens][n_embd]`), `None` before the first.
+    pub fn features(&self) -> Option<&[f32]> {
+        self.features
+            .as_ref()
+            .and_then(|t| t.try_as_plain_ram().ok())
+            .and_then(|v| v.as_slice::<f32>().ok())
     }
 
     /// Raw outputs of the last frame.
@@ -506,17 +616,26 @@ impl Perception {
         self.last_speed_mps = frame.speed_mps;
         let t1 = Instant::now();
 
-        let mut enc_out = self.encoder.run(
-            "encoder",
-            tvec![
-                TValue::from_const(self.images.clone()),
-                TValue::from_const(self.velocity.clone()),
-            ],
-        )?;
-        if enc_out.is_empty() {
-            return Err(PerceptionError::run("encoder", "no output"));
-        }
-        let features = enc_out.swap_remove(0);
+        let features = match &mut self.encoder {
+            Encoder::Whole(graph) => {
+                let mut enc_out = graph.run(
+                    "encoder",
+                    tvec![
+                        TValue::from_const(self.images.clone()),
+                        TValue::from_const(self.velocity.clone()),
+                    ],
+                )?;
+                if enc_out.is_empty() {
+                    return Err(PerceptionError::run("encoder", "no output"));
+                }
+                enc_out.swap_remove(0)
+            }
+            Encoder::Split(enc) => {
+                // SAFETY: created by `zeros` as a plain host f32 tensor.
+                let images = unsafe { self.images.as_slice_unchecked::<f32>() };
+                enc.run(images, &self.velocity)?
+            }
+        };
         self.features = Some(features.clone());
         let t2 = Instant::now();
 

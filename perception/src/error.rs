@@ -82,7 +82,7 @@ pub enum PerceptionError {
     /// tract failed while running a graph.
     #[error("running {graph}: {message}")]
     Run {
-        /// `encoder` or `field`.
+        /// `encoder`, `encoder head`, `encoder tail`, `encoder fusion` or `field`.
         graph: &'static str,
         /// tract's error chain.
         message: String,

@@ -4,9 +4,11 @@
 //!
 //! - [`preprocess`]: the official centre crop, channels first, 0..255.
 //! - [`engine`]: [`Perception`], plans built once, states reused per frame.
+//! - [`encoder_par`]: the encoder as per-camera trunks on worker threads.
 //! - [`source`]: [`FrameSource`] with a recorded-drive and a synthetic source.
 //! - [`viz`]: BEV semantic map, offset flow colours, attention over the cameras.
 
+pub mod encoder_par;
 pub mod engine;
 pub mod error;
 pub mod preprocess;
@@ -14,7 +16,8 @@ pub mod source;
 pub mod viz;
 
 pub use engine::{
-    FieldMaps, Perception, PerceptionOptions, PerceptionOutput, PlanStart, RawOutputs, StageTimings,
+    EncoderMode, FieldMaps, Perception, PerceptionOptions, PerceptionOutput, PlanStart, RawOutputs,
+    StageTimings,
 };
 pub use error::PerceptionError;
 /// The `image` crate, re-exported so callers use the same `RgbImage` type.
