@@ -15,6 +15,7 @@ pub mod export;
 pub mod field;
 pub mod onnx;
 pub mod weights;
+pub mod winograd;
 
 pub use error::ExportError;
 pub use export::{export_model, ExportOptions};
