@@ -10,7 +10,7 @@
 //! busier than one batched trunk on a 2-thread executor.
 //!
 //! # Schedule
-//! `W` worker threads (spawned once in [`ParallelEncoder::new`], joined on
+//! `W` worker threads (spawned once when [`crate::Perception`] is built, joined on
 //! drop) each own a head and a tail state built from shared plans with the
 //! single-thread executor. A frame is a fixed list of rounds, computed once:
 //! each round hands one job to each worker, heads first, then the tails whose

@@ -30,6 +30,15 @@
 //! and the thread count (kernel and split choices may depend on the executor);
 //! the tract version. Results across those stay within float rounding
 //! (the golden test bounds them at 1e-4).
+//!
+//! # Encoder modes
+//! With `threads >= 2` and a model directory that holds the split encoder
+//! graphs, the encoder runs as per-camera trunks on persistent worker threads
+//! ([`crate::encoder_par`], [`EncoderMode::Split`]); otherwise, and for older
+//! exports, `encoder.onnx` runs as one graph ([`EncoderMode::Whole`]).
+//! [`Perception::load_with_encoder`] picks a mode explicitly. Both give the same
+//! features within 1e-5 (tested; bit-identical with tract 0.23 here) and the
+//! split path is bit-identical run to run.
 
 use crate::error::PerceptionError;
 use crate::preprocess::crop_into;
