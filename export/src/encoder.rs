@@ -14,6 +14,11 @@
 //! `layer4`, pool, tokens) and the fusion graph, so a runtime can run the
 //! cameras' trunks on separate cores. The split after `layer2` balances the
 //! work (about 2.2 and 2.6 GMAC per camera at crop 256).
+//!
+//! [`ConvForm::Winograd`] (default) writes the stride-1 3x3 convolutions of
+//! the stages whose activations are at most [`WINOGRAD_MAX_PX`] pixels wide
+//! (`layer3`, `layer4` at crop 256) in the Winograd F(2x2, 3x3) form of
+//! [`crate::winograd`]; the same function, 2.25x fewer multiplies there.
 
 use crate::onnx::{Attr, GraphBuilder, IoDim};
 use crate::weights::{WeightSet, RESNET34_BLOCKS, RESNET34_WIDTHS};
@@ -23,6 +28,47 @@ use neat_models::contract::{
     FEATURES, IMAGES, TRUNK_MID, VELOCITY,
 };
 use neat_models::NeatConfig;
+
+/// Widest activation (pixels) whose stride-1 3x3 convolutions
+/// [`ConvForm::Winograd`] rewrites. The Winograd transforms are memory-bound:
+/// measured in tract 0.23.10 here (`examples/winograd_bench.rs`, one image,
+/// one thread) the form is 1.14x faster than the direct convolution at 16x16
+/// (256 channels) and 1.5x at 8x8 (512), but 0.8x at 32x32 and 0.5x at 64x64.
+pub const WINOGRAD_MAX_PX: usize = 16;
+
+/// How the encoder's convolutions are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ConvForm {
+    /// Every convolution as one ONNX `Conv` (the official structure).
+    Direct,
+    /// Stride-1 3x3 convolutions on activations up to [`WINOGRAD_MAX_PX`] wide
+    /// in the Winograd F(2x2, 3x3) form (default); the rest direct.
+    #[default]
+    Winograd,
+}
+
+impl std::str::FromStr for ConvForm {
+    type Err = ExportError;
+    fn from_str(s: &str) -> Result<Self, ExportError> {
+        match s {
+            "direct" => Ok(Self::Direct),
+            "winograd" => Ok(Self::Winograd),
+            other => Err(ExportError::Unsupported(format!(
+                "conv form `{other}`: expected `direct` or `winograd`"
+            ))),
+        }
+    }
+}
+
+impl ConvForm {
+    /// The name used on the command line and in the manifest.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Direct => "direct",
+            Self::Winograd => "winograd",
+        }
+    }
+}
 
 /// BatchNorm epsilon of torchvision's ResNet and of NEAT's decoder.
 pub const BN_EPS: f64 = 1e-5;
@@ -36,6 +82,9 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Conv (no bias) followed by eval BatchNorm, folded (the single place that
 /// emits a conv + BN): `W' = W * s`,
 /// `b' = beta - mean * s`, `s = gamma / sqrt(var + eps)`, in f64.
+/// `winograd`: the activation width (pixels) when this convolution is to be
+/// written in the Winograd form (3x3, stride 1, pad 1 only).
+#[allow(clippy::too_many_arguments)]
 fn conv_bn(
     g: &mut GraphBuilder,
     w: &WeightSet,
@@ -44,6 +93,7 @@ fn conv_bn(
     bn: &str,
     stride: i64,
     pad: i64,
+    winograd: Option<usize>,
 ) -> Result<String, ExportError> {
     let cw = w.enc(&format!("{conv}.weight"))?;
     let gamma = &w.enc(&format!("{bn}.weight"))?.data;
@@ -60,6 +110,20 @@ fn conv_bn(
             wf[o * per_out + i] = (cw.data[o * per_out + i] as f64 * s) as f32;
         }
         bf[o] = (beta[o] as f64 - mean[o] as f64 * s) as f32;
+    }
+    if let Some(px) = winograd {
+        let shape = crate::winograd::ConvShape {
+            in_channels: cw.shape[1],
+            out_channels: out_c,
+            height_px: px,
+            width_px: px,
+        };
+        if cw.shape[2..] != [3, 3] || stride != 1 || pad != 1 || !shape.tiles_exactly() {
+            return Err(ExportError::Unsupported(format!(
+                "Winograd form of `{conv}`: needs a 3x3 stride-1 pad-1 conv on an even-sized activation"
+            )));
+        }
+        return Ok(crate::winograd::conv3x3(g, x, &wf, &bf, shape, conv));
     }
     let wn = g.f32_const(&format!("{conv}_w"), &cw.shape, &wf);
     let bn_ = g.f32_const(&format!("{conv}_b"), &[out_c], &bf);
@@ -137,7 +201,16 @@ pub fn normalize_imagenet(g: &mut GraphBuilder, x: &str) -> String {
 /// ResNet-34 stem: `conv1` + `bn1` (7x7 stride 2), ReLU, 3x3 stride-2 max pool.
 pub fn stem(g: &mut GraphBuilder, w: &WeightSet, x: &str) -> Result<String, ExportError> {
     let f = "img_emb.features";
-    let x = conv_bn(g, w, x, &format!("{f}.conv1"), &format!("{f}.bn1"), 2, 3)?;
+    let x = conv_bn(
+        g,
+        w,
+        x,
+        &format!("{f}.conv1"),
+        &format!("{f}.bn1"),
+        2,
+        3,
+        None,
+    )?;
     let x = g.relu(&x);
     Ok(g.node(
         "MaxPool",
@@ -151,16 +224,21 @@ pub fn stem(g: &mut GraphBuilder, w: &WeightSet, x: &str) -> Result<String, Expo
 }
 
 /// ResNet-34 stage `index` (0-based: `layer{index+1}`), basic blocks with the
-/// stride-2 downsample shortcut in the first block of stages 1..3.
+/// stride-2 downsample shortcut in the first block of stages 1..3, for crops
+/// of `crop_px` (the stage's activation is `crop_px / 4 / 2^index` wide).
 pub fn stage(
     g: &mut GraphBuilder,
     w: &WeightSet,
     x: &str,
     index: usize,
+    crop_px: usize,
+    form: ConvForm,
 ) -> Result<String, ExportError> {
     let blocks = *RESNET34_BLOCKS
         .get(index)
         .ok_or_else(|| ExportError::Unsupported(format!("ResNet-34 has no stage {index}")))?;
+    let px = (crop_px / 4) >> index;
+    let winograd = (form == ConvForm::Winograd && px <= WINOGRAD_MAX_PX).then_some(px);
     let f = "img_emb.features";
     let mut x = x.to_string();
     for b in 0..blocks {
@@ -175,9 +253,19 @@ pub fn stage(
             &format!("{p}.bn1"),
             stride,
             1,
+            if down { None } else { winograd },
         )?;
         let y = g.relu(&y);
-        let y = conv_bn(g, w, &y, &format!("{p}.conv2"), &format!("{p}.bn2"), 1, 1)?;
+        let y = conv_bn(
+            g,
+            w,
+            &y,
+            &format!("{p}.conv2"),
+            &format!("{p}.bn2"),
+            1,
+            1,
+            winograd,
+        )?;
         let shortcut = if down {
             conv_bn(
                 g,
@@ -187,6 +275,7 @@ pub fn stage(
                 &format!("{p}.downsample.1"),
                 2,
                 0,
+                None,
             )?
         } else {
             x.clone()
@@ -277,7 +366,11 @@ pub fn fusion(
 
 /// Builds `encoder.onnx` for `cfg` from a validated weight set: all image
 /// slots as one batch through the trunk, then the fusion.
-pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+pub fn build_encoder(
+    w: &WeightSet,
+    cfg: &NeatConfig,
+    form: ConvForm,
+) -> Result<Vec<u8>, ExportError> {
     check_config(cfg)?;
     let contract = ModelContract::for_config(cfg).encoder;
     let mut g = GraphBuilder::new();
@@ -290,7 +383,7 @@ pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportE
     let x = normalize_imagenet(&mut g, &x);
     let mut x = stem(&mut g, w, &x)?;
     for i in 0..RESNET34_BLOCKS.len() {
-        x = stage(&mut g, w, &x, i)?;
+        x = stage(&mut g, w, &x, i, cfg.crop_px as usize, form)?;
     }
     let img = pool_tokens(&mut g, cfg, &x, s);
     let x = fusion(&mut g, w, cfg, &img, &velocity)?;
@@ -300,7 +393,11 @@ pub fn build_encoder(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportE
 
 /// Builds the trunk head graph (`encoder_head.onnx`): one camera crop,
 /// normalisation, stem, `layer1`, `layer2`.
-pub fn build_encoder_head(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+pub fn build_encoder_head(
+    w: &WeightSet,
+    cfg: &NeatConfig,
+    form: ConvForm,
+) -> Result<Vec<u8>, ExportError> {
     check_config(cfg)?;
     let c: GraphContract = split_contract(cfg)?.head;
     let mut g = GraphBuilder::new();
@@ -308,7 +405,7 @@ pub fn build_encoder_head(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, Ex
     let x = normalize_imagenet(&mut g, &x);
     let mut x = stem(&mut g, w, &x)?;
     for i in 0..2 {
-        x = stage(&mut g, w, &x, i)?;
+        x = stage(&mut g, w, &x, i, cfg.crop_px as usize, form)?;
     }
     g.output(&x, TRUNK_MID, &io_dims(&c.outputs, 0));
     Ok(g.finish("neat_encoder_head", env!("CARGO_PKG_VERSION")))
@@ -316,13 +413,17 @@ pub fn build_encoder_head(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, Ex
 
 /// Builds the trunk tail graph (`encoder_tail.onnx`): `layer3`, `layer4`,
 /// pool and the tokens of one camera.
-pub fn build_encoder_tail(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, ExportError> {
+pub fn build_encoder_tail(
+    w: &WeightSet,
+    cfg: &NeatConfig,
+    form: ConvForm,
+) -> Result<Vec<u8>, ExportError> {
     check_config(cfg)?;
     let c = split_contract(cfg)?.tail;
     let mut g = GraphBuilder::new();
     let mut x = g.input(TRUNK_MID, &io_dims(&c.inputs, 0));
     for i in 2..RESNET34_BLOCKS.len() {
-        x = stage(&mut g, w, &x, i)?;
+        x = stage(&mut g, w, &x, i, cfg.crop_px as usize, form)?;
     }
     let x = pool_tokens(&mut g, cfg, &x, 1);
     g.output(&x, CAMERA_TOKENS, &io_dims(&c.outputs, 0));

@@ -6,7 +6,9 @@
 //! at the end, so a failed export leaves nothing behind and a reader never
 //! sees a half-written model.
 
-use crate::encoder::{build_encoder, build_encoder_fusion, build_encoder_head, build_encoder_tail};
+use crate::encoder::{
+    build_encoder, build_encoder_fusion, build_encoder_head, build_encoder_tail, ConvForm,
+};
 use crate::field::{build_field, FieldForm};
 use crate::weights::WeightSet;
 use crate::ExportError;
@@ -25,6 +27,8 @@ use std::path::{Path, PathBuf};
 pub struct ExportOptions {
     /// Algebraic form of the field graph.
     pub field_form: FieldForm,
+    /// How the encoder graphs write their convolutions.
+    pub conv_form: ConvForm,
     /// Load and optimise both graphs in tract (concrete shapes) before committing the directory.
     pub verify_with_tract: bool,
 }
@@ -33,6 +37,7 @@ impl Default for ExportOptions {
     fn default() -> Self {
         Self {
             field_form: FieldForm::Factored,
+            conv_form: ConvForm::Winograd,
             verify_with_tract: true,
         }
     }
@@ -56,12 +61,13 @@ pub fn safetensors_source(file: &Path) -> Result<WeightsSource, ExportError> {
     })
 }
 
-/// Exporter name and version recorded in the manifest.
-pub fn exporter_id(form: FieldForm) -> String {
+/// Exporter name and version recorded in the manifest, with the graph forms.
+pub fn exporter_id(field: FieldForm, conv: ConvForm) -> String {
     format!(
-        "neat-export {} (field form {})",
+        "neat-export {} (field form {}, conv form {})",
         env!("CARGO_PKG_VERSION"),
-        form.as_str()
+        field.as_str(),
+        conv.as_str()
     )
 }
 
@@ -140,10 +146,10 @@ pub fn export_model(
     }
     std::fs::create_dir(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
     let result = (|| {
-        let encoder = build_encoder(weights, cfg)?;
+        let encoder = build_encoder(weights, cfg, opts.conv_form)?;
         let field = build_field(weights, cfg, opts.field_form)?;
-        let head = build_encoder_head(weights, cfg)?;
-        let tail = build_encoder_tail(weights, cfg)?;
+        let head = build_encoder_head(weights, cfg, opts.conv_form)?;
+        let tail = build_encoder_tail(weights, cfg, opts.conv_form)?;
         let fusion = build_encoder_fusion(weights, cfg)?;
         let contract = ModelContract::for_config(cfg);
         if opts.verify_with_tract {
@@ -178,7 +184,7 @@ pub fn export_model(
         }
         let manifest = Manifest {
             format: MANIFEST_FORMAT,
-            exporter: exporter_id(opts.field_form),
+            exporter: exporter_id(opts.field_form, opts.conv_form),
             config: cfg.clone(),
             contract,
             graphs,

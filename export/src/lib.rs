@@ -17,6 +17,7 @@ pub mod onnx;
 pub mod weights;
 pub mod winograd;
 
+pub use encoder::ConvForm;
 pub use error::ExportError;
 pub use export::{export_model, ExportOptions};
 pub use field::FieldForm;

@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use neat_export::export::{export_from, WeightsInput};
-use neat_export::{ExportOptions, FieldForm};
+use neat_export::{ConvForm, ExportOptions, FieldForm};
 use neat_models::contract::{ENCODER_FILE, FIELD_FILE};
 use neat_models::decode::{apply_plan_offsets, red_light_count, waypoints_m};
 use neat_models::NeatConfig;
@@ -70,8 +70,16 @@ fn golden_for(form: FieldForm) {
         let fx = Fixture::load(&format!("seed{SEED}_iters{iters}.safetensors"));
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("model");
+        // The naive field goes with the direct convolutions (the official
+        // structure throughout), the factored field with the default Winograd
+        // encoder: both conv forms are held to PyTorch.
+        let conv_form = match form {
+            FieldForm::Naive => ConvForm::Direct,
+            FieldForm::Factored => ConvForm::Winograd,
+        };
         let opts = ExportOptions {
             field_form: form,
+            conv_form,
             verify_with_tract: false,
         };
         export_from(&WeightsInput::Seed(SEED), &cfg, &out, opts).unwrap();

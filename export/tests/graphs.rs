@@ -20,7 +20,7 @@ fn cfg_iters(n: usize) -> NeatConfig {
 
 /// Features from the seeded encoder on the synthetic images (shared by tests).
 fn seeded_features(w: &WeightSet, cfg: &NeatConfig) -> Vec<f32> {
-    let enc = build_encoder(w, cfg).unwrap();
+    let enc = build_encoder(w, cfg, Default::default()).unwrap();
     let p = plan(&enc, &encoder_shapes(cfg));
     let out = run(
         &p,
@@ -100,6 +100,7 @@ fn export_writes_verified_manifest_and_replaces_previous_export() {
     let opts = ExportOptions {
         field_form: FieldForm::Naive,
         verify_with_tract: false,
+        ..Default::default()
     };
     let m2 = export_model(&w, WeightsSource::Seed { seed: 7 }, &cfg, &out, opts).unwrap();
     assert_ne!(m2.graphs[1].sha256, m.graphs[1].sha256);

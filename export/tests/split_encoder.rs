@@ -1,6 +1,6 @@
 //! The split encoder (trunk head per camera, trunk tail per camera, fusion)
 //! computes the same features as `encoder.onnx` within 1e-5, bit-identically
-//! run to run, for one and two time steps.
+//! run to run, for one and two time steps, in both conv forms, which agree.
 
 mod common;
 
@@ -8,7 +8,7 @@ use common::*;
 use neat_export::encoder::{
     build_encoder, build_encoder_fusion, build_encoder_head, build_encoder_tail,
 };
-use neat_export::WeightSet;
+use neat_export::{ConvForm, WeightSet};
 use neat_models::{ModelContract, NeatConfig};
 
 const TOL: f32 = 1e-5;
@@ -20,14 +20,14 @@ struct Split {
 }
 
 impl Split {
-    fn build(w: &WeightSet, cfg: &NeatConfig) -> Self {
+    fn build(w: &WeightSet, cfg: &NeatConfig, form: ConvForm) -> Self {
         let c = ModelContract::for_config(cfg).split_encoder.unwrap();
         let shapes = |g: &neat_models::contract::GraphContract| -> Vec<Vec<usize>> {
             g.inputs.iter().map(|s| s.concrete_shape(0)).collect()
         };
         Self {
-            head: plan(&build_encoder_head(w, cfg).unwrap(), &shapes(&c.head)),
-            tail: plan(&build_encoder_tail(w, cfg).unwrap(), &shapes(&c.tail)),
+            head: plan(&build_encoder_head(w, cfg, form).unwrap(), &shapes(&c.head)),
+            tail: plan(&build_encoder_tail(w, cfg, form).unwrap(), &shapes(&c.tail)),
             fusion: plan(&build_encoder_fusion(w, cfg).unwrap(), &shapes(&c.fusion)),
         }
     }
@@ -55,10 +55,10 @@ impl Split {
     }
 }
 
-fn check(cfg: &NeatConfig) {
+fn check(cfg: &NeatConfig, form: ConvForm) -> Vec<f32> {
     let w = WeightSet::seeded(1, cfg).unwrap();
     let images = synthetic_images(cfg);
-    let enc = plan(&build_encoder(&w, cfg).unwrap(), &encoder_shapes(cfg));
+    let enc = plan(&build_encoder(&w, cfg, form).unwrap(), &encoder_shapes(cfg));
     let whole = run(
         &enc,
         &[
@@ -68,7 +68,7 @@ fn check(cfg: &NeatConfig) {
     )
     .remove(0)
     .1;
-    let split = Split::build(&w, cfg);
+    let split = Split::build(&w, cfg, form);
     let a = split.features(cfg, &images, 4.2);
     let b = split.features(cfg, &images, 4.2);
     let diff = max_abs_diff(&a, &whole);
@@ -90,20 +90,50 @@ fn check(cfg: &NeatConfig) {
     swapped[plane..2 * plane].copy_from_slice(&images[..plane]);
     let s = split.features(cfg, &swapped, 4.2);
     assert!(max_abs_diff(&s, &a) > 1e-3, "token order ignored");
+    whole
+}
+
+/// `Conv` nodes of a serialised graph.
+fn conv_nodes(onnx: &[u8]) -> usize {
+    use prost::Message;
+    let m = tract_onnx::pb::ModelProto::decode(onnx).unwrap();
+    let g = m.graph.unwrap();
+    g.node.iter().filter(|n| n.op_type == "Conv").count()
 }
 
 #[test]
 fn split_encoder_matches_encoder_onnx() {
-    check(&NeatConfig::default());
+    let cfg = NeatConfig::default();
+    let direct = check(&cfg, ConvForm::Direct);
+    let winograd = check(&cfg, ConvForm::Winograd);
+    // Both conv forms compute the same features (the golden tests hold the
+    // default form to PyTorch at 1e-4).
+    let diff = max_abs_diff(&direct, &winograd);
+    eprintln!("direct vs Winograd encoder: max |diff| {diff:.2e}");
+    assert!(diff <= TOL, "conv forms differ by {diff}");
+    // The Winograd form really replaces the stride-1 3x3 convs of layer3 (11)
+    // and layer4 (5) at crop 256: 36 Conv nodes in ResNet-34, 20 left.
+    let w = WeightSet::seeded(1, &cfg).unwrap();
+    assert_eq!(
+        conv_nodes(&build_encoder(&w, &cfg, ConvForm::Direct).unwrap()),
+        36
+    );
+    assert_eq!(
+        conv_nodes(&build_encoder(&w, &cfg, ConvForm::Winograd).unwrap()),
+        20
+    );
 }
 
 #[test]
 fn split_encoder_matches_encoder_onnx_with_two_time_steps() {
-    check(&NeatConfig {
-        seq_len: 2,
-        crop_px: 128,
-        vert_anchors: 4,
-        horz_anchors: 4,
-        ..NeatConfig::default()
-    });
+    check(
+        &NeatConfig {
+            seq_len: 2,
+            crop_px: 128,
+            vert_anchors: 4,
+            horz_anchors: 4,
+            ..NeatConfig::default()
+        },
+        ConvForm::Winograd,
+    );
 }

@@ -32,10 +32,13 @@
 //! (the golden test bounds them at 1e-4).
 //!
 //! # Encoder modes
-//! With `threads >= 2` and a model directory that holds the split encoder
-//! graphs, the encoder runs as per-camera trunks on persistent worker threads
-//! ([`crate::encoder_par`], [`EncoderMode::Split`]); otherwise, and for older
-//! exports, `encoder.onnx` runs as one graph ([`EncoderMode::Whole`]).
+//! With a model directory that holds the split encoder graphs, the encoder
+//! runs as per-camera trunks on `threads` persistent worker threads
+//! ([`crate::encoder_par`], [`EncoderMode::Split`]); for older exports
+//! `encoder.onnx` runs as one graph ([`EncoderMode::Whole`]). The split form
+//! pays even with one worker: tract runs a one-image convolution with lazy
+//! im2col, where the three-image batch of `encoder.onnx` materialises it
+//! (measured 1.15x faster encoder at one thread here).
 //! [`Perception::load_with_encoder`] picks a mode explicitly. Both give the same
 //! features within 1e-5 (tested; bit-identical with tract 0.23 here) and the
 //! split path is bit-identical run to run.
@@ -86,8 +89,8 @@ impl Default for PerceptionOptions {
 /// How the encoder runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EncoderMode {
-    /// [`EncoderMode::Split`] when `threads >= 2` and the model directory
-    /// holds the split encoder graphs, else [`EncoderMode::Whole`].
+    /// [`EncoderMode::Split`] when the model directory holds the split
+    /// encoder graphs, else [`EncoderMode::Whole`].
     Auto,
     /// `encoder.onnx`: all image slots as one batch on the `threads`-thread executor.
     Whole,
@@ -447,7 +450,7 @@ impl Perception {
         check_contract_names(contract, dir)?;
 
         let split = match mode {
-            EncoderMode::Auto => options.threads >= 2 && manifest.has_split_encoder(),
+            EncoderMode::Auto => manifest.has_split_encoder(),
             EncoderMode::Whole => false,
             EncoderMode::Split => true,
         };

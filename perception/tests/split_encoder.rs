@@ -69,12 +69,14 @@ fn split_encoder_matches_encoder_onnx_and_is_deterministic() {
     let model = export(tmp.path());
     let fs = frames(2);
 
-    let mut whole1 = Perception::load(&model, opts(1)).unwrap();
+    let split1 = Perception::load(&model, opts(1)).unwrap();
     assert_eq!(
-        whole1.encoder_mode(),
-        EncoderMode::Whole,
-        "threads 1: encoder.onnx"
+        (split1.encoder_mode(), split1.encoder_workers()),
+        (EncoderMode::Split, 1),
+        "threads 1 + split graphs: one worker"
     );
+    drop(split1);
+    let mut whole1 = Perception::load_with_encoder(&model, opts(1), EncoderMode::Whole).unwrap();
     let mut split = Perception::load(&model, opts(2)).unwrap();
     assert_eq!(
         split.encoder_mode(),

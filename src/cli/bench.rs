@@ -276,6 +276,10 @@ struct Baseline {
 struct Report {
     frames: usize,
     threads: usize,
+    /// `whole` (encoder.onnx) or `split` (per-camera trunks on workers).
+    encoder_mode: String,
+    /// Worker threads of the split encoder (0 for `whole`).
+    encoder_workers: usize,
     cpu: String,
     model: String,
     machine: Machine,
@@ -431,10 +435,14 @@ fn control_steps(
 
 /// Runs perception frame after frame until `stop`, recording frame times (ms)
 /// into `times` (preallocated; frames beyond its capacity are counted only).
+/// The network is loaded here, after pinning, so that every thread it starts
+/// (the split encoder's worker, tract's executor) inherits the pin and the
+/// load stays on `cpu`; `ready` is set after the first frame.
 fn perception_load(
-    perception: &mut Perception,
+    model: &Path,
     cpu: Option<usize>,
     stop: &AtomicBool,
+    ready: &AtomicBool,
     times: &mut Vec<f64>,
 ) -> anyhow::Result<usize> {
     if let Some(cpu) = cpu {
@@ -447,6 +455,13 @@ fn perception_load(
             "bench-load",
         );
     }
+    let mut perception = Perception::load(
+        model,
+        PerceptionOptions {
+            threads: 1,
+            plan_start: PlanStart::Warm,
+        },
+    )?;
     let mut source = SyntheticSource::new(400, 300, None);
     let mut frame = CameraFrame::blank(400, 300);
     let mut n = 0usize;
@@ -454,6 +469,7 @@ fn perception_load(
         source.next_frame(&mut frame)?;
         let t0 = Instant::now();
         perception.run(&frame)?;
+        ready.store(true, Ordering::Relaxed);
         if times.len() < times.capacity() {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
         }
@@ -570,6 +586,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             bail!("--load-seconds must be a positive number of seconds, got {s}");
         }
     }
+    if let Some(secs) = args.load_seconds {
+        return load_only(&args.model, load_cpu, secs);
+    }
     let load_start = load_average();
     let mut perception = Perception::load(
         &args.model,
@@ -578,9 +597,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             plan_start: PlanStart::Warm,
         },
     )?;
-    if let Some(secs) = args.load_seconds {
-        return load_only(&mut perception, load_cpu, secs);
-    }
     let ctrl_cfg = perception.config().controller;
     let mut controller = NeatController::new(&ctrl_cfg, ControllerOptions::default());
     let mut source = SyntheticSource::new(400, 300, None);
@@ -650,7 +666,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
 
     let (control_loop, wake_us) = if args.periods > 0 {
-        let (l, w) = timed_loop(&args, &mut controller, &sets, &mut perception, load_cpu)?;
+        let (l, w) = timed_loop(&args, &mut controller, &sets, load_cpu)?;
         (Some(l), w)
     } else {
         (None, Vec::new())
@@ -676,6 +692,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let report = Report {
         frames: n,
         threads: args.threads,
+        encoder_mode: format!("{:?}", perception.encoder_mode()).to_lowercase(),
+        encoder_workers: perception.encoder_workers(),
         cpu: cpu_model(),
         model: args.model.display().to_string(),
         machine: Machine {
@@ -710,25 +728,26 @@ fn timed_loop(
     args: &Args,
     controller: &mut NeatController,
     sets: &[(Waypoints, f32, [f32; 2], bool)],
-    perception: &mut Perception,
     load_cpu: usize,
 ) -> anyhow::Result<(ControlLoop, Vec<f64>)> {
     let stop = AtomicBool::new(false);
+    let ready = AtomicBool::new(false);
     let mut load_times: Vec<f64> = Vec::with_capacity(1 << 16);
     let dma = hold_cpu_dma_latency();
     let steal0 = steal_ms(args.control_cpu);
     let (periods, period_us) = (args.periods, args.period_us);
     let (samples, granted, load_frames) = std::thread::scope(|sc| -> anyhow::Result<_> {
         let loader = if args.load == LoadKind::Model {
-            let (stop, times) = (&stop, &mut load_times);
+            let (stop, ready, times) = (&stop, &ready, &mut load_times);
+            let model = args.model.as_path();
             let h = std::thread::Builder::new()
                 .name("neat-bench-load".into())
                 .spawn_scoped(sc, move || {
-                    perception_load(perception, Some(load_cpu), stop, times)
+                    perception_load(model, Some(load_cpu), stop, ready, times)
                 })
                 .context("spawning the load thread")?;
             // Let the load reach steady state (plans warm) before timing.
-            std::thread::sleep(Duration::from_millis(500));
+            wait_ready(ready, &h)?;
             Some(h)
         } else {
             None
@@ -778,14 +797,35 @@ fn timed_loop(
     Ok((l, raw))
 }
 
-fn load_only(perception: &mut Perception, cpu: usize, secs: f64) -> anyhow::Result<()> {
+/// Waits until the load thread has run its first frame (or has ended).
+fn wait_ready(
+    ready: &AtomicBool,
+    h: &std::thread::ScopedJoinHandle<'_, anyhow::Result<usize>>,
+) -> anyhow::Result<()> {
+    while !ready.load(Ordering::Relaxed) {
+        if h.is_finished() {
+            bail!("the load thread ended before its first frame");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+fn load_only(model: &Path, cpu: usize, secs: f64) -> anyhow::Result<()> {
     let stop = AtomicBool::new(false);
+    let ready = AtomicBool::new(false);
     let mut times = Vec::with_capacity(1 << 16);
-    // Scripts wait for this line before timing anything against the load.
-    eprintln!("neat-rt bench: load running on cpu {cpu} for {secs} s");
     let frames = std::thread::scope(|sc| -> anyhow::Result<usize> {
-        let (stop_ref, t) = (&stop, &mut times);
-        let h = sc.spawn(move || perception_load(perception, Some(cpu), stop_ref, t));
+        let (stop_ref, ready_ref, t) = (&stop, &ready, &mut times);
+        let h = sc.spawn(move || perception_load(model, Some(cpu), stop_ref, ready_ref, t));
+        if let Err(e) = wait_ready(&ready, &h) {
+            return match h.join() {
+                Ok(Err(load_err)) => Err(load_err),
+                _ => Err(e),
+            };
+        }
+        // Scripts wait for this line before timing anything against the load.
+        eprintln!("neat-rt bench: load running on cpu {cpu} for {secs} s");
         std::thread::sleep(Duration::from_secs_f64(secs));
         stop.store(true, Ordering::Relaxed);
         h.join()
@@ -803,9 +843,11 @@ fn load_only(perception: &mut Perception, cpu: usize, secs: f64) -> anyhow::Resu
 
 fn print_table(report: &Report) {
     println!(
-        "{} frames, {} thread(s), {} (load {} -> {})",
+        "{} frames, {} thread(s), encoder {} ({} workers), {} (load {} -> {})",
         report.frames,
         report.threads,
+        report.encoder_mode,
+        report.encoder_workers,
         report.cpu,
         report.machine.load_average_start,
         report.machine.load_average_end

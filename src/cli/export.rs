@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use neat_export::export::WeightsInput;
-use neat_export::{export_model, ExportOptions, FieldForm};
+use neat_export::{export_model, ConvForm, ExportOptions, FieldForm};
 use neat_models::NeatConfig;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -38,6 +38,10 @@ pub struct Args {
     /// Field graph form: `factored` (default, fast) or `naive` (literal official structure).
     #[arg(long, default_value = "factored")]
     pub field_form: String,
+    /// Encoder convolution form: `winograd` (default: Winograd F(2x2,3x3) for the
+    /// stride-1 3x3 convolutions of `layer3`/`layer4`) or `direct` (every conv one `Conv`).
+    #[arg(long, default_value = "winograd")]
+    pub conv_form: String,
     /// Skip loading and optimising the graphs in tract before committing the directory.
     #[arg(long)]
     pub no_verify: bool,
@@ -60,6 +64,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = load_config(&args)?;
     let t0 = Instant::now();
     let field_form: FieldForm = args.field_form.parse()?;
+    let conv_form: ConvForm = args.conv_form.parse()?;
     let input = match (
         &args.encoder_checkpoint,
         &args.decoder_checkpoint,
@@ -83,6 +88,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(out) = &args.out {
         let opts = ExportOptions {
             field_form,
+            conv_form,
             verify_with_tract: !args.no_verify,
         };
         let manifest = export_model(&weights, source, &cfg, out, opts)
@@ -96,9 +102,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
         println!(
-            "attention_iters {}, field form {}",
+            "attention_iters {}, field form {}, conv form {}",
             cfg.attention_iters,
-            field_form.as_str()
+            field_form.as_str(),
+            conv_form.as_str()
         );
     }
     if let Some(p) = &args.save_weights {
