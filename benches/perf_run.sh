@@ -21,21 +21,31 @@ periods=${PERIODS:-10000}
 mkdir -p "$work"
 [ -x "$bin" ] || { echo "no neat-rt binary at $bin (cargo build --release)" >&2; exit 2; }
 
-rm -rf "$work/fact" "$work/naive" "$work/naive-before"
+rm -rf "$work/fact" "$work/naive" "$work/direct" "$work/fact-before" "$work/naive-before"
 "$bin" export --seed 1 --out "$work/fact" --save-weights "$work/seed1.safetensors" >/dev/null
 "$bin" export --seed 1 --field-form naive --out "$work/naive" >/dev/null
+# The same network with every convolution direct (no Winograd), for the conv-form rows.
+"$bin" export --seed 1 --conv-form direct --out "$work/direct" >/dev/null
 
-# Before/after rows first (same load period as the peers below).
+# Before/after rows first (same load period as the peers below). The older
+# build benches its own exports (its exporter and its runtime, as shipped).
 if [ -n "$before" ]; then
+  "$before" export --seed 1 --out "$work/fact-before" >/dev/null
   "$before" export --seed 1 --field-form naive --out "$work/naive-before" >/dev/null
   for t in 1 2; do
     echo "{\"threads\": $t, \"loadavg\": \"$(cut -d' ' -f1-3 /proc/loadavg)\", \"factored\": " > "$work/before-$t.json"
-    "$before" bench --model "$work/fact" --frames "$frames" --threads $t --json >> "$work/before-$t.json"
+    "$before" bench --model "$work/fact-before" --frames "$frames" --threads $t --control-steps 0 --periods 0 --json >> "$work/before-$t.json"
     echo ", \"naive_field_before\": " >> "$work/before-$t.json"
-    "$before" bench --model "$work/naive-before" --frames "$frames" --threads $t --json >> "$work/before-$t.json"
+    "$before" bench --model "$work/naive-before" --frames "$frames" --threads $t --control-steps 0 --periods 0 --json >> "$work/before-$t.json"
     echo "}" >> "$work/before-$t.json"
   done
 fi
+
+# Conv-form rows: Winograd (default export) against all-direct, interleaved frame by frame.
+for t in 1 2; do
+  "$bin" bench --model "$work/fact" --baseline-model "$work/direct" --frames "$frames" --threads $t \
+    --control-steps 0 --periods 0 --json > "$work/conv-forms-$t.json"
+done
 
 python3 "$root/benches/peers.py" --weights "$work/seed1.safetensors" --frames "$frames" --threads 1 2 \
   --onnx-dir "$work/onnx" --neat-rt-bin "$bin" --neat-rt-model "$work/fact" \
@@ -48,6 +58,13 @@ import json, os, subprocess, sys
 from pathlib import Path
 work, out, bin_ = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
 res = json.loads((work / "peers.json").read_text())
+conv = {}
+for t in (1, 2):
+    p = work / f"conv-forms-{t}.json"
+    if p.exists():
+        conv[str(t)] = json.loads(p.read_text())
+if conv:
+    res["conv_forms"] = conv
 before = {}
 for t in (1, 2):
     p = work / f"before-{t}.json"
