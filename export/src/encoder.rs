@@ -17,7 +17,7 @@
 //!
 //! [`ConvForm::Winograd`] (default) writes the stride-1 3x3 convolutions of
 //! the stages whose activations are at most [`WINOGRAD_MAX_PX`] pixels wide
-//! (`layer3`, `layer4` at crop 256) in the Winograd F(2x2, 3x3) form of
+//! (`layer2`, `layer3`, `layer4` at crop 256) in the Winograd F(2x2, 3x3) form of
 //! [`crate::winograd`]; the same function, 2.25x fewer multiplies there.
 
 use crate::onnx::{Attr, GraphBuilder, IoDim};
@@ -30,11 +30,11 @@ use neat_models::contract::{
 use neat_models::NeatConfig;
 
 /// Widest activation (pixels) whose stride-1 3x3 convolutions
-/// [`ConvForm::Winograd`] rewrites. The Winograd transforms are memory-bound:
-/// measured in tract 0.23.10 here (`examples/winograd_bench.rs`, one image,
-/// one thread) the form is 1.14x faster than the direct convolution at 16x16
-/// (256 channels) and 1.5x at 8x8 (512), but 0.8x at 32x32 and 0.5x at 64x64.
-pub const WINOGRAD_MAX_PX: usize = 16;
+/// [`ConvForm::Winograd`] rewrites. Measured in tract 0.23.10 here
+/// (`examples/winograd_bench.rs`, one image, one thread) the form is 1.13x
+/// faster than the direct convolution at 32x32 (128 channels), 1.4x at 16x16
+/// (256) and 1.45x at 8x8 (512), but 0.7x at 64x64 (64 channels).
+pub const WINOGRAD_MAX_PX: usize = 32;
 
 /// How the encoder's convolutions are written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

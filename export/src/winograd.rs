@@ -8,16 +8,19 @@
 //! additions and layout copies (input and output transforms), and no im2col.
 //! The transforms are memory-bound, so the form pays where activations are
 //! small and channels many: in tract 0.23.10 on this machine (single thread,
-//! one image, `examples/winograd_bench.rs`) it is 1.14x faster than the direct
-//! `Conv` for `layer3` (256 ch, 16x16) and 1.5x for `layer4` (512 ch, 8x8),
-//! and slower for `layer1`/`layer2`; the encoder uses it where it pays.
+//! one image, `examples/winograd_bench.rs`) it is 1.13x faster than the direct
+//! `Conv` for `layer2` (128 ch, 32x32), 1.4x for `layer3` (256 ch, 16x16) and
+//! 1.45x for `layer4` (512 ch, 8x8), and 0.7x for `layer1` (64 ch, 64x64,
+//! where the per-frequency products have only 64 input channels); the encoder
+//! uses it where it pays.
 //!
 //! With the transforms `B^T` (input), `G` (filter) and `A^T` (output) of
 //! Lavin and Gray (2016), one output tile is `Y = A^T [(G g G^T) . (B^T d B)] A`.
 //! The graph:
 //! 1. pad the input by 1, then the separable input transform `B^T d B` as
-//!    slices and additions over the even/odd column and row phases, giving
-//!    `V[16, C, N * P]` (`P` = tiles per image);
+//!    slices and additions over the even/odd column and row phases, each phase
+//!    split moved to the outermost axis first so that every slice copies
+//!    contiguous runs, giving `V[16, C, N * P]` (`P` = tiles per image);
 //! 2. one matrix product per frequency with the exporter-transformed filters
 //!    `U[16, K, C]` (computed here in f64): `M = U V`;
 //! 3. the output transform `A^T m A` as one product with the 4x16 matrix
@@ -100,24 +103,23 @@ fn concat(g: &mut GraphBuilder, xs: &[&str], axis: i64) -> String {
     g.node("Concat", xs, &[("axis", crate::onnx::Attr::Int(axis))])
 }
 
-/// The 1-D input transform `B^T d` along a phase-split axis.
-///
-/// `x` has the transformed axis split as `[.., tiles + 1, 2 (phase), ..]` with
-/// the tile axis at `tile_axis` and the phase axis right after it. Returns the
-/// four frequencies `[v0, v1, v2, v3]`, each with that phase axis of size 1,
-/// `v0 = d0 - d2`, `v1 = d1 + d2`, `v2 = d2 - d1`, `v3 = d1 - d3`.
-fn input_1d(g: &mut GraphBuilder, x: &str, tile_axis: i64, tiles: i64) -> [String; 4] {
-    let phase = tile_axis + 1;
-    let lo = slice(g, x, tile_axis, 0, tiles); // phases (d0, d1)
-    let hi = slice(g, x, tile_axis, 1, tiles + 1); // phases (d2, d3)
-    let diff = g.sub(&lo, &hi); // (d0 - d2, d1 - d3)
-    let d1 = slice(g, &lo, phase, 1, 2);
-    let d2 = slice(g, &hi, phase, 0, 1);
-    let v0 = slice(g, &diff, phase, 0, 1);
-    let v1 = g.add(&d1, &d2);
-    let v2 = g.sub(&d2, &d1);
-    let v3 = slice(g, &diff, phase, 1, 2);
-    [v0, v1, v2, v3]
+/// The 1-D input transform `B^T d` for a phase-first layout: `x` is
+/// `[2 (phase), ..]` with the transformed axis split into (tile + 1) x phase and
+/// the tile axis at `tile_axis`. Every slice is along the outer phase axis or a
+/// contiguous range of tiles. Returns `[v0, v1, v2, v3]`, each `[1, ..]`.
+fn input_1d_phase_first(g: &mut GraphBuilder, x: &str, tile_axis: i64, tiles: i64) -> [String; 4] {
+    let even = slice(g, x, 0, 0, 1);
+    let odd = slice(g, x, 0, 1, 2);
+    let d0 = slice(g, &even, tile_axis, 0, tiles);
+    let d2 = slice(g, &even, tile_axis, 1, tiles + 1);
+    let d1 = slice(g, &odd, tile_axis, 0, tiles);
+    let d3 = slice(g, &odd, tile_axis, 1, tiles + 1);
+    [
+        g.sub(&d0, &d2),
+        g.add(&d1, &d2),
+        g.sub(&d2, &d1),
+        g.sub(&d1, &d3),
+    ]
 }
 
 /// Emits `Conv(x, weight, bias)` for a 3x3 kernel, stride 1, pad 1, in the
@@ -144,14 +146,19 @@ pub fn conv3x3(
     // 1. Pad by 1 and transform along the width, then along the height.
     let pads = g.i64_const("pads", &[0, 0, 1, 1, 0, 0, 1, 1]);
     let xp = g.node("Pad", &[x, &pads], &[]); // [N, C, H+2, W+2]
+                                              // Columns: [N, C, H+2, tw+1, 2] -> phase first [2, N, C, H+2, tw+1].
     let xc = g.reshape(&xp, &[n, c, 2 * th + 2, tw + 1, 2]);
-    let cols = input_1d(g, &xc, 3, tw); // 4 x [N, C, H+2, tw, 1]
-    let xc = concat(g, &[&cols[0], &cols[1], &cols[2], &cols[3]], 4); // [N, C, H+2, tw, 4]
-    let xr = g.reshape(&xc, &[n, c, th + 1, 2, tw, 4]);
-    let rows = input_1d(g, &xr, 2, th); // 4 x [N, C, th, 1, tw, 4]
-    let v = concat(g, &[&rows[0], &rows[1], &rows[2], &rows[3]], 3); // [N, C, th, 4, tw, 4]
-                                                                     // Channels before images: one [K, C] x [C, N*P] product per frequency.
-    let v = g.transpose(&v, &[3, 5, 1, 0, 2, 4]); // [4, 4, C, N, th, tw]
+    let xc = g.transpose(&xc, &[4, 0, 1, 2, 3]);
+    let cols = input_1d_phase_first(g, &xc, 4, tw); // 4 x [1, N, C, H+2, tw]
+    let xc = concat(g, &[&cols[0], &cols[1], &cols[2], &cols[3]], 0); // [4, N, C, H+2, tw]
+                                                                      // Rows: [4, N, C, th+1, 2, tw] -> phase first [2, 4, N, C, th+1, tw].
+    let xr = g.reshape(&xc, &[4, n, c, th + 1, 2, tw]);
+    let xr = g.transpose(&xr, &[4, 0, 1, 2, 3, 5]);
+    let rows = input_1d_phase_first(g, &xr, 4, th); // 4 x [1, 4, N, C, th, tw]
+    let v = concat(g, &[&rows[0], &rows[1], &rows[2], &rows[3]], 0); // [4, 4, N, C, th, tw]
+                                                                     // Channels before images: one [K, C] x [C, N*P] product per frequency
+                                                                     // (a no-op move for one image).
+    let v = g.transpose(&v, &[0, 1, 3, 2, 4, 5]); // [4, 4, C, N, th, tw]
     let v = g.reshape(&v, &[16, c, -1]);
 
     // 2. Per-frequency products with the transformed filters.

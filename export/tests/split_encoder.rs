@@ -111,8 +111,8 @@ fn split_encoder_matches_encoder_onnx() {
     let diff = max_abs_diff(&direct, &winograd);
     eprintln!("direct vs Winograd encoder: max |diff| {diff:.2e}");
     assert!(diff <= TOL, "conv forms differ by {diff}");
-    // The Winograd form really replaces the stride-1 3x3 convs of layer3 (11)
-    // and layer4 (5) at crop 256: 36 Conv nodes in ResNet-34, 20 left.
+    // The Winograd form really replaces the stride-1 3x3 convs of layer2 (7),
+    // layer3 (11) and layer4 (5) at crop 256: 36 Conv nodes in ResNet-34, 13 left.
     let w = WeightSet::seeded(1, &cfg).unwrap();
     assert_eq!(
         conv_nodes(&build_encoder(&w, &cfg, ConvForm::Direct).unwrap()),
@@ -120,7 +120,7 @@ fn split_encoder_matches_encoder_onnx() {
     );
     assert_eq!(
         conv_nodes(&build_encoder(&w, &cfg, ConvForm::Winograd).unwrap()),
-        20
+        13
     );
 }
 

@@ -39,7 +39,7 @@ pub struct Args {
     #[arg(long, default_value = "factored")]
     pub field_form: String,
     /// Encoder convolution form: `winograd` (default: Winograd F(2x2,3x3) for the
-    /// stride-1 3x3 convolutions of `layer3`/`layer4`) or `direct` (every conv one `Conv`).
+    /// stride-1 3x3 convolutions of `layer2`-`layer4`) or `direct` (every conv one `Conv`).
     #[arg(long, default_value = "winograd")]
     pub conv_form: String,
     /// Skip loading and optimising the graphs in tract before committing the directory.
