@@ -33,7 +33,10 @@ fn main() -> TractResult<()> {
     };
     let w = WeightSet::seeded(1, &cfg)?;
     let c = cfg.crop_px as usize;
-    let enc = plan(&build_encoder(&w, &cfg, Default::default())?, &[vec![1, 3, 3, c, c], vec![1]])?;
+    let enc = plan(
+        &build_encoder(&w, &cfg, Default::default())?,
+        &[vec![1, 3, 3, c, c], vec![1]],
+    )?;
     let img: Vec<f32> = (0..3 * 3 * c * c).map(|i| (i % 251) as f32).collect();
     let feats = enc
         .run(tvec!(
