@@ -4,8 +4,7 @@
 //!
 //!     cargo run --release --example winograd_bench [-- BATCH [RUNS]]
 
-use neat_export::onnx::{Attr, GraphBuilder, IoDim};
-use neat_export::winograd::{conv3x3, ConvShape};
+use neat_export::winograd::{single_conv_graph, ConvShape};
 use std::time::Instant;
 use tract_onnx::prelude::*;
 
@@ -24,30 +23,8 @@ fn values(n: usize, seed: u64) -> Vec<f32> {
 fn plan(s: ConvShape, batch: usize, form: usize) -> std::sync::Arc<TypedSimplePlan> {
     let w = values(s.out_channels * s.in_channels * 9, 1);
     let b = values(s.out_channels, 2);
-    let xs = [batch, s.in_channels, s.height_px, s.width_px];
-    let dims: Vec<IoDim> = xs.iter().map(|&d| IoDim::Fixed(d)).collect();
-    let mut g = GraphBuilder::new();
-    let x = g.input("x", &dims);
-    let y = if form == 1 {
-        conv3x3(&mut g, &x, &w, &b, s, "c")
-    } else {
-        let wc = g.f32_const("w", &[s.out_channels, s.in_channels, 3, 3], &w);
-        let bc = g.f32_const("b", &[s.out_channels], &b);
-        g.node(
-            "Conv",
-            &[&x, &wc, &bc],
-            &[
-                ("kernel_shape", Attr::Ints(vec![3, 3])),
-                ("pads", Attr::Ints(vec![1, 1, 1, 1])),
-            ],
-        )
-    };
     // A ReLU after the conv, as in the network (lets tract fuse it on the direct path).
-    let y = g.relu(&y);
-    let od = [batch, s.out_channels, s.height_px, s.width_px];
-    let od: Vec<IoDim> = od.iter().map(|&d| IoDim::Fixed(d)).collect();
-    g.output(&y, "y", &od);
-    let bytes = g.finish("bench", "0");
+    let bytes = single_conv_graph(s, batch, &w, &b, form == 1, true);
     tract_onnx::onnx()
         .model_for_read(&mut bytes.as_slice())
         .unwrap()
@@ -57,15 +34,20 @@ fn plan(s: ConvShape, batch: usize, form: usize) -> std::sync::Arc<TypedSimplePl
         .unwrap()
 }
 
-/// Per-node wall time of one form at one shape (`PROFILE=form,channels[,batch]`).
-fn profile(form: usize, c: usize, batch: usize) {
-    let hw = 64 * 64 / c;
-    let s = ConvShape {
+/// ResNet-34's square stride-1 3x3 shape with `c` channels at `hw` pixels.
+fn square(c: usize, hw: usize) -> ConvShape {
+    ConvShape {
         in_channels: c,
         out_channels: c,
         height_px: hw,
         width_px: hw,
-    };
+    }
+}
+
+/// Per-node wall time of one form at one shape (`PROFILE=form,channels[,batch]`).
+fn profile(form: usize, c: usize, batch: usize) {
+    let hw = 64 * 64 / c;
+    let s = square(c, hw);
     let x = Tensor::from_shape(&[batch, c, hw, hw], &values(batch * c * hw * hw, 3)).unwrap();
     let p = plan(s, batch, form);
     let mut st = p.spawn().unwrap();
@@ -106,12 +88,7 @@ fn main() {
         "shape", "direct min/p50/max", "winograd min/p50/max", "p50 d/w"
     );
     for (c, hw) in [(64, 64), (128, 32), (256, 16), (512, 8)] {
-        let s = ConvShape {
-            in_channels: c,
-            out_channels: c,
-            height_px: hw,
-            width_px: hw,
-        };
+        let s = square(c, hw);
         let x = Tensor::from_shape(&[batch, c, hw, hw], &values(batch * c * hw * hw, 3)).unwrap();
         let plans = [plan(s, batch, 0), plan(s, batch, 1)];
         let mut states: Vec<_> = plans.iter().map(|p| p.spawn().unwrap()).collect();

@@ -125,18 +125,7 @@ fn conv_bn(
         }
         return Ok(crate::winograd::conv3x3(g, x, &wf, &bf, shape, conv));
     }
-    let wn = g.f32_const(&format!("{conv}_w"), &cw.shape, &wf);
-    let bn_ = g.f32_const(&format!("{conv}_b"), &[out_c], &bf);
-    let k = cw.shape[2] as i64;
-    Ok(g.node(
-        "Conv",
-        &[x, &wn, &bn_],
-        &[
-            ("kernel_shape", Attr::Ints(vec![k, k])),
-            ("strides", Attr::Ints(vec![stride, stride])),
-            ("pads", Attr::Ints(vec![pad, pad, pad, pad])),
-        ],
-    ))
+    Ok(g.conv2d(conv, x, &wf, &cw.shape, &bf, stride, pad))
 }
 
 fn layer_norm(
@@ -445,7 +434,7 @@ pub fn build_encoder_fusion(w: &WeightSet, cfg: &NeatConfig) -> Result<Vec<u8>, 
         tokens[0].clone()
     } else {
         let refs: Vec<&str> = tokens.iter().map(String::as_str).collect();
-        g.node("Concat", &refs, &[("axis", Attr::Int(1))])
+        g.concat(&refs, 1)
     };
     let x = fusion(&mut g, w, cfg, &img, &velocity)?;
     g.output(&x, FEATURES, &io_dims(&c.outputs, 0));

@@ -157,26 +157,12 @@ impl FieldBuilder<'_> {
             }
             Cond::Merged(m) => {
                 let start = (l * 2 * h) as i64;
-                let gamma = self.slice_last(m, start, start + h as i64);
-                let beta = self.slice_last(m, start + h as i64, start + 2 * h as i64);
+                let gamma = self.g.slice(m, -1, start, start + h as i64);
+                let beta = self.g.slice(m, -1, start + h as i64, start + 2 * h as i64);
                 let net = self.g.mul(x, &gamma);
                 Ok(self.g.add(&net, &beta))
             }
         }
-    }
-
-    fn slice_first(&mut self, x: &str, start: i64, end: i64) -> String {
-        let s = self.g.i64_const("starts", &[start]);
-        let e = self.g.i64_const("ends", &[end]);
-        let a = self.g.i64_const("axes", &[0]);
-        self.g.node("Slice", &[x, &s, &e, &a], &[])
-    }
-
-    fn slice_last(&mut self, x: &str, start: i64, end: i64) -> String {
-        let s = self.g.i64_const("starts", &[start]);
-        let e = self.g.i64_const("ends", &[end]);
-        let a = self.g.i64_const("axes", &[-1]);
-        self.g.node("Slice", &[x, &s, &e, &a], &[])
     }
 
     fn conv1x1_nobias(&mut self, x: &str, key: &str) -> Result<String, ExportError> {
@@ -316,9 +302,9 @@ pub fn build_field(
             // Official: the mean token repeated for every query, `[1, Q, C]`, so
             // iteration 0's gamma/beta convolutions run per query as in PyTorch.
             let qshape = b.g.node("Shape", &[&queries], &[]);
-            let q2 = b.slice_first(&qshape, 0, 2); // [1, Q]
+            let q2 = b.g.slice(&qshape, 0, 0, 2); // [1, Q]
             let cdim = b.g.i64_const("c_dim", &[c_dim as i64]);
-            let shape = b.g.node("Concat", &[&q2, &cdim], &[("axis", Attr::Int(0))]);
+            let shape = b.g.concat(&[&q2, &cdim], 0);
             let mut c = b.g.node("Expand", &[&c_mean, &shape], &[]);
             for i in 0..iters {
                 let net = b.branch(&points, "blocks_att", "bn_att", &Cond::Feature(&c))?;

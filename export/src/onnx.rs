@@ -224,6 +224,45 @@ impl GraphBuilder {
         self.node("Transpose", &[x], &[("perm", Attr::Ints(perm.to_vec()))])
     }
 
+    /// `x[start..end]` along `axis` (negative axes count from the end).
+    pub fn slice(&mut self, x: &str, axis: i64, start: i64, end: i64) -> String {
+        let s = self.i64_const("starts", &[start]);
+        let e = self.i64_const("ends", &[end]);
+        let a = self.i64_const("axes", &[axis]);
+        self.node("Slice", &[x, &s, &e, &a], &[])
+    }
+
+    /// Concatenation of `xs` along `axis`.
+    pub fn concat(&mut self, xs: &[&str], axis: i64) -> String {
+        self.node("Concat", xs, &[("axis", Attr::Int(axis))])
+    }
+
+    /// 2-D convolution `x * w + b` with square kernel `k`, equal strides and
+    /// symmetric padding; `w` (`[K, C, k, k]`) and `b` (`[K]`) become initializers.
+    pub fn conv2d(
+        &mut self,
+        prefix: &str,
+        x: &str,
+        w: &[f32],
+        w_shape: &[usize],
+        b: &[f32],
+        stride: i64,
+        pad: i64,
+    ) -> String {
+        let wn = self.f32_const(&format!("{prefix}_w"), w_shape, w);
+        let bn = self.f32_const(&format!("{prefix}_b"), &[w_shape[0]], b);
+        let k = w_shape[2] as i64;
+        self.node(
+            "Conv",
+            &[x, &wn, &bn],
+            &[
+                ("kernel_shape", Attr::Ints(vec![k, k])),
+                ("strides", Attr::Ints(vec![stride, stride])),
+                ("pads", Attr::Ints(vec![pad, pad, pad, pad])),
+            ],
+        )
+    }
+
     /// Softmax over `axis`.
     pub fn softmax(&mut self, x: &str, axis: i64) -> String {
         self.node("Softmax", &[x], &[("axis", Attr::Int(axis))])

@@ -92,28 +92,17 @@ pub fn transform_filters(weight: &[f32], out_c: usize, in_c: usize) -> Vec<f32> 
     u
 }
 
-fn slice(g: &mut GraphBuilder, x: &str, axis: i64, start: i64, end: i64) -> String {
-    let s = g.i64_const("starts", &[start]);
-    let e = g.i64_const("ends", &[end]);
-    let a = g.i64_const("axes", &[axis]);
-    g.node("Slice", &[x, &s, &e, &a], &[])
-}
-
-fn concat(g: &mut GraphBuilder, xs: &[&str], axis: i64) -> String {
-    g.node("Concat", xs, &[("axis", crate::onnx::Attr::Int(axis))])
-}
-
 /// The 1-D input transform `B^T d` for a phase-first layout: `x` is
 /// `[2 (phase), ..]` with the transformed axis split into (tile + 1) x phase and
 /// the tile axis at `tile_axis`. Every slice is along the outer phase axis or a
 /// contiguous range of tiles. Returns `[v0, v1, v2, v3]`, each `[1, ..]`.
 fn input_1d_phase_first(g: &mut GraphBuilder, x: &str, tile_axis: i64, tiles: i64) -> [String; 4] {
-    let even = slice(g, x, 0, 0, 1);
-    let odd = slice(g, x, 0, 1, 2);
-    let d0 = slice(g, &even, tile_axis, 0, tiles);
-    let d2 = slice(g, &even, tile_axis, 1, tiles + 1);
-    let d1 = slice(g, &odd, tile_axis, 0, tiles);
-    let d3 = slice(g, &odd, tile_axis, 1, tiles + 1);
+    let even = g.slice(x, 0, 0, 1);
+    let odd = g.slice(x, 0, 1, 2);
+    let d0 = g.slice(&even, tile_axis, 0, tiles);
+    let d2 = g.slice(&even, tile_axis, 1, tiles + 1);
+    let d1 = g.slice(&odd, tile_axis, 0, tiles);
+    let d3 = g.slice(&odd, tile_axis, 1, tiles + 1);
     [
         g.sub(&d0, &d2),
         g.add(&d1, &d2),
@@ -150,14 +139,14 @@ pub fn conv3x3(
     let xc = g.reshape(&xp, &[n, c, 2 * th + 2, tw + 1, 2]);
     let xc = g.transpose(&xc, &[4, 0, 1, 2, 3]);
     let cols = input_1d_phase_first(g, &xc, 4, tw); // 4 x [1, N, C, H+2, tw]
-    let xc = concat(g, &[&cols[0], &cols[1], &cols[2], &cols[3]], 0); // [4, N, C, H+2, tw]
-                                                                      // Rows: [4, N, C, th+1, 2, tw] -> phase first [2, 4, N, C, th+1, tw].
+    let xc = g.concat(&[&cols[0], &cols[1], &cols[2], &cols[3]], 0); // [4, N, C, H+2, tw]
+                                                                     // Rows: [4, N, C, th+1, 2, tw] -> phase first [2, 4, N, C, th+1, tw].
     let xr = g.reshape(&xc, &[4, n, c, th + 1, 2, tw]);
     let xr = g.transpose(&xr, &[4, 0, 1, 2, 3, 5]);
     let rows = input_1d_phase_first(g, &xr, 4, th); // 4 x [1, 4, N, C, th, tw]
-    let v = concat(g, &[&rows[0], &rows[1], &rows[2], &rows[3]], 0); // [4, 4, N, C, th, tw]
-                                                                     // Channels before images: one [K, C] x [C, N*P] product per frequency
-                                                                     // (a no-op move for one image).
+    let v = g.concat(&[&rows[0], &rows[1], &rows[2], &rows[3]], 0); // [4, 4, N, C, th, tw]
+                                                                    // Channels before images: one [K, C] x [C, N*P] product per frequency
+                                                                    // (a no-op move for one image).
     let v = g.transpose(&v, &[0, 1, 3, 2, 4, 5]); // [4, 4, C, N, th, tw]
     let v = g.reshape(&v, &[16, c, -1]);
 
@@ -191,10 +180,41 @@ pub fn conv3x3(
 /// `A^T` (2x4): the output transform of F(2x2, 3x3).
 const AT: [[f64; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
 
+/// A graph of one 3x3, stride-1, pad-1 convolution on `[batch, C, H, W]`
+/// (input `x`, output `y`), direct or in the Winograd form, optionally
+/// followed by a ReLU: the unit of comparison for the tests and
+/// `examples/winograd_bench.rs`.
+pub fn single_conv_graph(
+    shape: ConvShape,
+    batch: usize,
+    weight: &[f32],
+    bias: &[f32],
+    winograd: bool,
+    relu: bool,
+) -> Vec<u8> {
+    use crate::onnx::IoDim;
+    let dims = |c: usize| -> Vec<IoDim> {
+        [batch, c, shape.height_px, shape.width_px]
+            .iter()
+            .map(|&d| IoDim::Fixed(d))
+            .collect()
+    };
+    let mut g = GraphBuilder::new();
+    let x = g.input("x", &dims(shape.in_channels));
+    let y = if winograd {
+        conv3x3(&mut g, &x, weight, bias, shape, "c")
+    } else {
+        let w_shape = [shape.out_channels, shape.in_channels, 3, 3];
+        g.conv2d("c", &x, weight, &w_shape, bias, 1, 1)
+    };
+    let y = if relu { g.relu(&y) } else { y };
+    g.output(&y, "y", &dims(shape.out_channels));
+    g.finish("single_conv", env!("CARGO_PKG_VERSION"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::onnx::{Attr, IoDim};
     use tract_onnx::prelude::*;
 
     /// Deterministic pseudo-random values in [-1, 1) (a 64-bit LCG; test data only).
@@ -243,29 +263,7 @@ mod tests {
         let b = values(s.out_channels, 2);
         let xs = [batch, s.in_channels, s.height_px, s.width_px];
         let x = values(xs.iter().product(), 3);
-        let dims: Vec<IoDim> = xs.iter().map(|&d| IoDim::Fixed(d)).collect();
-        let build = |wino: bool| {
-            let mut g = GraphBuilder::new();
-            let input = g.input("x", &dims);
-            let y = if wino {
-                conv3x3(&mut g, &input, &w, &b, s, "t")
-            } else {
-                let wc = g.f32_const("w", &[s.out_channels, s.in_channels, 3, 3], &w);
-                let bc = g.f32_const("b", &[s.out_channels], &b);
-                g.node(
-                    "Conv",
-                    &[&input, &wc, &bc],
-                    &[
-                        ("kernel_shape", Attr::Ints(vec![3, 3])),
-                        ("pads", Attr::Ints(vec![1, 1, 1, 1])),
-                    ],
-                )
-            };
-            let od = [batch, s.out_channels, s.height_px, s.width_px];
-            let od: Vec<IoDim> = od.iter().map(|&d| IoDim::Fixed(d)).collect();
-            g.output(&y, "y", &od);
-            g.finish("t", "0")
-        };
+        let build = |wino: bool| single_conv_graph(s, batch, &w, &b, wino, false);
         let direct = run(build(false), &x, &xs);
         let wino = run(build(true), &x, &xs);
         assert_eq!(direct.len(), wino.len());
