@@ -58,20 +58,12 @@ import json, os, subprocess, sys
 from pathlib import Path
 work, out, bin_ = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
 res = json.loads((work / "peers.json").read_text())
-conv = {}
-for t in (1, 2):
-    p = work / f"conv-forms-{t}.json"
-    if p.exists():
-        conv[str(t)] = json.loads(p.read_text())
-if conv:
-    res["conv_forms"] = conv
-before = {}
-for t in (1, 2):
-    p = work / f"before-{t}.json"
-    if p.exists():
-        before[str(t)] = json.loads(p.read_text())
-if before:
-    res["before"] = before
+# Per-thread-count rows written above, under one key each (absent: not run).
+for key, stem in (("conv_forms", "conv-forms"), ("before", "before")):
+    rows = {str(t): json.loads((work / f"{stem}-{t}.json").read_text())
+            for t in (1, 2) if (work / f"{stem}-{t}.json").exists()}
+    if rows:
+        res[key] = rows
 def cmd(*a):
     try:
         return subprocess.run(a, capture_output=True, text=True, check=True).stdout.strip().splitlines()[0]

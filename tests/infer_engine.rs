@@ -5,8 +5,7 @@
 mod common;
 
 use neat_perception::{
-    CameraFrame, FrameSource, Perception, PerceptionError, PerceptionOptions, PlanStart,
-    SyntheticSource,
+    CameraFrame, Perception, PerceptionError, PerceptionOptions, PlanStart, SyntheticSource,
 };
 use std::path::{Path, PathBuf};
 
@@ -26,13 +25,7 @@ fn export(dir: &Path, name: &str, toml: &str) -> PathBuf {
 }
 
 fn frames(n: u64) -> Vec<CameraFrame> {
-    let mut src = SyntheticSource::new(400, 300, Some(n));
-    let mut out = Vec::new();
-    let mut f = CameraFrame::blank(400, 300);
-    while src.next_frame(&mut f).unwrap() {
-        out.push(f.clone());
-    }
-    out
+    SyntheticSource::collect(400, 300, n)
 }
 
 fn bits(w: &[[f32; 2]]) -> Vec<u32> {

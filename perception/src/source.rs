@@ -208,6 +208,19 @@ impl SyntheticSource {
         }
     }
 
+    /// The first `n` frames of the sequence at `width_px` x `height_px`, as
+    /// owned frames (test and tool inputs; allocates every frame).
+    pub fn collect(width_px: u32, height_px: u32, n: u64) -> Vec<CameraFrame> {
+        let mut src = Self::new(width_px, height_px, Some(n));
+        let mut f = CameraFrame::blank(width_px, height_px);
+        let mut out = Vec::with_capacity(n as usize);
+        // A synthetic source never fails: it only draws into `f`.
+        while let Ok(true) = src.next_frame(&mut f) {
+            out.push(f.clone());
+        }
+        out
+    }
+
     fn fill(img: &mut RgbImage, frame: u64, cam: u32) {
         let shift = (frame as u32).wrapping_mul(3);
         for (x, y, p) in img.enumerate_pixels_mut() {

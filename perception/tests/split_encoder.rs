@@ -10,8 +10,8 @@ use neat_models::contract::{ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL
 use neat_models::manifest::write_atomic;
 use neat_models::NeatConfig;
 use neat_perception::{
-    CameraFrame, EncoderMode, FrameSource, Perception, PerceptionError, PerceptionOptions,
-    PlanStart, SyntheticSource,
+    CameraFrame, EncoderMode, Perception, PerceptionError, PerceptionOptions, PlanStart,
+    SyntheticSource,
 };
 use std::path::{Path, PathBuf};
 
@@ -28,13 +28,7 @@ fn export(dir: &Path) -> PathBuf {
 }
 
 fn frames(n: u64) -> Vec<CameraFrame> {
-    let mut src = SyntheticSource::new(400, 300, Some(n));
-    let mut out = Vec::new();
-    let mut f = CameraFrame::blank(400, 300);
-    while src.next_frame(&mut f).unwrap() {
-        out.push(f.clone());
-    }
-    out
+    SyntheticSource::collect(400, 300, n)
 }
 
 fn opts(threads: usize) -> PerceptionOptions {
