@@ -219,8 +219,18 @@ impl From<RtGranted> for Granted {
 #[derive(Serialize)]
 struct ControlSteps {
     steps: usize,
+    /// Each step's first run: the time the control loop would see, including
+    /// any interrupt or hypervisor preemption that hit it.
     step_us: Stats,
     steps_over_5us: usize,
+    /// Runs per step: after the timed first run, the controller state from
+    /// before the step is restored and the same step is timed again.
+    runs_per_step: usize,
+    /// Per step, the fastest of its runs: the step's own execution time on
+    /// that state and input. One preemption inflates one run, not all of them,
+    /// so this separates the code path's worst case from platform interference.
+    step_fastest_run_us: Stats,
+    steps_fastest_run_over_5us: usize,
     /// Index (into the 1024 input sets) of the set with the slowest median step.
     slowest_input_set: usize,
     slowest_input_set_p50_us: f64,
@@ -377,8 +387,12 @@ fn step(ctl: &mut NeatController, set: &(Waypoints, f32, [f32; 2], bool)) -> any
 
 // ---- phases ---------------------------------------------------------------
 
-/// Back-to-back steps between two untimed pauses (about 10 ms of work).
+/// Back-to-back steps between two untimed pauses (about 30 ms of work).
 const STEPS_PER_BURST: usize = 10_000;
+
+/// Timed runs of each step from the same controller state (see
+/// [`ControlSteps::step_fastest_run_us`]).
+const RUNS_PER_STEP: usize = 3;
 
 fn control_steps(
     ctl: &mut NeatController,
@@ -388,11 +402,13 @@ fn control_steps(
     rt: Granted,
 ) -> anyhow::Result<ControlSteps> {
     let mut ns = vec![0u32; n];
+    let mut fastest = vec![0u32; n];
     for set in sets.iter().cycle().take(10_000) {
         step(ctl, set)?;
     }
+    let elapsed_ns = |t0: Instant| t0.elapsed().as_nanos().min(u32::MAX as u128) as u32;
     let a0 = count_allocations(true);
-    for (k, slot) in ns.iter_mut().enumerate() {
+    for (k, (slot, best)) in ns.iter_mut().zip(fastest.iter_mut()).enumerate() {
         if k % STEPS_PER_BURST == 0 && k > 0 {
             // Untimed pause: a SCHED_FIFO thread busy for longer than the
             // kernel's RT budget (sched_rt_runtime_us, 0.95 s per 1 s) is
@@ -400,12 +416,23 @@ fn control_steps(
             // throttle, not the step.
             std::thread::sleep(Duration::from_millis(1));
         }
+        let set = &sets[k % sets.len()];
+        // A plain copy (fixed-capacity state, no allocation), outside the timing.
+        let before = ctl.clone();
         let t0 = Instant::now();
-        step(ctl, &sets[k % sets.len()])?;
-        *slot = t0.elapsed().as_nanos().min(u32::MAX as u128) as u32;
+        step(ctl, set)?;
+        *slot = elapsed_ns(t0);
+        *best = *slot;
+        for _ in 1..RUNS_PER_STEP {
+            ctl.clone_from(&before);
+            let t0 = Instant::now();
+            step(ctl, set)?;
+            *best = (*best).min(elapsed_ns(t0));
+        }
     }
     let allocations = count_allocations(false) - a0;
     let over = ns.iter().filter(|&&t| t > 5000).count();
+    let fastest_over = fastest.iter().filter(|&&t| t > 5000).count();
     // Per input set: the median of its steps, to tell a slow input from preemption.
     let mut per_set: Vec<Vec<u32>> = vec![Vec::new(); sets.len()];
     for (k, &t) in ns.iter().enumerate() {
@@ -421,10 +448,14 @@ fn control_steps(
         .max_by_key(|&(_, m)| m)
         .unwrap_or((0, 0));
     let mut us: Vec<f64> = ns.iter().map(|&t| t as f64 / 1e3).collect();
+    let mut best_us: Vec<f64> = fastest.iter().map(|&t| t as f64 / 1e3).collect();
     Ok(ControlSteps {
         steps: n,
         step_us: Stats::of(&mut us),
         steps_over_5us: over,
+        runs_per_step: RUNS_PER_STEP,
+        step_fastest_run_us: Stats::of(&mut best_us),
+        steps_fastest_run_over_5us: fastest_over,
         slowest_input_set: slowest_set,
         slowest_input_set_p50_us: slowest_ns as f64 / 1e3,
         allocations,
@@ -870,6 +901,7 @@ fn print_table(report: &Report) {
     }
     if let Some(s) = &report.control_steps {
         rows.push(("step us (1e6)", s.step_us));
+        rows.push(("step fastest us", s.step_fastest_run_us));
     }
     if let Some(l) = &report.control_loop {
         rows.push(("wake-up us", l.wakeup_us));
@@ -886,8 +918,10 @@ fn print_table(report: &Report) {
     }
     if let Some(s) = &report.control_steps {
         println!(
-            "control steps: {} over 5 us, {} allocations, rt {:?}",
+            "control steps: {} over 5 us ({} with the fastest of {} runs), {} allocations, rt {:?}",
             s.steps_over_5us,
+            s.steps_fastest_run_over_5us,
+            s.runs_per_step,
             s.allocations,
             (s.rt.fifo, s.rt.mlocked, s.rt.pinned)
         );
@@ -1054,6 +1088,41 @@ mod tests {
         .unwrap();
         assert_eq!(r.allocations, 0);
         assert_eq!(r.steps, 20_000);
+        assert_eq!(r.runs_per_step, RUNS_PER_STEP);
+        assert!(r.step_fastest_run_us.max <= r.step_us.max);
+        assert!(r.step_fastest_run_us.p50 <= r.step_us.p50);
+    }
+
+    #[test]
+    fn repeated_step_runs_leave_the_controller_as_one_run_would() {
+        // The repeats restore the state from before the step: after the timed
+        // steps the controller must be where single steps take it.
+        let sets = input_sets();
+        let cfg = neat_models::ControllerConfig::default();
+        let mut timed = NeatController::new(&cfg, ControllerOptions::default());
+        let mut plain = NeatController::new(&cfg, ControllerOptions::default());
+        let granted = Granted {
+            fifo: false,
+            mlocked: false,
+            pinned: false,
+        };
+        control_steps(&mut timed, &sets, 3000, 0, granted).unwrap();
+        // Same sequence as `control_steps`: its warm-up, then the timed steps.
+        for set in sets.iter().cycle().take(10_000) {
+            step(&mut plain, set).unwrap();
+        }
+        for k in 0..3000 {
+            step(&mut plain, &sets[k % sets.len()]).unwrap();
+        }
+        for set in sets.iter().take(50) {
+            let input = ControlInput {
+                waypoints_m: &set.0,
+                speed_mps: set.1,
+                target_m: set.2,
+                red_light: set.3,
+            };
+            assert_eq!(timed.step(&input).unwrap(), plain.step(&input).unwrap());
+        }
     }
 
     #[test]
