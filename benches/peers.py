@@ -23,7 +23,7 @@ ratio table (ours / peer). More, in the same run:
   in the same `neat-rt bench` process interleaved frame by frame (`--baseline-model`), and
   the field ratio naive / factored per thread count;
 * `--cyclictest`: the jitter anchor (Debian rt-tests `cyclictest -m -p80 -i<period>
-  -l<periods> -a0 -t1 -q`), idle and with the real network running on the other core
+  -l<periods> -a0 -t1 -q -h20000`), idle and with the real network running on the other core
   (`neat-rt bench --load-seconds`), against `neat-rt bench`'s own control loop
   (`PeriodicTimer`, SCHED_FIFO, same period, same core, same load); ratio ours / cyclictest.
 
@@ -172,25 +172,87 @@ def run_neat_rt(model: Path, frames: int, threads: int, extra: list[str] | None 
     return None
 
 
-CYCLIC_RE = re.compile(r"Min:\s*(\d+)\s+Act:\s*(\d+)\s+Avg:\s*(\d+)\s+Max:\s*(\d+)")
+HIST_LIMIT_US = 20000
+"""cyclictest `-h` range; latencies beyond it are counted as overflows."""
+
+
+def cpu_interrupts(cpu: int) -> dict[str, int]:
+    """Interrupt counts of `cpu` per /proc/interrupts row (LOC, RES, CAL, TLB, ...)."""
+    try:
+        lines = Path("/proc/interrupts").read_text().splitlines()
+    except OSError:
+        return {}
+    cols = lines[0].split()
+    if f"CPU{cpu}" not in cols:
+        return {}
+    col = cols.index(f"CPU{cpu}")
+    out = {}
+    for line in lines[1:]:
+        f = line.split()
+        if len(f) > col + 1 and f[col + 1].isdigit():
+            out[f[0].rstrip(":")] = int(f[col + 1])
+    return out
+
+
+def interrupt_delta(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
+    return {k: v - a.get(k, 0) for k, v in b.items() if v - a.get(k, 0) > 0}
 
 
 def cyclictest(periods: int, period_us: int, cpu: int) -> dict | None:
-    """One cyclictest thread, SCHED_FIFO 80, mlockall, pinned; us."""
+    """One cyclictest thread, SCHED_FIFO 80, mlockall, pinned, with its 1 us histogram; us.
+
+    `control_cpu_interrupts` is counted around the whole process (start and exit included).
+    """
     cmd = ["cyclictest", "-m", "-p", "80", "-i", str(period_us), "-l", str(periods), "-a", str(cpu),
-           "-t", "1", "-q"]
+           "-t", "1", "-q", "-h", str(HIST_LIMIT_US)]
+    irq0 = cpu_interrupts(cpu)
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, check=True)
     except (subprocess.CalledProcessError, FileNotFoundError) as e:
         print(f"cyclictest unavailable ({' '.join(cmd)}): {getattr(e, 'stderr', e)}"[:400], file=sys.stderr)
         return None
-    m = CYCLIC_RE.search(p.stdout)
-    if not m:
+    irq = interrupt_delta(irq0, cpu_interrupts(cpu))
+    hist, summary = [], {}
+    for line in p.stdout.splitlines():
+        f = line.split()
+        if len(f) == 2 and f[0].isdigit() and f[1].isdigit():
+            if int(f[1]) > 0:
+                hist.append([int(f[0]), int(f[1])])
+        elif line.startswith("# ") and ":" in line:
+            k, _, v = line[2:].partition(":")
+            summary[k.strip()] = v.strip()
+    try:
+        mn, avg, mx = (int(summary[k]) for k in ("Min Latencies", "Avg Latencies", "Max Latencies"))
+        overflows = int(summary.get("Histogram Overflows", "0"))
+    except (KeyError, ValueError):
         print(f"cyclictest output not understood: {p.stdout[:400]}", file=sys.stderr)
         return None
-    mn, _act, avg, mx = (int(x) for x in m.groups())
+    if overflows:
+        hist.append([mx, overflows])  # beyond the histogram: counted at the max (upper bound)
     return {"cmd": " ".join(cmd), "min_us": mn, "avg_us": avg, "max_us": mx, "periods": periods,
-            "period_us": period_us}
+            "period_us": period_us, "histogram_us": hist, "control_cpu_interrupts": irq}
+
+
+def pooled(hists: list[list[list[int]]]) -> dict:
+    """min / p50 / p99 / p99.9 / max (nearest rank, 1 us buckets) of pooled histograms."""
+    counts: dict[int, int] = {}
+    for h in hists:
+        for b, n in h:
+            counts[b] = counts.get(b, 0) + n
+    total = sum(counts.values())
+    keys = sorted(counts)
+    if not total:
+        return {}
+    def rank(q: float) -> int:
+        target = max(1, int(np.ceil(q * total)))
+        acc = 0
+        for k in keys:
+            acc += counts[k]
+            if acc >= target:
+                return k
+        return keys[-1]
+    return {"periods": total, "min": keys[0], "p50": rank(0.5), "p99": rank(0.99), "p999": rank(0.999),
+            "max": keys[-1]}
 
 
 def with_model_load(model: Path, load_cpu: int, seconds: float, fn):
@@ -264,8 +326,21 @@ def jitter(args) -> dict:
             continue
         o_max = max(o["wakeup_us"]["max"] for o in ours)
         c_max = max(c["max_us"] for c in cts)
+        # Pooled 1 us histograms: exact percentiles over all chunks for both.
+        o_pool = pooled([o.get("wakeup_histogram_us", []) for o in ours])
+        c_pool = pooled([c.get("histogram_us", []) for c in cts])
+        chunk_ratios = [o["wakeup_us"]["max"] / max(c["max_us"], 1) for o, c in zip(ours, cts)]
+        irq = lambda runs: {k: sum(r.get("control_cpu_interrupts", {}).get(k, 0) for r in runs)  # noqa: E731
+                            for k in ("LOC", "RES", "CAL", "TLB")}
         rows.append({"load": load, "ours_max_us": o_max, "cyclictest_max_us": c_max,
                      "ratio_max": o_max / max(c_max, 1),
+                     "ours_pooled_us": o_pool, "cyclictest_pooled_us": c_pool,
+                     "ratio_p999": (o_pool.get("p999", 0) / max(c_pool.get("p999", 1), 1)) if c_pool else None,
+                     "ratio_p99": (o_pool.get("p99", 0) / max(c_pool.get("p99", 1), 1)) if c_pool else None,
+                     "chunk_max_ratios": chunk_ratios,
+                     "chunk_max_ratio_median": statistics.median(chunk_ratios),
+                     "ours_control_cpu_interrupts": irq(ours),
+                     "cyclictest_control_cpu_interrupts": irq(cts),
                      "ours_min_us": min(o["wakeup_us"]["min"] for o in ours),
                      "ours_p50_us": statistics.median(o["wakeup_us"]["p50"] for o in ours),
                      "ours_p999_us": max(o["wakeup_us"]["p999"] for o in ours),
@@ -411,10 +486,17 @@ def main() -> int:
 
     if args.cyclictest and args.neat_rt_model:
         result["jitter"] = jitter(args)
-        print("\n| load | ours wake-up max us | cyclictest max us | ours / cyclictest |")
-        print("|---|---|---|---|")
-        for r in result["jitter"]["ratios"]:
-            print(f"| {r['load']} | {r['ours_max_us']:.1f} | {r['cyclictest_max_us']} | {r['ratio_max']:.2f} |")
+        j = result["jitter"]
+        print(f"\nwake-up latency, {j['periods']} periods of {j['period_us']} us per kind in {j['chunks']} "
+              "alternating chunks (us; p99/p99.9 from pooled 1 us histograms)")
+        print("| load | ours max | cyclictest max | max ratio | median chunk max ratio | ours p99.9 | "
+              "cyclictest p99.9 | p99.9 ratio | ours p99 | cyclictest p99 |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for r in j["ratios"]:
+            o, c = r["ours_pooled_us"], r["cyclictest_pooled_us"]
+            print(f"| {r['load']} | {r['ours_max_us']:.1f} | {r['cyclictest_max_us']} | {r['ratio_max']:.2f} | "
+                  f"{r['chunk_max_ratio_median']:.2f} | {o.get('p999')} | {c.get('p999')} | "
+                  f"{r['ratio_p999'] or float('nan'):.2f} | {o.get('p99')} | {c.get('p99')} |")
     result["machine"]["loadavg_end"] = loadavg()
 
     text = json.dumps(result, indent=1)

@@ -17,7 +17,8 @@ tgt=${CARGO_TARGET_DIR:-$root/target}
 bin=${NEAT_RT:-$tgt/release/neat-rt}
 work=${WORK:-/tmp/neat-perf}
 frames=${FRAMES:-30}
-periods=${PERIODS:-10000}
+periods=${PERIODS:-60000}
+chunks=${JITTER_CHUNKS:-20}
 mkdir -p "$work"
 [ -x "$bin" ] || { echo "no neat-rt binary at $bin (cargo build --release)" >&2; exit 2; }
 
@@ -49,7 +50,7 @@ done
 
 python3 "$root/benches/peers.py" --weights "$work/seed1.safetensors" --frames "$frames" --threads 1 2 \
   --onnx-dir "$work/onnx" --neat-rt-bin "$bin" --neat-rt-model "$work/fact" \
-  --neat-rt-naive-model "$work/naive" --cyclictest --periods "$periods" \
+  --neat-rt-naive-model "$work/naive" --cyclictest --periods "$periods" --jitter-chunks "$chunks" \
   --png "${out%.json}-wakeup.png" --json "$work/peers.json"
 
 # Merge: peers JSON + before rows + versions.

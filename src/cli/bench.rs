@@ -28,6 +28,7 @@ use neat_runtime::rt::{apply_realtime, PeriodicTimer, RtGranted, RtPolicy};
 use serde::Serialize;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -231,6 +232,9 @@ struct ControlSteps {
     /// so this separates the code path's worst case from platform interference.
     step_fastest_run_us: Stats,
     steps_fastest_run_over_5us: usize,
+    /// Interrupts taken by the control CPU during the timed steps (see
+    /// [`ControlLoop::control_cpu_interrupts`]).
+    control_cpu_interrupts: BTreeMap<String, u64>,
     /// Index (into the 1024 input sets) of the set with the slowest median step.
     slowest_input_set: usize,
     slowest_input_set_p50_us: f64,
@@ -259,6 +263,13 @@ struct ControlLoop {
     rt: Granted,
     /// Wake-up latency: actual wake-up minus the absolute deadline.
     wakeup_us: Stats,
+    /// The same latencies in 1 us buckets, `[bucket_us, periods]`, non-empty
+    /// buckets only: runs can be pooled exactly (as cyclictest's `-h`).
+    wakeup_histogram_us: Vec<[u64; 2]>,
+    /// Interrupts taken by the control CPU during the timed periods, by
+    /// `/proc/interrupts` row (LOC timer, RES reschedule, CAL function call,
+    /// TLB shootdown, ...): where the platform interfered.
+    control_cpu_interrupts: BTreeMap<String, u64>,
     /// Controller step inside the tick.
     step_us: Stats,
     overruns: u64,
@@ -344,6 +355,54 @@ fn steal_ms(cpu: usize) -> Option<f64> {
     Some(ticks * 10.0)
 }
 
+/// Interrupt counts of `cpu` per `/proc/interrupts` row; empty where unreadable.
+fn cpu_interrupts(cpu: usize) -> BTreeMap<String, u64> {
+    let text = std::fs::read_to_string("/proc/interrupts").unwrap_or_default();
+    parse_cpu_interrupts(&text, cpu)
+}
+
+fn parse_cpu_interrupts(text: &str, cpu: usize) -> BTreeMap<String, u64> {
+    let mut lines = text.lines();
+    // Header: one `CPUn` column per online CPU, in order.
+    let col = lines
+        .next()
+        .and_then(|h| h.split_whitespace().position(|c| c == format!("CPU{cpu}")));
+    let Some(col) = col else {
+        return BTreeMap::new();
+    };
+    lines
+        .filter_map(|l| {
+            let mut f = l.split_whitespace();
+            let name = f.next()?.trim_end_matches(':').to_string();
+            let n = f.nth(col)?.parse().ok()?;
+            Some((name, n))
+        })
+        .collect()
+}
+
+/// `after - before` per row, rows that moved only.
+fn interrupt_delta(
+    before: &BTreeMap<String, u64>,
+    after: &BTreeMap<String, u64>,
+) -> BTreeMap<String, u64> {
+    after
+        .iter()
+        .filter_map(|(k, &b)| {
+            let d = b.saturating_sub(before.get(k).copied().unwrap_or(0));
+            (d > 0).then(|| (k.clone(), d))
+        })
+        .collect()
+}
+
+/// 1 us buckets of `v` (us), non-empty only, ascending.
+fn histogram_1us(v: &[f64]) -> Vec<[u64; 2]> {
+    let mut h: BTreeMap<u64, u64> = BTreeMap::new();
+    for &x in v {
+        *h.entry(x.max(0.0) as u64).or_default() += 1;
+    }
+    h.into_iter().map(|(k, n)| [k, n]).collect()
+}
+
 fn logical_cpus() -> usize {
     std::thread::available_parallelism()
         .map(|n| n.get())
@@ -407,6 +466,7 @@ fn control_steps(
         step(ctl, set)?;
     }
     let elapsed_ns = |t0: Instant| t0.elapsed().as_nanos().min(u32::MAX as u128) as u32;
+    let irq0 = cpu_interrupts(cpu);
     let a0 = count_allocations(true);
     for (k, (slot, best)) in ns.iter_mut().zip(fastest.iter_mut()).enumerate() {
         if k % STEPS_PER_BURST == 0 && k > 0 {
@@ -431,6 +491,7 @@ fn control_steps(
         }
     }
     let allocations = count_allocations(false) - a0;
+    let control_cpu_interrupts = interrupt_delta(&irq0, &cpu_interrupts(cpu));
     let over = ns.iter().filter(|&&t| t > 5000).count();
     let fastest_over = fastest.iter().filter(|&&t| t > 5000).count();
     // Per input set: the median of its steps, to tell a slow input from preemption.
@@ -456,6 +517,7 @@ fn control_steps(
         runs_per_step: RUNS_PER_STEP,
         step_fastest_run_us: Stats::of(&mut best_us),
         steps_fastest_run_over_5us: fastest_over,
+        control_cpu_interrupts,
         slowest_input_set: slowest_set,
         slowest_input_set_p50_us: slowest_ns as f64 / 1e3,
         allocations,
@@ -516,6 +578,7 @@ struct LoopSamples {
     skipped: u64,
     alloc_total: u64,
     alloc_max: u64,
+    interrupts: BTreeMap<String, u64>,
 }
 
 /// The timed control loop on the calling (already configured) thread.
@@ -524,6 +587,7 @@ fn control_loop(
     sets: &[(Waypoints, f32, [f32; 2], bool)],
     periods: usize,
     period_us: u64,
+    cpu: usize,
 ) -> anyhow::Result<LoopSamples> {
     let mut s = LoopSamples {
         wake_us: Vec::with_capacity(periods),
@@ -532,6 +596,7 @@ fn control_loop(
         skipped: 0,
         alloc_total: 0,
         alloc_max: 0,
+        interrupts: BTreeMap::new(),
     };
     let mut timer = PeriodicTimer::new(period_us * 1000);
     // Warm-up periods (page faults, caches), not recorded.
@@ -539,6 +604,7 @@ fn control_loop(
         timer.wait();
         step(ctl, set)?;
     }
+    let irq0 = cpu_interrupts(cpu);
     count_allocations(true);
     for k in 0..periods {
         let wake = timer.wait();
@@ -555,6 +621,7 @@ fn control_loop(
         s.alloc_max = s.alloc_max.max(a);
     }
     count_allocations(false);
+    s.interrupts = interrupt_delta(&irq0, &cpu_interrupts(cpu));
     Ok(s)
 }
 
@@ -766,7 +833,7 @@ fn timed_loop(
     let mut load_times: Vec<f64> = Vec::with_capacity(1 << 16);
     let dma = hold_cpu_dma_latency();
     let steal0 = steal_ms(args.control_cpu);
-    let (periods, period_us) = (args.periods, args.period_us);
+    let (periods, period_us, cpu) = (args.periods, args.period_us, args.control_cpu);
     let (samples, granted, load_frames) = std::thread::scope(|sc| -> anyhow::Result<_> {
         let loader = if args.load == LoadKind::Model {
             let (stop, ready, times) = (&stop, &ready, &mut load_times);
@@ -784,7 +851,7 @@ fn timed_loop(
             None
         };
         let res = on_control_thread(args, move |g| {
-            control_loop(controller, sets, periods, period_us).map(|s| (s, g))
+            control_loop(controller, sets, periods, period_us, cpu).map(|s| (s, g))
         });
         stop.store(true, Ordering::Relaxed);
         let frames = match loader {
@@ -803,6 +870,7 @@ fn timed_loop(
         skipped,
         alloc_total,
         alloc_max,
+        interrupts,
     } = samples;
     let raw = wake_us.clone();
     let l = ControlLoop {
@@ -812,7 +880,9 @@ fn timed_loop(
         steal_ms: steal0.zip(steal_ms(args.control_cpu)).map(|(a, b)| b - a),
         cpu: args.control_cpu,
         rt: granted,
+        wakeup_histogram_us: histogram_1us(&wake_us),
         wakeup_us: Stats::of(&mut wake_us),
+        control_cpu_interrupts: interrupts,
         step_us: Stats::of(&mut step_us),
         overruns,
         skipped_deadlines: skipped,
@@ -1123,6 +1193,42 @@ mod tests {
             };
             assert_eq!(timed.step(&input).unwrap(), plain.step(&input).unwrap());
         }
+    }
+
+    #[test]
+    fn interrupts_of_one_cpu_by_row() {
+        let before = "           CPU0       CPU1\n  \
+             1:          9          0   IO-APIC    1-edge      i8042\n \
+            LOC:    1000    2000   Local timer interrupts\n \
+            ERR:          0\n \
+            TLB:       5       7   TLB shootdowns\n";
+        let after = before.replace("1000", "1013").replace("    7 ", "    9 ");
+        let (b0, a0) = (
+            parse_cpu_interrupts(before, 0),
+            parse_cpu_interrupts(&after, 0),
+        );
+        assert_eq!(b0.get("LOC"), Some(&1000));
+        assert_eq!(b0.get("1"), Some(&9));
+        assert_eq!(b0.get("ERR"), Some(&0));
+        let d0 = interrupt_delta(&b0, &a0);
+        assert_eq!(
+            d0.into_iter().collect::<Vec<_>>(),
+            [("LOC".to_string(), 13)]
+        );
+        let d1 = interrupt_delta(
+            &parse_cpu_interrupts(before, 1),
+            &parse_cpu_interrupts(&after, 1),
+        );
+        assert_eq!(d1.into_iter().collect::<Vec<_>>(), [("TLB".to_string(), 2)]);
+        // ERR has no CPU1 column; an absent CPU gives nothing.
+        assert!(!parse_cpu_interrupts(before, 1).contains_key("ERR"));
+        assert!(parse_cpu_interrupts(before, 2).is_empty());
+    }
+
+    #[test]
+    fn one_microsecond_buckets() {
+        let h = histogram_1us(&[0.2, 12.9, 12.1, 13.0, 250.5]);
+        assert_eq!(h, vec![[0, 1], [12, 2], [13, 1], [250, 1]]);
     }
 
     #[test]
