@@ -130,6 +130,29 @@ pub fn apply_realtime(policy: &RtPolicy, task: &str) -> RtGranted {
     g
 }
 
+/// Runs `f` on a short-lived thread pinned to `cpu` (`None`: not pinned) and
+/// returns its result. Threads that `f` starts inherit the pin: loading the
+/// network here keeps the split encoder's workers on the perception core
+/// instead of wherever the loading thread was allowed to run (the control
+/// core included). A refused pin is logged, as in [`apply_realtime`].
+pub fn on_cpu<T: Send>(cpu: Option<usize>, task: &str, f: impl FnOnce() -> T + Send) -> T {
+    let policy = RtPolicy {
+        fifo_priority: 0,
+        cpu,
+        mlockall: false,
+    };
+    std::thread::scope(|sc| {
+        let h = sc.spawn(move || {
+            apply_realtime(&policy, task);
+            f()
+        });
+        match h.join() {
+            Ok(v) => v,
+            Err(panic) => std::panic::resume_unwind(panic),
+        }
+    })
+}
+
 /// Counts deadline overruns and latches a fault after `k` in a row.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct OverrunMonitor {
@@ -313,5 +336,36 @@ mod tests {
             "test",
         );
         assert!(!g.fifo && !g.mlocked);
+    }
+
+    /// CPUs the calling thread may run on.
+    fn affinity() -> Vec<usize> {
+        // SAFETY: cpu_set_t is plain data, written by the kernel.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
+                0
+            );
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect()
+        }
+    }
+
+    #[test]
+    fn threads_started_on_a_pinned_loader_inherit_its_cpu() {
+        let allowed = affinity();
+        let cpu = *allowed.last().unwrap();
+        let (own, child) = on_cpu(Some(cpu), "test loader", || {
+            let child = std::thread::spawn(affinity).join().unwrap();
+            (affinity(), child)
+        });
+        assert_eq!(own, [cpu]);
+        assert_eq!(child, [cpu], "a worker started by the loader keeps its pin");
+        // The caller is untouched, and `None` pins nothing.
+        assert_eq!(affinity(), allowed);
+        assert_eq!(on_cpu(None, "test", affinity), allowed);
+        assert_eq!(on_cpu(None, "test", || 7), 7);
     }
 }

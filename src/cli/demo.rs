@@ -86,6 +86,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "scripted" => false,
         other => anyhow::bail!("--perception {other}: expected `model` or `scripted`"),
     };
+    // The network's executor threads inherit the perception thread's
+    // affinity, so it is pinned only when it runs single-threaded.
+    let perception_cpu = (!use_model || args.threads <= 1).then_some(1);
     // The network is loaded (and exported if missing) before the vehicle's clock starts.
     let mut warm_latency_ms = 0.0f64;
     let mut warm_up = |mut engine: neat_perception::Perception| -> anyhow::Result<_> {
@@ -109,13 +112,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .unwrap_or_else(|| args.out.join("model-seed1"));
         ensure_seeded_model(&dir)?;
         let t0 = std::time::Instant::now();
-        let engine = neat_perception::Perception::load(
-            &dir,
-            neat_perception::PerceptionOptions {
-                threads: args.threads,
-                ..Default::default()
-            },
-        )
+        // On the perception core, so that the encoder workers it starts stay there.
+        let engine = neat_runtime::rt::on_cpu(perception_cpu, "perception load", || {
+            neat_perception::Perception::load(
+                &dir,
+                neat_perception::PerceptionOptions {
+                    threads: args.threads,
+                    ..Default::default()
+                },
+            )
+        })
         .with_context(|| format!("loading the model {}", dir.display()))?;
         println!(
             "model              {} loaded in {:.1} s ({} attention iterations, {} thread(s))",
@@ -178,11 +184,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cpu: Some(0),
         mlockall: true,
     };
-    // The network's executor threads inherit the perception thread's
-    // affinity, so it is pinned only when it runs single-threaded.
     opts.rt_perception = RtPolicy {
         fifo_priority: 0,
-        cpu: (!use_model || args.threads <= 1).then_some(1),
+        cpu: perception_cpu,
         mlockall: false,
     };
     realtime::install_signal_handlers()?;

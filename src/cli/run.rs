@@ -64,13 +64,19 @@ pub fn perception_from_config(
             )))
         }
         _ => {
-            let engine = neat_perception::Perception::load(
-                &p.model_dir,
-                neat_perception::PerceptionOptions {
-                    threads: p.threads,
-                    ..Default::default()
-                },
-            )
+            // Loaded on the perception core, so that the split encoder's
+            // workers stay off the control core. A multi-threaded engine is
+            // left unpinned: its executor threads should spread.
+            let cpu = cfg.realtime.perception.cpu.filter(|_| p.threads <= 1);
+            let engine = neat_runtime::rt::on_cpu(cpu, "perception load", || {
+                neat_perception::Perception::load(
+                    &p.model_dir,
+                    neat_perception::PerceptionOptions {
+                        threads: p.threads,
+                        ..Default::default()
+                    },
+                )
+            })
             .with_context(|| format!("perception.model_dir {}", p.model_dir.display()))?;
             controller = engine.config().controller;
             let source: Box<dyn neat_perception::FrameSource + Send> = if p.source == "synthetic" {
