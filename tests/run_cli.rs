@@ -168,3 +168,36 @@ fn demo_with_the_seeded_model_runs_the_whole_stack() {
     // Supervisor invariant on everything sent: never throttle and brake together.
     assert!(recs.iter().all(|r| r.throttle == 0.0 || r.brake == 0.0));
 }
+
+#[test]
+fn run_refuses_a_perception_age_limit_shorter_than_one_frame() {
+    // 50 ms (the shortest the config allows, one control period) is far below
+    // one frame of the network on a CPU: every result would be stale, so the
+    // runtime must refuse to start and name the setting, before any frame is sent.
+    let dir = tempfile::tempdir().unwrap();
+    let model = seeded_model(dir.path());
+    let cfg = write_config(dir.path(), &model);
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let text = text.replace(
+        "max_perception_age_ms = 8000.0",
+        "max_perception_age_ms = 50.0",
+    );
+    assert!(text.contains("max_perception_age_ms = 50.0"));
+    std::fs::write(&cfg, text).unwrap();
+    let out = neat_rt()
+        .args(["run", "--ticks", "5", "--config"])
+        .arg(&cfg)
+        .output()
+        .expect("run neat-rt run");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "must refuse: {stderr}");
+    assert!(
+        stderr.contains("control.max_perception_age_ms = 50 ms")
+            && stderr.contains("warm-up frames"),
+        "the error names the setting and the measured frame: {stderr}"
+    );
+    assert!(
+        !dir.path().join("telemetry.bin").exists(),
+        "nothing ran: {stderr}"
+    );
+}

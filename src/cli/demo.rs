@@ -90,21 +90,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // affinity, so it is pinned only when it runs single-threaded.
     let perception_cpu = (!use_model || args.threads <= 1).then_some(1);
     // The network is loaded (and exported if missing) before the vehicle's clock starts.
-    let mut warm_latency_ms = 0.0f64;
-    let mut warm_up = |mut engine: neat_perception::Perception| -> anyhow::Result<_> {
-        // Two untimed frames (caches, allocator), then the plan grid is reset.
-        let mut src = neat_perception::SyntheticSource::new(400, 300, None);
-        let mut frame = neat_perception::CameraFrame::blank(400, 300);
-        for _ in 0..2 {
-            use neat_perception::FrameSource;
-            src.next_frame(&mut frame)?;
-            let t0 = std::time::Instant::now();
-            engine.run(&frame)?;
-            warm_latency_ms = warm_latency_ms.max(t0.elapsed().as_secs_f64() * 1e3);
-        }
-        engine.reset();
-        Ok(engine)
-    };
+    let mut warm: Option<super::run::WarmUp> = None;
     let engine = if use_model {
         let dir = args
             .model
@@ -130,7 +116,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             engine.config().attention_iters,
             args.threads
         );
-        Some(warm_up(engine)?)
+        let mut engine = engine;
+        warm = Some(super::run::warm_up(&mut engine)?);
+        Some(engine)
     } else {
         None
     };
@@ -161,7 +149,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.perception.mode = if use_model { "model" } else { "scripted" }.into();
     if let Some(age) = args.max_perception_age_ms {
         cfg.control.max_perception_age_ms = age;
-    } else if use_model {
+        if let Some(w) = &warm {
+            super::run::check_perception_age(age, w).context("--max-perception-age-ms")?;
+        }
+    } else if let Some(w) = &warm {
+        let warm_latency_ms = w.slowest_ms;
         // A result is used until the next one lands: age up to about two
         // frame latencies. Allow 3x the warm-up latency (1..10 s), so the
         // demo shows the pipeline rather than a stale-perception stop on a

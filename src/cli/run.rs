@@ -48,6 +48,55 @@ pub fn straight_script(
     }
 }
 
+/// Frame times of the network's warm-up, ms.
+#[derive(Debug, Clone, Copy)]
+pub struct WarmUp {
+    /// The fastest warm-up frame.
+    pub fastest_ms: f64,
+    /// The slowest warm-up frame (the first: caches, first allocations).
+    pub slowest_ms: f64,
+}
+
+/// Runs two frames of a synthetic source through the network before the
+/// loop starts (first allocations, caches), times them, and resets the plan
+/// grid so the run starts as if nothing had been seen.
+pub fn warm_up(engine: &mut neat_perception::Perception) -> anyhow::Result<WarmUp> {
+    use neat_perception::FrameSource;
+    let mut src = neat_perception::SyntheticSource::new(400, 300, None);
+    let mut frame = neat_perception::CameraFrame::blank(400, 300);
+    let (mut fastest_ms, mut slowest_ms) = (f64::INFINITY, 0.0f64);
+    for _ in 0..2 {
+        src.next_frame(&mut frame)?;
+        let t0 = std::time::Instant::now();
+        engine.run(&frame).context("perception warm-up frame")?;
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        fastest_ms = fastest_ms.min(ms);
+        slowest_ms = slowest_ms.max(ms);
+    }
+    engine.reset();
+    Ok(WarmUp {
+        fastest_ms,
+        slowest_ms,
+    })
+}
+
+/// Refuses a freshness limit that no result can meet: a result is at least
+/// one frame old when it lands, so with `control.max_perception_age_ms`
+/// below the fastest warm-up frame every result would be stale and the
+/// vehicle would never leave the safe stop.
+pub fn check_perception_age(limit_ms: f64, warm: &WarmUp) -> anyhow::Result<()> {
+    if warm.fastest_ms > limit_ms {
+        anyhow::bail!(
+            "control.max_perception_age_ms = {limit_ms} ms is shorter than one perception frame on \
+             this machine ({:.0} ms, the fastest of two warm-up frames): every result would arrive \
+             stale and the vehicle would stay in safe stop; raise the limit or give perception \
+             more threads or faster compute",
+            warm.fastest_ms
+        );
+    }
+    Ok(())
+}
+
 /// Builds the configured perception source.
 pub fn perception_from_config(
     cfg: &RuntimeConfig,
@@ -68,7 +117,7 @@ pub fn perception_from_config(
             // workers stay off the control core. A multi-threaded engine is
             // left unpinned: its executor threads should spread.
             let cpu = cfg.realtime.perception.cpu.filter(|_| p.threads <= 1);
-            let engine = neat_runtime::rt::on_cpu(cpu, "perception load", || {
+            let mut engine = neat_runtime::rt::on_cpu(cpu, "perception load", || {
                 neat_perception::Perception::load(
                     &p.model_dir,
                     neat_perception::PerceptionOptions {
@@ -78,6 +127,8 @@ pub fn perception_from_config(
                 )
             })
             .with_context(|| format!("perception.model_dir {}", p.model_dir.display()))?;
+            let warm = warm_up(&mut engine)?;
+            check_perception_age(cfg.control.max_perception_age_ms, &warm)?;
             controller = engine.config().controller;
             let source: Box<dyn neat_perception::FrameSource + Send> = if p.source == "synthetic" {
                 Box::new(neat_perception::SyntheticSource::new(400, 300, None))
@@ -206,4 +257,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     .with_context(|| format!("can.interface {}", cfg.can.interface))?;
     print_summary(&summary, opts.params.period_ns);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn perception_age_limit_below_one_frame_is_refused_by_name() {
+        let warm = WarmUp {
+            fastest_ms: 412.0,
+            slowest_ms: 530.0,
+        };
+        assert!(check_perception_age(500.0, &warm).is_ok());
+        let e = check_perception_age(250.0, &warm).unwrap_err().to_string();
+        assert!(e.contains("control.max_perception_age_ms = 250 ms"), "{e}");
+        assert!(e.contains("412 ms"), "{e}");
+    }
 }
