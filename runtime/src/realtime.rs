@@ -3,7 +3,7 @@
 //! | task | thread | priority | period |
 //! |---|---|---|---|
 //! | control | dedicated, SCHED_FIFO `rt_control.fifo_priority`, pinned | highest | `period` (50 ms), absolute deadlines |
-//! | CAN I/O | tokio current-thread runtime on its own thread | SCHED_FIFO control - 10 (when control has FIFO) | event-driven rx, tx drained every 1 ms |
+//! | CAN I/O | tokio current-thread runtime on its own thread | SCHED_FIFO control - 10 (when control has FIFO) | event-driven: rx frames, and tx when control rings the [`TxDoorbell`] (10 ms backstop) |
 //! | perception | dedicated, pinned to another core | normal (or FIFO below control) | as fast as it can |
 //! | logger | dedicated, niced | lowest | drains rings every 20 ms |
 //!
@@ -29,6 +29,38 @@ pub const RX_SLOTS: usize = 256;
 pub const TX_SLOTS: usize = 16;
 /// Capacity (slots) of the telemetry ring control -> logger.
 pub const TELEMETRY_SLOTS: usize = 512;
+/// How often the CAN I/O task drains the transmit queue without being rung
+/// (a safety net; normally the doorbell sends each tick's frames at once).
+/// Where no eventfd can be had, the task polls every 1 ms instead.
+pub const TX_BACKSTOP: std::time::Duration = std::time::Duration::from_millis(10);
+
+/// Wakes the CAN I/O task as soon as the control task has queued frames,
+/// instead of at its next poll: an eventfd. Ringing is one non-blocking
+/// `write` (no lock, no allocation, never blocks: with the counter saturated
+/// a wake-up is already pending); the I/O task awaits it on its tokio reactor.
+/// Hand-written over `nix`'s eventfd because tokio has no cross-thread wake-up
+/// that a non-async real-time thread can trigger without taking a lock.
+pub struct TxDoorbell(nix::sys::eventfd::EventFd);
+
+impl TxDoorbell {
+    /// A new doorbell; `None` where the kernel refuses an eventfd.
+    pub fn new() -> Option<Self> {
+        use nix::sys::eventfd::{EfdFlags, EventFd};
+        EventFd::from_flags(EfdFlags::EFD_NONBLOCK | EfdFlags::EFD_CLOEXEC)
+            .ok()
+            .map(Self)
+    }
+
+    /// Signals that frames are waiting (real-time safe).
+    pub fn ring(&self) {
+        let _ = self.0.write(1);
+    }
+
+    /// Takes the pending rings (non-blocking; nothing pending is fine).
+    fn clear(&self) {
+        let _ = self.0.read();
+    }
+}
 
 /// A receive-path event as it crosses the queue (Copy, no heap).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -218,6 +250,13 @@ where
 
     // Open the bus first so that a missing interface is an error, not a hang.
     let (bus_ok_tx, bus_ok_rx) = std::sync::mpsc::channel::<Result<(), CanError>>();
+    let bell = TxDoorbell::new();
+    if bell.is_none() {
+        tracing::warn!(
+            "no eventfd for the CAN transmit doorbell; polling the transmit queue every 1 ms"
+        );
+    }
+    let bell = bell.as_ref();
 
     let result = std::thread::scope(|s| {
         let c = &c;
@@ -226,7 +265,7 @@ where
             .name("neat-can-io".into())
             .spawn_scoped(s, move || {
                 let _ = apply_realtime(&can_io_policy(&opts.rt_control), "CAN I/O");
-                can_io(open_bus, rx_prod, tx_cons, c, bus_ok_tx)
+                can_io(open_bus, rx_prod, tx_cons, c, bus_ok_tx, bell, TX_BACKSTOP)
             })
             .map_err(|_| CanError::InterfaceDown)?;
         match bus_ok_rx.recv() {
@@ -292,13 +331,21 @@ where
                     &mut logger,
                     granted,
                     c,
+                    bell,
                 );
                 c.done.store(true, Ordering::SeqCst);
+                // Wake the I/O task: it sends what is left and ends.
+                if let Some(b) = bell {
+                    b.ring();
+                }
                 out
             })
             .map_err(|_| CanError::InterfaceDown)?;
         let ctl = control.join();
         c.done.store(true, Ordering::SeqCst);
+        if let Some(b) = bell {
+            b.ring();
+        }
         let _ = io.join();
         let perception_frames = perc.join().unwrap_or(0);
         let (wake, faults_seen, final_state) = logger.join().unwrap_or_default();
@@ -352,6 +399,7 @@ fn control_task(
     log: &mut RtLogger<'_>,
     granted: RtGranted,
     c: &Counters,
+    bell: Option<&TxDoorbell>,
 ) -> (u64, u64, u64, RtGranted, u64) {
     let p = opts.params;
     let start = monotonic_ns();
@@ -391,6 +439,9 @@ fn control_task(
             if tx.enqueue(*f).is_err() {
                 c.tx_dropped.fetch_add(1, Ordering::Relaxed);
             }
+        }
+        if let (false, Some(b)) = (frames.is_empty(), bell) {
+            b.ring();
         }
         let _ = tel.enqueue(rec);
         let vin = core.link().last_inputs();
@@ -520,6 +571,8 @@ fn can_io<T, R, F>(
     mut tx_q: heapless::spsc::Consumer<'_, CanFrame, TX_SLOTS>,
     c: &Counters,
     ready: std::sync::mpsc::Sender<Result<(), CanError>>,
+    bell: Option<&TxDoorbell>,
+    backstop: std::time::Duration,
 ) where
     T: CanTx,
     R: CanRx,
@@ -551,31 +604,83 @@ fn can_io<T, R, F>(
                 c.rx_dropped.fetch_add(1, Ordering::Relaxed);
             }
         };
-        let mut tick = tokio::time::interval(std::time::Duration::from_millis(1));
+        // The doorbell's fd on this thread's reactor (`None`: poll every 1 ms).
+        let bell_fd = bell.and_then(|b| {
+            use std::os::fd::AsFd;
+            // SAFETY: the fd is borrowed from the doorbell, which outlives this
+            // task (it lives in `run`'s frame, this runtime ends inside it), so
+            // it stays open and the same description while registered.
+            unsafe {
+                tokio::io::unix::AsyncFd::register_with_interest(
+                    b.0.as_fd(),
+                    tokio::io::Interest::READABLE,
+                )
+            }
+            .ok()
+            .map(|fd| (b, fd))
+        });
+        let period = if bell_fd.is_some() {
+            backstop
+        } else {
+            std::time::Duration::from_millis(1)
+        };
+        // First tick one period out: frames go when rung, not on a start-up tick.
+        let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        // Sends every queued frame; true once control has stopped and all is sent.
+        let mut drain = |tx: &mut T, push: &mut dyn FnMut(RxItem)| -> bool {
+            let mut down = false;
+            while let Some(f) = tx_q.dequeue() {
+                match tx.try_send(&f) {
+                    Ok(()) => {
+                        c.frames_sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(CanError::InterfaceDown) => {
+                        c.tx_errors.fetch_add(1, Ordering::Relaxed);
+                        down = true;
+                    }
+                    Err(_) => {
+                        c.tx_errors.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+            if down {
+                push(RxItem::Down);
+            }
+            if c.done.load(Ordering::SeqCst) {
+                // Control has stopped: its last frames are in the queue or
+                // already sent.
+                while let Some(f) = tx_q.dequeue() {
+                    if tx.try_send(&f).is_ok() {
+                        c.frames_sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                return true;
+            }
+            false
+        };
         loop {
             tokio::select! {
                 biased;
-                _ = tick.tick() => {
-                    let mut down = false;
-                    while let Some(f) = tx_q.dequeue() {
-                        match tx.try_send(&f) {
-                            Ok(()) => { c.frames_sent.fetch_add(1, Ordering::Relaxed); }
-                            Err(CanError::InterfaceDown) => { c.tx_errors.fetch_add(1, Ordering::Relaxed); down = true; }
-                            Err(_) => { c.tx_errors.fetch_add(1, Ordering::Relaxed); }
-                        }
-                    }
-                    if down {
-                        push(RxItem::Down);
-                    }
-                    if c.done.load(Ordering::SeqCst) {
-                        // Control has stopped: its last frames are in the queue
-                        // or already sent.
-                        while let Some(f) = tx_q.dequeue() {
-                            if tx.try_send(&f).is_ok() {
-                                c.frames_sent.fetch_add(1, Ordering::Relaxed);
+                rung = async {
+                    match &bell_fd {
+                        Some((b, fd)) => match fd.readable().await {
+                            Ok(mut guard) => {
+                                b.clear();
+                                guard.clear_ready();
                             }
-                        }
+                            Err(_) => std::future::pending::<()>().await,
+                        },
+                        None => std::future::pending::<()>().await,
+                    }
+                } => {
+                    let () = rung;
+                    if drain(&mut tx, &mut push) {
+                        break;
+                    }
+                }
+                _ = tick.tick() => {
+                    if drain(&mut tx, &mut push) {
                         break;
                     }
                 }
@@ -585,4 +690,106 @@ fn can_io<T, R, F>(
             }
         }
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use neat_can::{CanId, VirtualBus};
+    use std::time::{Duration, Instant};
+
+    /// Frames seen by `rx` within `wait` (polled every 1 ms).
+    fn frames_within(rx: &mut neat_can::VirtualRx, wait: Duration) -> Vec<CanFrame> {
+        let t0 = Instant::now();
+        let mut got = Vec::new();
+        while t0.elapsed() < wait {
+            while let Some(ev) = rx.try_recv() {
+                if let Ok(RxEvent::Frame(f)) = ev {
+                    got.push(f);
+                }
+            }
+            if !got.is_empty() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        got
+    }
+
+    #[test]
+    fn queued_frames_leave_when_the_doorbell_rings_not_at_the_backstop() {
+        let bus = VirtualBus::new(64);
+        let node = bus.open(&[], false);
+        let (_otx, mut observer) = bus.open(&[], false);
+        let mut tx_q: Spsc<CanFrame, TX_SLOTS> = Spsc::new();
+        let mut rx_q: Spsc<(RxItem, u64), RX_SLOTS> = Spsc::new();
+        let (mut tx_prod, tx_cons) = tx_q.split();
+        let (rx_prod, _rx_cons) = rx_q.split();
+        let c = Counters {
+            done: AtomicBool::new(false),
+            frames_sent: AtomicU64::new(0),
+            tx_errors: AtomicU64::new(0),
+            tx_dropped: AtomicU64::new(0),
+            rx_dropped: AtomicU64::new(0),
+            control_log_dropped: AtomicU64::new(0),
+            perception_log_dropped: AtomicU64::new(0),
+        };
+        let bell = TxDoorbell::new().expect("eventfd");
+        let frame = |b: u8| CanFrame::new(CanId::standard(0x101).unwrap(), &[b]).unwrap();
+        std::thread::scope(|s| {
+            let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+            let (c, bell) = (&c, &bell);
+            // A backstop of an hour: only the doorbell can send within this test.
+            let io = s.spawn(move || {
+                can_io(
+                    move || Ok(node),
+                    rx_prod,
+                    tx_cons,
+                    c,
+                    ready_tx,
+                    Some(bell),
+                    Duration::from_secs(3600),
+                )
+            });
+            ready_rx.recv().unwrap().unwrap();
+            // A failed assertion must still end the I/O task, or the scope
+            // would wait for it for the backstop's hour.
+            struct EndIo<'a>(&'a Counters, &'a TxDoorbell);
+            impl Drop for EndIo<'_> {
+                fn drop(&mut self) {
+                    self.0.done.store(true, Ordering::SeqCst);
+                    self.1.ring();
+                }
+            }
+            let _end = EndIo(c, bell);
+            // Queued but not rung: stays queued.
+            tx_prod.enqueue(frame(1)).unwrap();
+            assert!(frames_within(&mut observer, Duration::from_millis(200)).is_empty());
+            assert_eq!(c.frames_sent.load(Ordering::SeqCst), 0);
+            // Rung: sent (the wait is only a liveness bound).
+            bell.ring();
+            let got = frames_within(&mut observer, Duration::from_secs(30));
+            assert_eq!(got.len(), 1);
+            assert_eq!(got[0].payload(), &[1]);
+            // Two rings before the task wakes are one wake-up; both frames go.
+            tx_prod.enqueue(frame(2)).unwrap();
+            tx_prod.enqueue(frame(3)).unwrap();
+            bell.ring();
+            bell.ring();
+            let mut got = frames_within(&mut observer, Duration::from_secs(30));
+            got.extend(frames_within(&mut observer, Duration::from_millis(50)));
+            assert_eq!(
+                got.iter().map(|f| f.payload()[0]).collect::<Vec<_>>(),
+                [2, 3]
+            );
+            // Shutdown: the last frame goes out and the task ends on the ring alone.
+            tx_prod.enqueue(frame(4)).unwrap();
+            c.done.store(true, Ordering::SeqCst);
+            bell.ring();
+            io.join().unwrap();
+            assert_eq!(c.frames_sent.load(Ordering::SeqCst), 4);
+            let got = frames_within(&mut observer, Duration::from_secs(30));
+            assert_eq!(got.iter().map(|f| f.payload()[0]).collect::<Vec<_>>(), [4]);
+        });
+    }
 }
