@@ -7,10 +7,11 @@
 //! Logs are a tooling path (recording, replay, inspection with can-utils),
 //! not the control tick, so they may allocate.
 
-use crate::frame::{CanFrame, CanId, RxEvent};
+use crate::frame::RxEvent;
+use crate::socketcan_bus::{data_event, error_event, id_of, to_socketcan};
 use crate::CanError;
 use socketcan::dump::CanDumpRecord;
-use socketcan::{CanAnyFrame, EmbeddedFrame, Frame};
+use socketcan::CanAnyFrame;
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 
@@ -32,23 +33,7 @@ impl LogRecord {
     /// The line in `candump -l` spelling (no newline).
     pub fn to_line(&self) -> Result<String, CanError> {
         let frame = match self.event {
-            RxEvent::Frame(f) => {
-                let id: socketcan::Id = match f.id {
-                    CanId::Standard(v) => socketcan::StandardId::new(v)
-                        .ok_or(CanError::InvalidId {
-                            raw: u32::from(v),
-                            bits: 11,
-                        })?
-                        .into(),
-                    CanId::Extended(v) => socketcan::ExtendedId::new(v)
-                        .ok_or(CanError::InvalidId { raw: v, bits: 29 })?
-                        .into(),
-                };
-                let d = socketcan::CanDataFrame::new(id, f.payload()).ok_or(CanError::TooLong {
-                    len: f.payload().len(),
-                })?;
-                CanAnyFrame::Normal(d)
-            }
+            RxEvent::Frame(f) => CanAnyFrame::Normal(to_socketcan(&f)?),
             RxEvent::Error(e) => {
                 let ef = socketcan::CanErrorFrame::new_error(e.class & !CAN_ERR_FLAG, &e.data)
                     .map_err(|_| CanError::InvalidId {
@@ -68,14 +53,6 @@ impl LogRecord {
     }
 }
 
-fn id_of(f: &impl Frame) -> CanId {
-    if f.is_extended() {
-        CanId::Extended(f.raw_id())
-    } else {
-        CanId::Standard(f.raw_id() as u16)
-    }
-}
-
 /// Parses one log line (1-based `line` number for errors).
 pub fn parse_line(text: &str, line: usize) -> Result<LogRecord, CanError> {
     let bad = |reason: String| CanError::LogParse { line, reason };
@@ -86,26 +63,8 @@ pub fn parse_line(text: &str, line: usize) -> Result<LogRecord, CanError> {
         Err(e) => return Err(bad(format!("{e} in `{}`", text.trim_end()))),
     };
     let event = match rec.frame {
-        CanAnyFrame::Normal(d) => {
-            let mut data = [0u8; 8];
-            let p = d.data();
-            data[..p.len()].copy_from_slice(p);
-            RxEvent::Frame(CanFrame {
-                id: id_of(&d),
-                len: p.len() as u8,
-                data,
-            })
-        }
-        CanAnyFrame::Error(e) => {
-            let mut data = [0u8; 8];
-            let p = e.data();
-            let n = p.len().min(8);
-            data[..n].copy_from_slice(&p[..n]);
-            RxEvent::Error(crate::frame::BusErrorFrame {
-                class: e.error_bits(),
-                data,
-            })
-        }
+        CanAnyFrame::Normal(d) => data_event(&d),
+        CanAnyFrame::Error(e) => error_event(&e),
         CanAnyFrame::Remote(r) => {
             return Err(bad(format!(
                 "remote frame {} is not part of the contract",
@@ -223,7 +182,7 @@ impl CandumpWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::BusErrorFrame;
+    use crate::frame::{BusErrorFrame, CanFrame, CanId};
 
     #[test]
     fn parses_candump_l_lines() {

@@ -148,7 +148,8 @@ fn iface_is_up(iface: &str) -> bool {
         .is_some_and(|flags| flags & 1 != 0)
 }
 
-fn to_socketcan(frame: &CanFrame) -> Result<socketcan::CanDataFrame, CanError> {
+/// Our frame as a socketcan data frame (shared with the candump writer).
+pub(crate) fn to_socketcan(frame: &CanFrame) -> Result<socketcan::CanDataFrame, CanError> {
     let id: socketcan::Id = match frame.id {
         CanId::Standard(v) => socketcan::StandardId::new(v)
             .ok_or(CanError::InvalidId {
@@ -165,7 +166,8 @@ fn to_socketcan(frame: &CanFrame) -> Result<socketcan::CanDataFrame, CanError> {
     })
 }
 
-fn id_of(f: &impl Frame) -> CanId {
+/// The identifier of any socketcan frame in our spelling.
+pub(crate) fn id_of(f: &impl Frame) -> CanId {
     if f.is_extended() {
         CanId::Extended(f.raw_id())
     } else {
@@ -173,34 +175,42 @@ fn id_of(f: &impl Frame) -> CanId {
     }
 }
 
+/// The first 8 bytes of `p`, zero-padded, and how many there were.
+fn classic_payload(p: &[u8]) -> ([u8; 8], u8) {
+    let mut data = [0u8; 8];
+    let n = p.len().min(8);
+    data[..n].copy_from_slice(&p[..n]);
+    (data, n as u8)
+}
+
+/// A socketcan data frame as our event (shared with the candump reader).
+pub(crate) fn data_event(d: &socketcan::CanDataFrame) -> RxEvent {
+    let (data, len) = classic_payload(d.data());
+    RxEvent::Frame(CanFrame {
+        id: id_of(d),
+        len,
+        data,
+    })
+}
+
+/// A socketcan error frame as our event (shared with the candump reader).
+pub(crate) fn error_event(e: &socketcan::CanErrorFrame) -> RxEvent {
+    let (data, _) = classic_payload(e.data());
+    RxEvent::Error(BusErrorFrame {
+        class: e.error_bits(),
+        data,
+    })
+}
+
 /// Converts a received socketcan frame into our event type.
 pub(crate) fn from_socketcan(f: &socketcan::CanFrame) -> Result<RxEvent, CanError> {
     match f {
-        socketcan::CanFrame::Data(d) => {
-            let mut data = [0u8; 8];
-            let p = d.data();
-            let n = p.len().min(8);
-            data[..n].copy_from_slice(&p[..n]);
-            Ok(RxEvent::Frame(CanFrame {
-                id: id_of(d),
-                len: n as u8,
-                data,
-            }))
-        }
+        socketcan::CanFrame::Data(d) => Ok(data_event(d)),
         socketcan::CanFrame::Remote(r) => Err(CanError::UnsupportedFrame {
             id: id_of(r),
             kind: "remote",
         }),
-        socketcan::CanFrame::Error(e) => {
-            let mut data = [0u8; 8];
-            let p = e.data();
-            let n = p.len().min(8);
-            data[..n].copy_from_slice(&p[..n]);
-            Ok(RxEvent::Error(BusErrorFrame {
-                class: e.error_bits(),
-                data,
-            }))
-        }
+        socketcan::CanFrame::Error(e) => Ok(error_event(e)),
     }
 }
 
