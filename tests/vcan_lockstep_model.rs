@@ -87,8 +87,10 @@ fn drive<T: CanTx, R: CanRx>(
 
     let controller = perception.engine().config().controller;
     // The network runs every 10th tick (500 ms): results may be up to 1 s old.
-    let mut params = ControlParams::default();
-    params.max_perception_age_ns = 1_000_000_000;
+    let params = ControlParams {
+        max_perception_age_ns: 1_000_000_000,
+        ..Default::default()
+    };
     let period_ns = params.period_ns;
     // Perception every 10th tick; results stamped 40 ms after capture.
     let mut ls = Lockstep::new(params, &controller, perception, 0, 10, 40_000_000);

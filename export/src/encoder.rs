@@ -164,7 +164,7 @@ fn io_dims(specs: &[neat_models::TensorSpec], i: usize) -> Vec<IoDim> {
 fn check_config(cfg: &NeatConfig) -> Result<(), ExportError> {
     cfg.validate()?;
     let grid = (cfg.crop_px / 32) as usize;
-    if grid % cfg.vert_anchors != 0 || grid % cfg.horz_anchors != 0 {
+    if !grid.is_multiple_of(cfg.vert_anchors) || !grid.is_multiple_of(cfg.horz_anchors) {
         return Err(ExportError::Unsupported(format!(
             "adaptive average pool from {grid}x{grid} to {}x{} needs crop_px/32 divisible by the anchors",
             cfg.vert_anchors, cfg.horz_anchors

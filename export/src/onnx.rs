@@ -239,6 +239,9 @@ impl GraphBuilder {
 
     /// 2-D convolution `x * w + b` with square kernel `k`, equal strides and
     /// symmetric padding; `w` (`[K, C, k, k]`) and `b` (`[K]`) become initializers.
+    // One argument per ONNX Conv attribute or operand; a parameter struct would
+    // only rename them at the three call sites.
+    #[allow(clippy::too_many_arguments)]
     pub fn conv2d(
         &mut self,
         prefix: &str,

@@ -247,7 +247,7 @@ impl NeatConfig {
         if self.scale == 0 {
             return Err(invalid("scale", self.scale, "must be >= 1"));
         }
-        if self.crop_px == 0 || self.crop_px % 32 != 0 {
+        if self.crop_px == 0 || !self.crop_px.is_multiple_of(32) {
             return Err(invalid(
                 "crop_px",
                 self.crop_px,
@@ -285,7 +285,7 @@ impl NeatConfig {
                 "must be 512 (ResNet-34 layer4 width)",
             ));
         }
-        if self.n_head == 0 || self.n_embd % self.n_head != 0 {
+        if self.n_head == 0 || !self.n_embd.is_multiple_of(self.n_head) {
             return Err(invalid("n_head", self.n_head, "must divide n_embd"));
         }
         if self.block_exp == 0 {

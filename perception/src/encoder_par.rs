@@ -271,7 +271,7 @@ impl ParallelEncoder {
         velocity: &Arc<Tensor>,
     ) -> Result<TValue, PerceptionError> {
         let slots = self.cameras.len();
-        if images.len() % slots.max(1) != 0 {
+        if !images.len().is_multiple_of(slots.max(1)) {
             return Err(PerceptionError::run(HEAD, "image buffer size mismatch"));
         }
         let plane = images.len() / slots;

@@ -290,7 +290,10 @@ impl ControlCore {
                 log.log(now, rtlog::id::TX_ERROR, &[input.tick, 0x120]);
             }
         }
-        if input.tick % u64::from(self.params.status_every.max(1)) == 0 {
+        if input
+            .tick
+            .is_multiple_of(u64::from(self.params.status_every.max(1)))
+        {
             if let Ok(f) = self.link.status_frame(
                 out.state,
                 faults,
@@ -356,7 +359,7 @@ mod tests {
                 self.t_ns += 10 * MS;
                 let t = self.t_ns;
                 let link = self.core.link_mut();
-                if t % (20 * MS) == 0 {
+                if t.is_multiple_of(20 * MS) {
                     let f = self.speed.protect(&VehicleSpeed {
                         speed_mps: 3.0,
                         yaw_rate_radps: 0.0,
@@ -370,14 +373,14 @@ mod tests {
                         link.on_event(Ok(RxEvent::Frame(self.hb.protect(&h).unwrap())), t);
                     }
                 }
-                if t % (100 * MS) == 0 {
+                if t.is_multiple_of(100 * MS) {
                     let r = RouteTarget {
                         x_m: 0.0,
                         y_m: -8.0,
                     };
                     link.on_event(Ok(RxEvent::Frame(self.route.protect(&r).unwrap())), t);
                 }
-                if t % (50 * MS) == 0 {
+                if t.is_multiple_of(50 * MS) {
                     let p = PerceptionResult::new(
                         self.tick + 1,
                         t - 10 * MS,

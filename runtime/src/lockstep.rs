@@ -85,7 +85,7 @@ impl<P: PerceptionSource> Lockstep<P> {
     /// Advances the clock one period and runs one tick.
     pub fn step(&mut self, log: &mut RtLogger<'_>) -> (TickFrames, TickRecord) {
         let now = self.next_tick_ns();
-        if self.tick % self.perception_every == 0 {
+        if self.tick.is_multiple_of(self.perception_every) {
             let vin = self.core.link().last_inputs();
             let ego = EgoState {
                 now_ns: now,

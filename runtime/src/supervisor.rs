@@ -394,12 +394,16 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("supervisor.max_steer"));
-        let mut c = SupervisorConfig::default();
-        c.safe_stop_brake = 0.9;
-        c.max_brake = 0.5;
+        let c = SupervisorConfig {
+            safe_stop_brake: 0.9,
+            max_brake: 0.5,
+            ..Default::default()
+        };
         assert_eq!(c.validate().unwrap_err().field, "safe_stop_brake");
-        let mut c = SupervisorConfig::default();
-        c.max_steer_delta_per_tick = 0.0;
+        let c = SupervisorConfig {
+            max_steer_delta_per_tick: 0.0,
+            ..Default::default()
+        };
         assert_eq!(c.validate().unwrap_err().field, "max_steer_delta_per_tick");
     }
 
@@ -461,12 +465,14 @@ mod tests {
 
     #[test]
     fn absolute_limits() {
-        let mut c = SupervisorConfig::default();
-        c.max_steer = 0.5;
-        c.max_throttle = 0.4;
-        c.max_brake = 0.8;
-        c.safe_stop_brake = 0.5;
-        c.max_steer_delta_per_tick = 1.0;
+        let c = SupervisorConfig {
+            max_steer: 0.5,
+            max_throttle: 0.4,
+            max_brake: 0.8,
+            safe_stop_brake: 0.5,
+            max_steer_delta_per_tick: 1.0,
+            ..Default::default()
+        };
         let mut s = Supervisor::new(c);
         s.update(&inp(Faults::NONE, false, None));
         let wild = Actuation {

@@ -83,7 +83,7 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
         }
         frames_in.clear();
         veh.frames(t, &mut frames_in);
-        if t % 100_000_000 == 0 {
+        if t.is_multiple_of(100_000_000) {
             // Perception (outside the measured region).
             seq += 1;
             let ego = EgoState {
@@ -100,7 +100,7 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
             core.link_mut().on_event(Ok(RxEvent::Frame(*f)), t);
         }
         let mut ran = None;
-        if t % 50_000_000 == 0 {
+        if t.is_multiple_of(50_000_000) {
             let input = TickInput {
                 tick,
                 deadline_ns: t,

@@ -227,7 +227,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         }
                     }
                     n.poll(now_us, &controls, |f| vtx.try_send(f).map(|_| ()));
-                    if k % 20 == 0 {
+                    if k.is_multiple_of(20) {
                         lateral
                             .lock()
                             .unwrap_or_else(|e| e.into_inner())

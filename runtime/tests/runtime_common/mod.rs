@@ -92,7 +92,7 @@ impl SimVehicle {
     pub fn frames(&mut self, t_ns: u64, out: &mut Vec<CanFrame>) {
         let ms = t_ns / 1_000_000;
         self.last_t_ns = t_ns;
-        if ms % 20 == 0 {
+        if ms.is_multiple_of(20) {
             let muted = self.mute_speed_from_ns.is_some_and(|m| t_ns >= m);
             if !muted {
                 let mut f = self
@@ -117,7 +117,7 @@ impl SimVehicle {
                 .unwrap();
             out.push(f);
         }
-        if ms % 100 == 0 {
+        if ms.is_multiple_of(100) {
             let t = self.to_ego(self.x_m + 30.0, 0.0);
             out.push(
                 self.route_tx
@@ -300,7 +300,7 @@ impl Harness {
             .iter()
             .filter(|(t, _)| *t <= t_ns)
             .filter_map(|(_, f)| neat_can::decode::<neat_can::codec::RuntimeStatus>(f).ok())
-            .last()
+            .next_back()
             .map(|(s, _)| s.fault_bits)
     }
 }
