@@ -202,6 +202,7 @@ pub fn request_stop() {
     SIGNALLED.store(true, Ordering::SeqCst);
 }
 
+#[derive(Default)]
 struct Counters {
     done: AtomicBool,
     frames_sent: AtomicU64,
@@ -233,15 +234,7 @@ where
     let mut plog: LogRing = LogRing::new();
     let (mut pub_perc, mut sub_perc) = latest_cell(PerceptionResult::NONE);
     let (mut pub_ego, mut sub_ego) = latest_cell(EgoState::default());
-    let c = Counters {
-        done: AtomicBool::new(false),
-        frames_sent: AtomicU64::new(0),
-        tx_errors: AtomicU64::new(0),
-        tx_dropped: AtomicU64::new(0),
-        rx_dropped: AtomicU64::new(0),
-        control_log_dropped: AtomicU64::new(0),
-        perception_log_dropped: AtomicU64::new(0),
-    };
+    let c = Counters::default();
     let (rx_prod, mut rx_cons) = rx_q.split();
     let (mut tx_prod, tx_cons) = tx_q.split();
     let (mut tel_prod, mut tel_cons) = tel_q.split();
@@ -334,15 +327,13 @@ where
                     bell,
                 );
                 c.done.store(true, Ordering::SeqCst);
-                // Wake the I/O task: it sends what is left and ends.
-                if let Some(b) = bell {
-                    b.ring();
-                }
                 out
             })
             .map_err(|_| CanError::InterfaceDown)?;
         let ctl = control.join();
         c.done.store(true, Ordering::SeqCst);
+        // Wake the I/O task (also after a control panic): it sends what is
+        // left and ends.
         if let Some(b) = bell {
             b.ring();
         }
@@ -662,19 +653,7 @@ fn can_io<T, R, F>(
         loop {
             tokio::select! {
                 biased;
-                rung = async {
-                    match &bell_fd {
-                        Some((b, fd)) => match fd.readable().await {
-                            Ok(mut guard) => {
-                                b.clear();
-                                guard.clear_ready();
-                            }
-                            Err(_) => std::future::pending::<()>().await,
-                        },
-                        None => std::future::pending::<()>().await,
-                    }
-                } => {
-                    let () = rung;
+                _ = rung(bell_fd.as_ref()) => {
                     if drain(&mut tx, &mut push) {
                         break;
                     }
@@ -690,6 +669,23 @@ fn can_io<T, R, F>(
             }
         }
     });
+}
+
+/// Resolves when the doorbell has rung (and takes the rings); never without one.
+async fn rung(
+    bell: Option<&(
+        &TxDoorbell,
+        tokio::io::unix::AsyncFd<std::os::fd::BorrowedFd<'_>>,
+    )>,
+) {
+    if let Some((b, fd)) = bell {
+        if let Ok(mut guard) = fd.readable().await {
+            b.clear();
+            guard.clear_ready();
+            return;
+        }
+    }
+    std::future::pending::<()>().await
 }
 
 #[cfg(test)]
@@ -725,15 +721,7 @@ mod tests {
         let mut rx_q: Spsc<(RxItem, u64), RX_SLOTS> = Spsc::new();
         let (mut tx_prod, tx_cons) = tx_q.split();
         let (rx_prod, _rx_cons) = rx_q.split();
-        let c = Counters {
-            done: AtomicBool::new(false),
-            frames_sent: AtomicU64::new(0),
-            tx_errors: AtomicU64::new(0),
-            tx_dropped: AtomicU64::new(0),
-            rx_dropped: AtomicU64::new(0),
-            control_log_dropped: AtomicU64::new(0),
-            perception_log_dropped: AtomicU64::new(0),
-        };
+        let c = Counters::default();
         let bell = TxDoorbell::new().expect("eventfd");
         let frame = |b: u8| CanFrame::new(CanId::standard(0x101).unwrap(), &[b]).unwrap();
         std::thread::scope(|s| {
