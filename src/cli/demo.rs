@@ -90,25 +90,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // affinity, so it is pinned only when it runs single-threaded.
     let perception_cpu = (!use_model || args.threads <= 1).then_some(1);
     // The network is loaded (and exported if missing) before the vehicle's clock starts.
-    let mut warm: Option<super::run::WarmUp> = None;
-    let engine = if use_model {
+    let (engine, warm) = if use_model {
         let dir = args
             .model
             .clone()
             .unwrap_or_else(|| args.out.join("model-seed1"));
         ensure_seeded_model(&dir)?;
         let t0 = std::time::Instant::now();
-        // On the perception core, so that the encoder workers it starts stay there.
-        let engine = neat_runtime::rt::on_cpu(perception_cpu, "perception load", || {
-            neat_perception::Perception::load(
-                &dir,
-                neat_perception::PerceptionOptions {
-                    threads: args.threads,
-                    ..Default::default()
-                },
-            )
-        })
-        .with_context(|| format!("loading the model {}", dir.display()))?;
+        let mut engine = super::run::load_perception(&dir, args.threads, perception_cpu)
+            .with_context(|| format!("loading the model {}", dir.display()))?;
         println!(
             "model              {} loaded in {:.1} s ({} attention iterations, {} thread(s))",
             dir.display(),
@@ -116,11 +106,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             engine.config().attention_iters,
             args.threads
         );
-        let mut engine = engine;
-        warm = Some(super::run::warm_up(&mut engine)?);
-        Some(engine)
+        let warm = super::run::warm_up(&mut engine)?;
+        (Some(engine), Some(warm))
     } else {
-        None
+        (None, None)
     };
     let controller = engine
         .as_ref()

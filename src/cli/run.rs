@@ -48,6 +48,25 @@ pub fn straight_script(
     }
 }
 
+/// Loads the network on a thread pinned to `cpu` (`None`: unpinned), so that
+/// the split encoder's workers it starts inherit the pin and stay off the
+/// control core.
+pub fn load_perception(
+    dir: &std::path::Path,
+    threads: usize,
+    cpu: Option<usize>,
+) -> Result<neat_perception::Perception, neat_perception::PerceptionError> {
+    neat_runtime::rt::on_cpu(cpu, "perception load", || {
+        neat_perception::Perception::load(
+            dir,
+            neat_perception::PerceptionOptions {
+                threads,
+                ..Default::default()
+            },
+        )
+    })
+}
+
 /// Frame times of the network's warm-up, ms.
 #[derive(Debug, Clone, Copy)]
 pub struct WarmUp {
@@ -113,20 +132,10 @@ pub fn perception_from_config(
             )))
         }
         _ => {
-            // Loaded on the perception core, so that the split encoder's
-            // workers stay off the control core. A multi-threaded engine is
-            // left unpinned: its executor threads should spread.
+            // A multi-threaded engine is left unpinned: its executor threads should spread.
             let cpu = cfg.realtime.perception.cpu.filter(|_| p.threads <= 1);
-            let mut engine = neat_runtime::rt::on_cpu(cpu, "perception load", || {
-                neat_perception::Perception::load(
-                    &p.model_dir,
-                    neat_perception::PerceptionOptions {
-                        threads: p.threads,
-                        ..Default::default()
-                    },
-                )
-            })
-            .with_context(|| format!("perception.model_dir {}", p.model_dir.display()))?;
+            let mut engine = load_perception(&p.model_dir, p.threads, cpu)
+                .with_context(|| format!("perception.model_dir {}", p.model_dir.display()))?;
             let warm = warm_up(&mut engine)?;
             check_perception_age(cfg.control.max_perception_age_ms, &warm)?;
             controller = engine.config().controller;
