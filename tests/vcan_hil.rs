@@ -907,6 +907,8 @@ fn runtime_options(ticks: u64, telemetry: &Path) -> RunOptions {
             cpu: None,
             ..cfg.realtime.perception
         },
+        // The configured request (the guest's own power management).
+        cpu_latency_max_us: cfg.cpu_latency_max_us(),
         // Scripted perception at the control rate (the model's rate on the
         // vehicle computer is lower; the age check covers that).
         perception_min_period_ns: 50_000_000,

@@ -66,6 +66,8 @@ fn main() {
             cpu: Some(1),
             mlockall: false,
         },
+        // As cyclictest: shallow idle states only while timing.
+        cpu_latency_max_us: Some(0),
         perception_min_period_ns: 0,
         exit_safe_stop_periods: 3,
         max_ticks: Some(periods),

@@ -168,6 +168,11 @@ pub struct RealtimeSection {
     pub control: RtPolicy,
     /// Perception thread.
     pub perception: RtPolicy,
+    /// Hold a PM QoS CPU wake-up latency request for the run (as cyclictest
+    /// does), so the control thread's timer wake-ups skip deep C-state exits.
+    pub cpu_latency_request: bool,
+    /// The bound of that request, us (0: the shallowest idle state only).
+    pub cpu_latency_max_us: u32,
 }
 
 impl Default for RealtimeSection {
@@ -183,6 +188,8 @@ impl Default for RealtimeSection {
                 cpu: Some(1),
                 mlockall: false,
             },
+            cpu_latency_request: true,
+            cpu_latency_max_us: 0,
         }
     }
 }
@@ -444,7 +451,21 @@ impl RuntimeConfig {
                 ));
             }
         }
+        let lat = self.realtime.cpu_latency_max_us;
+        if lat > i32::MAX as u32 {
+            return Err(invalid(
+                "realtime.cpu_latency_max_us",
+                lat,
+                "must fit the kernel's signed 32-bit request (<= 2147483647)",
+            ));
+        }
         Ok(())
+    }
+
+    /// The CPU wake-up latency bound to hold during a run, us (`None`: no request).
+    pub fn cpu_latency_max_us(&self) -> Option<u32> {
+        let r = &self.realtime;
+        r.cpu_latency_request.then_some(r.cpu_latency_max_us)
     }
 
     /// The control task parameters this config describes.
@@ -518,6 +539,10 @@ mod tests {
             (
                 "[realtime.control]\nfifo_priority = 120\n",
                 "realtime.control.fifo_priority",
+            ),
+            (
+                "[realtime]\ncpu_latency_max_us = 4000000000\n",
+                "realtime.cpu_latency_max_us",
             ),
             ("[control]\nperod_ms = 50.0\n", "perod_ms"),
         ];

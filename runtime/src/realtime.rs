@@ -14,7 +14,9 @@
 use crate::cell::{latest_cell, Publisher, Spsc, Subscriber};
 use crate::control::{ControlCore, ControlParams, TickInput};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
-use crate::rt::{apply_realtime, monotonic_ns, PeriodicTimer, RtGranted, RtPolicy};
+use crate::rt::{
+    apply_realtime, monotonic_ns, CpuLatencyRequest, PeriodicTimer, RtGranted, RtPolicy,
+};
 use crate::rtlog::{self, LogRing, LogWriter, RtLogger};
 use crate::telemetry::{self, TickRecord};
 use neat_can::{BusErrorFrame, CanError, CanFrame, CanRx, CanTx, RxEvent};
@@ -110,6 +112,9 @@ pub struct RunOptions {
     pub rt_control: RtPolicy,
     /// Perception thread scheduling.
     pub rt_perception: RtPolicy,
+    /// CPU wake-up latency bound held for the run, us ([`CpuLatencyRequest`];
+    /// `None`: no request).
+    pub cpu_latency_max_us: Option<u32>,
     /// Shortest time between two perception frames, ns (0 = as fast as possible).
     pub perception_min_period_ns: u64,
     /// Safe-stop periods sent after a shutdown request before exiting (>= 3).
@@ -152,6 +157,9 @@ pub struct RunSummary {
     pub final_state: Option<crate::State>,
     /// Scheduling granted to the control thread.
     pub granted: RtGranted,
+    /// The CPU wake-up latency bound held during the run, us (`None`: not
+    /// requested, or refused with a warning).
+    pub cpu_latency_held_us: Option<u32>,
     /// Log events dropped (control, perception rings).
     pub log_dropped: u64,
 }
@@ -240,6 +248,15 @@ where
     let (mut tel_prod, mut tel_cons) = tel_q.split();
     let (clog_prod, mut clog_cons) = clog.split();
     let (plog_prod, mut plog_cons) = plog.split();
+
+    // Process-wide and held to the end of the run; refusal degrades like SCHED_FIFO's.
+    let latency = opts.cpu_latency_max_us.and_then(|us| {
+        CpuLatencyRequest::hold(us)
+            .map_err(
+                |e| tracing::warn!(error = %e, "running without a CPU wake-up latency request"),
+            )
+            .ok()
+    });
 
     // Open the bus first so that a missing interface is an error, not a hang.
     let (bus_ok_tx, bus_ok_rx) = std::sync::mpsc::channel::<Result<(), CanError>>();
@@ -355,10 +372,12 @@ where
             faults_seen,
             final_state,
             granted,
+            cpu_latency_held_us: latency.as_ref().map(CpuLatencyRequest::max_us),
             log_dropped: c.control_log_dropped.load(Ordering::SeqCst)
                 + c.perception_log_dropped.load(Ordering::SeqCst),
         })
     });
+    drop(latency);
     result
 }
 

@@ -153,6 +153,77 @@ pub fn on_cpu<T: Send>(cpu: Option<usize>, task: &str, f: impl FnOnce() -> T + S
     })
 }
 
+/// The kernel's PM QoS file for the CPU wake-up latency bound.
+pub const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";
+
+/// Why a CPU latency request could not be held.
+#[derive(Debug, thiserror::Error)]
+pub enum CpuLatencyError {
+    /// The request file could not be opened or written (absent, or not permitted).
+    #[error("cannot hold a CPU wake-up latency request of {max_us} us at {path}: {source}")]
+    Write {
+        /// The request file.
+        path: std::path::PathBuf,
+        /// The requested bound, us.
+        max_us: u32,
+        /// What the kernel said.
+        source: std::io::Error,
+    },
+    /// The bound does not fit the kernel's signed 32-bit request.
+    #[error(
+        "CPU wake-up latency bound {max_us} us is above the kernel's limit of {} us",
+        i32::MAX
+    )]
+    TooLarge {
+        /// The requested bound, us.
+        max_us: u32,
+    },
+}
+
+/// A held PM QoS request: while it lives, no CPU enters an idle state whose
+/// exit latency exceeds `max_us` (0: the shallowest only), so a timer
+/// wake-up of the control thread does not first pay a deep C-state exit.
+/// cyclictest holds the same request by default; the kernel drops it when the
+/// file is closed, i.e. when this value is dropped (also on a crash).
+#[derive(Debug)]
+pub struct CpuLatencyRequest {
+    _file: std::fs::File,
+    max_us: u32,
+}
+
+impl CpuLatencyRequest {
+    /// Holds a request of `max_us` at [`CPU_DMA_LATENCY`].
+    pub fn hold(max_us: u32) -> Result<Self, CpuLatencyError> {
+        Self::hold_at(std::path::Path::new(CPU_DMA_LATENCY), max_us)
+    }
+
+    /// Holds a request of `max_us` at `path` (the kernel reads one native-endian
+    /// `s32`; tests point this at a plain file).
+    pub fn hold_at(path: &std::path::Path, max_us: u32) -> Result<Self, CpuLatencyError> {
+        use std::io::Write;
+        let value = i32::try_from(max_us).map_err(|_| CpuLatencyError::TooLarge { max_us })?;
+        let err = |source| CpuLatencyError::Write {
+            path: path.to_path_buf(),
+            max_us,
+            source,
+        };
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(err)?;
+        file.write_all(&value.to_ne_bytes()).map_err(err)?;
+        Ok(Self {
+            _file: file,
+            max_us,
+        })
+    }
+
+    /// The bound held, us.
+    pub fn max_us(&self) -> u32 {
+        self.max_us
+    }
+}
+
 /// Counts deadline overruns and latches a fault after `k` in a row.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct OverrunMonitor {
@@ -278,6 +349,27 @@ impl PeriodicTimer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cpu_latency_request_writes_one_native_s32_and_names_a_bad_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cpu_dma_latency");
+        std::fs::write(&path, b"").unwrap();
+        let held = CpuLatencyRequest::hold_at(&path, 20).unwrap();
+        assert_eq!(held.max_us(), 20);
+        assert_eq!(std::fs::read(&path).unwrap(), 20i32.to_ne_bytes());
+        drop(held);
+
+        let missing = dir.path().join("absent");
+        let e = CpuLatencyRequest::hold_at(&missing, 0).unwrap_err();
+        assert!(matches!(e, CpuLatencyError::Write { max_us: 0, .. }));
+        assert!(e.to_string().contains("absent"), "{e}");
+        // Never creates the file: the request exists only where the kernel offers it.
+        assert!(!missing.exists());
+
+        let e = CpuLatencyRequest::hold_at(&path, u32::MAX).unwrap_err();
+        assert!(matches!(e, CpuLatencyError::TooLarge { .. }), "{e}");
+    }
 
     #[test]
     fn overrun_monitor_trips_after_k_consecutive() {

@@ -74,6 +74,8 @@ fn realtime_run_on_virtual_bus() {
         controller: neat_models::ControllerConfig::default(),
         rt_control: no_rt,
         rt_perception: no_rt,
+        // A test leaves the host's power management alone.
+        cpu_latency_max_us: None,
         perception_min_period_ns: 50_000_000,
         exit_safe_stop_periods: 4,
         max_ticks: Some(150),
@@ -88,6 +90,7 @@ fn realtime_run_on_virtual_bus() {
 
     assert_eq!(summary.ticks, 150 + 4);
     assert_eq!(summary.wake_latency_ns.len() as u64, summary.ticks);
+    assert_eq!(summary.cpu_latency_held_us, None);
     assert!(summary.perception_frames > 5, "{summary:?}");
     assert!(summary.rx_events > 100, "{summary:?}");
     assert!(summary.frames_sent >= summary.ticks, "{summary:?}");

@@ -24,7 +24,7 @@ use neat_models::Waypoints;
 use neat_perception::{
     CameraFrame, FrameSource, Perception, PerceptionOptions, PlanStart, SyntheticSource,
 };
-use neat_runtime::rt::{apply_realtime, PeriodicTimer, RtGranted, RtPolicy};
+use neat_runtime::rt::{apply_realtime, CpuLatencyRequest, PeriodicTimer, RtGranted, RtPolicy};
 use serde::Serialize;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -625,18 +625,6 @@ fn control_loop(
     Ok(s)
 }
 
-/// Holds `/dev/cpu_dma_latency` at 0 us while alive (no deep C-states), as
-/// cyclictest does by default; `None` where the file cannot be written.
-fn hold_cpu_dma_latency() -> Option<std::fs::File> {
-    use std::io::Write;
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .open("/dev/cpu_dma_latency")
-        .ok()?;
-    f.write_all(&0i32.to_ne_bytes()).ok()?;
-    Some(f)
-}
-
 /// Spawns the control thread (pinned, FIFO when permitted) and runs `f` on it.
 fn on_control_thread<T: Send>(
     args: &Args,
@@ -831,7 +819,8 @@ fn timed_loop(
     let stop = AtomicBool::new(false);
     let ready = AtomicBool::new(false);
     let mut load_times: Vec<f64> = Vec::with_capacity(1 << 16);
-    let dma = hold_cpu_dma_latency();
+    // The runtime's own request, at 0 us as cyclictest holds it.
+    let dma = CpuLatencyRequest::hold(0).ok();
     let steal0 = steal_ms(args.control_cpu);
     let (periods, period_us, cpu) = (args.periods, args.period_us, args.control_cpu);
     let (samples, granted, load_frames) = std::thread::scope(|sc| -> anyhow::Result<_> {

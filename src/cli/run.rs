@@ -176,6 +176,7 @@ pub fn options_from_config(
         controller,
         rt_control: cfg.realtime.control,
         rt_perception: cfg.realtime.perception,
+        cpu_latency_max_us: cfg.cpu_latency_max_us(),
         perception_min_period_ns: (cfg.perception.min_period_ms * 1e6) as u64,
         exit_safe_stop_periods: cfg.control.exit_safe_stop_periods,
         max_ticks: ticks,
@@ -226,6 +227,10 @@ pub fn print_summary(s: &RunSummary, period_ns: u64) {
         "scheduling         fifo={} mlocked={} pinned={}",
         s.granted.fifo, s.granted.mlocked, s.granted.pinned
     );
+    match s.cpu_latency_held_us {
+        Some(us) => println!("cpu wake-up bound  {us} us (PM QoS request held)"),
+        None => println!("cpu wake-up bound  none held"),
+    }
     println!("log events dropped {}", s.log_dropped);
 }
 
