@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import shlex
@@ -233,6 +234,15 @@ def cyclictest(periods: int, period_us: int, cpu: int) -> dict | None:
             "period_us": period_us, "histogram_us": hist, "control_cpu_interrupts": irq}
 
 
+def sign_test_p(higher: int, n: int) -> float:
+    """Two-sided exact sign test: chance of a split at least this uneven when each
+    chunk's higher max is a coin flip (no systematic difference between the loops)."""
+    if n == 0:
+        return 1.0
+    tail = min(higher, n - higher)
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(tail + 1)) / 2 ** n)
+
+
 def pooled(hists: list[list[list[int]]]) -> dict:
     """min / p50 / p99 / p99.9 / max (nearest rank, 1 us buckets) of pooled histograms."""
     counts: dict[int, int] = {}
@@ -339,6 +349,10 @@ def jitter(args) -> dict:
                      "ratio_p99": (o_pool.get("p99", 0) / max(c_pool.get("p99", 1), 1)) if c_pool else None,
                      "chunk_max_ratios": chunk_ratios,
                      "chunk_max_ratio_median": statistics.median(chunk_ratios),
+                     # Chunks alternate, so each pair saw the same machine state: how often
+                     # our max was the higher one, and whether that split could be chance.
+                     "chunks_ours_max_higher": sum(r > 1 for r in chunk_ratios),
+                     "chunk_sign_test_p": sign_test_p(sum(r > 1 for r in chunk_ratios), len(chunk_ratios)),
                      "ours_control_cpu_interrupts": irq(ours),
                      "cyclictest_control_cpu_interrupts": irq(cts),
                      "ours_min_us": min(o["wakeup_us"]["min"] for o in ours),
@@ -489,13 +503,14 @@ def main() -> int:
         j = result["jitter"]
         print(f"\nwake-up latency, {j['periods']} periods of {j['period_us']} us per kind in {j['chunks']} "
               "alternating chunks (us; p99/p99.9 from pooled 1 us histograms)")
-        print("| load | ours max | cyclictest max | max ratio | median chunk max ratio | ours p99.9 | "
-              "cyclictest p99.9 | p99.9 ratio | ours p99 | cyclictest p99 |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("| load | ours max | cyclictest max | max ratio | median chunk max ratio | chunks ours higher "
+              "(sign test p) | ours p99.9 | cyclictest p99.9 | p99.9 ratio | ours p99 | cyclictest p99 |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for r in j["ratios"]:
             o, c = r["ours_pooled_us"], r["cyclictest_pooled_us"]
             print(f"| {r['load']} | {r['ours_max_us']:.1f} | {r['cyclictest_max_us']} | {r['ratio_max']:.2f} | "
-                  f"{r['chunk_max_ratio_median']:.2f} | {o.get('p999')} | {c.get('p999')} | "
+                  f"{r['chunk_max_ratio_median']:.2f} | {r['chunks_ours_max_higher']}/{len(r['chunk_max_ratios'])} "
+                  f"({r['chunk_sign_test_p']:.2f}) | {o.get('p999')} | {c.get('p999')} | "
                   f"{r['ratio_p999'] or float('nan'):.2f} | {o.get('p99')} | {c.get('p99')} |")
     result["machine"]["loadavg_end"] = loadavg()
 
