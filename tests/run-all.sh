@@ -12,6 +12,20 @@ if ((${#need_pkgs[@]})); then
   apt-get update -q >/dev/null && apt-get install -y -q --no-install-recommends "${need_pkgs[@]}" >/dev/null
 fi
 
+# Style and lint gates first: they fail in minutes, not after the long tests.
+if cargo fmt --version >/dev/null 2>&1; then
+  echo "== cargo fmt --check"
+  cargo fmt --all --check
+else
+  echo "== cargo fmt: rustfmt not installed, skipped"
+fi
+if cargo clippy --version >/dev/null 2>&1; then
+  echo "== cargo clippy (warnings are errors)"
+  cargo clippy --workspace --all-targets --locked -- -D warnings 2>&1
+else
+  echo "== cargo clippy: not installed, skipped"
+fi
+
 echo "== cargo test --workspace"
 cargo test --workspace --locked 2>&1
 
