@@ -301,11 +301,12 @@ def jitter(args) -> dict:
     per = max(1, args.periods // n)
     res: dict = {"period_us": args.period_us, "periods": per * n, "chunks": n, "control_cpu": 0,
                  "load_cpu": 1, "chunk_results": []}
-    la = loadavg()
-    steps = run_neat_rt(args.neat_rt_model, 1, 1, ["--periods", "0", "--control-steps", str(args.control_steps),
-                                                   "--control-cpu", "0"])
-    res["control_steps"] = steps.get("control_steps") if steps else None
-    res["control_steps_loadavg"] = [la, loadavg()]
+    if args.control_steps > 0:
+        la = loadavg()
+        steps = run_neat_rt(args.neat_rt_model, 1, 1, ["--periods", "0", "--control-steps",
+                                                       str(args.control_steps), "--control-cpu", "0"])
+        res["control_steps"] = steps.get("control_steps") if steps else None
+        res["control_steps_loadavg"] = [la, loadavg()]
     common = ["--periods", str(per), "--period-us", str(args.period_us), "--control-cpu", "0",
               "--load-cpu", "1", "--control-steps", "0", "--warmup", "0"]
     secs = per * args.period_us / 1e6 + 3.0
@@ -368,6 +369,46 @@ def jitter(args) -> dict:
     return res
 
 
+def print_jitter(j: dict) -> None:
+    print(f"\nwake-up latency, {j['periods']} periods of {j['period_us']} us per kind in {j['chunks']} "
+          "alternating chunks (us; p99/p99.9 from pooled 1 us histograms)")
+    print("| load | ours max | cyclictest max | max ratio | median chunk max ratio | chunks ours higher "
+          "(sign test p) | ours p99.9 | cyclictest p99.9 | p99.9 ratio | ours p99 | cyclictest p99 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in j["ratios"]:
+        o, c = r["ours_pooled_us"], r["cyclictest_pooled_us"]
+        print(f"| {r['load']} | {r['ours_max_us']:.1f} | {r['cyclictest_max_us']} | {r['ratio_max']:.2f} | "
+              f"{r['chunk_max_ratio_median']:.2f} | {r['chunks_ours_max_higher']}/{len(r['chunk_max_ratios'])} "
+              f"({r['chunk_sign_test_p']:.2f}) | {o.get('p999')} | {c.get('p999')} | "
+              f"{r['ratio_p999'] or float('nan'):.2f} | {o.get('p99')} | {c.get('p99')} |")
+
+
+def write_json(result: dict, path: Path | None) -> None:
+    text = json.dumps(result, indent=1)
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text + "\n")
+        os.replace(tmp, path)
+    else:
+        print(text)
+
+
+def jitter_only(args) -> int:
+    """`--jitter-only`: the wake-up comparison alone, with the machine block."""
+    if not (args.cyclictest and args.neat_rt_model):
+        print("--jitter-only needs --cyclictest and --neat-rt-model", file=sys.stderr)
+        return 2
+    result = {"machine": {"cpu_model": cpu_model(), "logical_cpus": os.cpu_count(),
+                          "platform": platform.platform(), "kernel": platform.release(),
+                          "loadavg_start": loadavg()},
+              "jitter": jitter(args)}
+    print_jitter(result["jitter"])
+    result["machine"]["loadavg_end"] = loadavg()
+    write_json(result, args.json)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     g = ap.add_mutually_exclusive_group(required=True)
@@ -390,9 +431,14 @@ def main() -> int:
     ap.add_argument("--jitter-chunks", type=int, default=5, help="alternating jitter chunks")
     ap.add_argument("--png", type=Path, help="wake-up histogram of the loaded control loop")
     ap.add_argument("--skip", nargs="*", default=[], choices=["torch", "onnxruntime"])
+    ap.add_argument("--jitter-only", action="store_true",
+                    help="only the wake-up comparison (--cyclictest, --neat-rt-model), e.g. at the "
+                         "product's control period")
     args = ap.parse_args()
     if args.neat_rt_bin:
         NEAT_RT[:] = [str(args.neat_rt_bin.resolve())]
+    if args.jitter_only:
+        return jitter_only(args)
 
     cfg = ref.NeatRefConfig(attention_iters=args.attention_iters)
     enc, dec = ref.build(cfg)
@@ -500,28 +546,9 @@ def main() -> int:
 
     if args.cyclictest and args.neat_rt_model:
         result["jitter"] = jitter(args)
-        j = result["jitter"]
-        print(f"\nwake-up latency, {j['periods']} periods of {j['period_us']} us per kind in {j['chunks']} "
-              "alternating chunks (us; p99/p99.9 from pooled 1 us histograms)")
-        print("| load | ours max | cyclictest max | max ratio | median chunk max ratio | chunks ours higher "
-              "(sign test p) | ours p99.9 | cyclictest p99.9 | p99.9 ratio | ours p99 | cyclictest p99 |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
-        for r in j["ratios"]:
-            o, c = r["ours_pooled_us"], r["cyclictest_pooled_us"]
-            print(f"| {r['load']} | {r['ours_max_us']:.1f} | {r['cyclictest_max_us']} | {r['ratio_max']:.2f} | "
-                  f"{r['chunk_max_ratio_median']:.2f} | {r['chunks_ours_max_higher']}/{len(r['chunk_max_ratios'])} "
-                  f"({r['chunk_sign_test_p']:.2f}) | {o.get('p999')} | {c.get('p999')} | "
-                  f"{r['ratio_p999'] or float('nan'):.2f} | {o.get('p99')} | {c.get('p99')} |")
+        print_jitter(result["jitter"])
     result["machine"]["loadavg_end"] = loadavg()
-
-    text = json.dumps(result, indent=1)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(text + "\n")
-        os.replace(tmp, args.json)
-    else:
-        print(text)
+    write_json(result, args.json)
     return 0
 
 

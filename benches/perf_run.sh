@@ -53,7 +53,19 @@ python3 "$root/benches/peers.py" --weights "$work/seed1.safetensors" --frames "$
   --neat-rt-naive-model "$work/naive" --cyclictest --periods "$periods" --jitter-chunks "$chunks" \
   --png "${out%.json}-wakeup.png" --json "$work/peers.json"
 
-# Merge: peers JSON + before rows + versions.
+# The wake-up comparison again at the product's control period (neat.toml control.period_ms = 50):
+# the same four alternating kinds, fewer periods (PRODUCT_PERIODS=0 skips it).
+product_us=${PRODUCT_PERIOD_US:-50000}
+product_periods=${PRODUCT_PERIODS:-1200}
+product_chunks=${PRODUCT_CHUNKS:-6}
+rm -f "$work/jitter-product.json"
+if [ "$product_periods" -gt 0 ]; then
+  python3 "$root/benches/peers.py" --jitter-only --cyclictest --neat-rt-bin "$bin" \
+    --neat-rt-model "$work/fact" --period-us "$product_us" --periods "$product_periods" \
+    --jitter-chunks "$product_chunks" --control-steps 0 --json "$work/jitter-product.json"
+fi
+
+# Merge: peers JSON + before rows + product-period jitter + versions.
 ROOT="$root" python3 - "$work" "$out" "$bin" <<'EOF'
 import json, os, subprocess, sys
 from pathlib import Path
@@ -65,6 +77,8 @@ for key, stem in (("conv_forms", "conv-forms"), ("before", "before")):
             for t in (1, 2) if (work / f"{stem}-{t}.json").exists()}
     if rows:
         res[key] = rows
+if (work / "jitter-product.json").exists():
+    res["jitter_product_period"] = json.loads((work / "jitter-product.json").read_text())["jitter"]
 def cmd(*a):
     try:
         return subprocess.run(a, capture_output=True, text=True, check=True).stdout.strip().splitlines()[0]
