@@ -117,14 +117,68 @@ pub struct BusErrorFrame {
 }
 
 impl BusErrorFrame {
+    /// Error class: a transmission timed out.
+    pub const TX_TIMEOUT: u32 = 0x1;
+    /// Error class: this node lost arbitration (normal on a shared bus).
+    pub const LOST_ARBITRATION: u32 = 0x2;
+    /// Error class: controller problem, detail in `data[1]` (`CTRL_*`).
+    pub const CONTROLLER: u32 = 0x4;
+    /// Error class: protocol violation (a single bit, stuff or form error).
+    pub const PROTOCOL: u32 = 0x8;
+    /// Error class: transceiver status (wiring), detail in `data[4]`.
+    pub const TRANSCEIVER: u32 = 0x10;
+    /// Error class: no node acknowledged a transmission.
+    pub const NO_ACK: u32 = 0x20;
     /// Error class: the controller went bus-off.
     pub const BUS_OFF: u32 = 0x40;
+    /// Error class: bus error (reported per error when bus-error reporting is on).
+    pub const BUS_ERROR: u32 = 0x80;
     /// Error class: the controller was restarted.
     pub const RESTARTED: u32 = 0x100;
+    /// Error class: error counter values in `data[6..8]` (information).
+    pub const COUNTERS: u32 = 0x200;
+
+    /// Controller detail (`data[1]`): receive buffer overflow (frames lost).
+    pub const CTRL_RX_OVERFLOW: u8 = 0x01;
+    /// Controller detail: transmit buffer overflow (frames lost).
+    pub const CTRL_TX_OVERFLOW: u8 = 0x02;
+    /// Controller detail: receive error counter reached the warning level.
+    pub const CTRL_RX_WARNING: u8 = 0x04;
+    /// Controller detail: transmit error counter reached the warning level.
+    pub const CTRL_TX_WARNING: u8 = 0x08;
+    /// Controller detail: error-passive on receive.
+    pub const CTRL_RX_PASSIVE: u8 = 0x10;
+    /// Controller detail: error-passive on transmit.
+    pub const CTRL_TX_PASSIVE: u8 = 0x20;
+    /// Controller detail: back to error-active (recovery).
+    pub const CTRL_ACTIVE: u8 = 0x40;
 
     /// True when the controller reports bus-off.
     pub const fn is_bus_off(&self) -> bool {
         self.class & Self::BUS_OFF != 0
+    }
+
+    /// True when the bus can no longer be trusted to carry actuation and
+    /// inputs: frames are lost or not sent (TX timeout, no ACK, bus-off,
+    /// buffer overflow), the controller is error-passive or reports an
+    /// unspecified problem, or the transceiver reports a wiring fault.
+    ///
+    /// Lost arbitration, single protocol or bus errors (the CAN protocol
+    /// retransmits; persistent ones escalate to error-passive and bus-off),
+    /// error-warning levels, recovery (error-active, restarted) and counter
+    /// reports are normal life on a shared vehicle bus: counted, not faults.
+    /// A safe stop on each of them would stop the car on a busy bus.
+    pub const fn is_severe(&self) -> bool {
+        const SEVERE: u32 = BusErrorFrame::TX_TIMEOUT
+            | BusErrorFrame::TRANSCEIVER
+            | BusErrorFrame::NO_ACK
+            | BusErrorFrame::BUS_OFF;
+        const BENIGN_CTRL: u8 = BusErrorFrame::CTRL_RX_WARNING
+            | BusErrorFrame::CTRL_TX_WARNING
+            | BusErrorFrame::CTRL_ACTIVE;
+        let ctrl = self.data[1];
+        self.class & SEVERE != 0
+            || (self.class & Self::CONTROLLER != 0 && (ctrl == 0 || ctrl & !BENIGN_CTRL != 0))
     }
 }
 
@@ -207,5 +261,56 @@ impl IdFilter {
             CanId::Extended(v) => v | Self::EXTENDED_FLAG,
         };
         raw & self.mask == self.id & self.mask
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::BusErrorFrame as E;
+
+    fn frame(class: u32, ctrl: u8) -> E {
+        let mut data = [0u8; 8];
+        data[1] = ctrl;
+        E { class, data }
+    }
+
+    #[test]
+    fn error_frames_that_lose_or_block_frames_are_severe() {
+        for class in [E::TX_TIMEOUT, E::TRANSCEIVER, E::NO_ACK, E::BUS_OFF] {
+            assert!(frame(class, 0).is_severe(), "class {class:#x}");
+        }
+        for ctrl in [
+            E::CTRL_RX_OVERFLOW,
+            E::CTRL_TX_OVERFLOW,
+            E::CTRL_RX_PASSIVE,
+            E::CTRL_TX_PASSIVE,
+            // Unspecified controller problem: assume the worst.
+            0,
+            // A warning together with passive is still passive.
+            E::CTRL_TX_WARNING | E::CTRL_TX_PASSIVE,
+        ] {
+            assert!(frame(E::CONTROLLER, ctrl).is_severe(), "ctrl {ctrl:#x}");
+        }
+        // A benign class does not hide a severe one in the same frame.
+        assert!(frame(E::LOST_ARBITRATION | E::BUS_OFF, 0).is_severe());
+    }
+
+    #[test]
+    fn normal_shared_bus_events_are_not_severe() {
+        for class in [
+            E::LOST_ARBITRATION,
+            E::PROTOCOL,
+            E::BUS_ERROR,
+            E::RESTARTED,
+            E::COUNTERS,
+            E::PROTOCOL | E::BUS_ERROR,
+        ] {
+            assert!(!frame(class, 0).is_severe(), "class {class:#x}");
+        }
+        for ctrl in [E::CTRL_RX_WARNING, E::CTRL_TX_WARNING, E::CTRL_ACTIVE] {
+            assert!(!frame(E::CONTROLLER, ctrl).is_severe(), "ctrl {ctrl:#x}");
+        }
+        // The detail byte only counts with the controller class.
+        assert!(!frame(E::PROTOCOL, E::CTRL_TX_PASSIVE).is_severe());
     }
 }

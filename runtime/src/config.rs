@@ -57,6 +57,10 @@ pub struct ControlSection {
     pub status_period_ms: f64,
     /// Safe-stop periods sent on SIGINT/SIGTERM before exiting (>= 3).
     pub exit_safe_stop_periods: u32,
+    /// Farthest waypoint from the ego the controller accepts, m. The BEV
+    /// field NEAT sees is 256 px / 5.5 px/m = 46.5 m across; farther
+    /// waypoints are a perception fault (`perception_implausible`).
+    pub max_waypoint_range_m: f64,
 }
 
 impl Default for ControlSection {
@@ -68,6 +72,7 @@ impl Default for ControlSection {
             ego_motion_compensation: true,
             status_period_ms: 100.0,
             exit_safe_stop_periods: 3,
+            max_waypoint_range_m: 100.0,
         }
     }
 }
@@ -84,7 +89,7 @@ pub struct InputsSection {
     pub timeout_cycles: u32,
     /// Valid frames in a row to recover (0 = latched).
     pub ok_to_recover: u8,
-    /// How long an error frame holds the bus fault, ms.
+    /// How long a severe error frame (bus-off, error-passive, no ACK, ...) holds the bus fault, ms.
     pub bus_error_hold_ms: f64,
 }
 
@@ -290,6 +295,16 @@ impl RuntimeConfig {
                 "must be in 1..=100",
             ));
         }
+        if !(c.max_waypoint_range_m.is_finite()
+            && c.max_waypoint_range_m >= 10.0
+            && c.max_waypoint_range_m <= 1000.0)
+        {
+            return Err(invalid(
+                "control.max_waypoint_range_m",
+                c.max_waypoint_range_m,
+                "must be in [10, 1000] m",
+            ));
+        }
         ms_in(
             "control.status_period_ms",
             c.status_period_ms,
@@ -477,6 +492,7 @@ impl RuntimeConfig {
             max_perception_age_ns: ms(c.max_perception_age_ms),
             overrun_limit: c.overrun_limit,
             ego_motion_compensation: c.ego_motion_compensation,
+            max_waypoint_range_m: c.max_waypoint_range_m as f32,
             status_every: (c.status_period_ms / c.period_ms).round().max(1.0) as u32,
             e2e: neat_can::E2eConfig {
                 max_delta_counter: self.inputs.max_delta_counter,
@@ -527,6 +543,10 @@ mod tests {
                 "control.exit_safe_stop_periods",
             ),
             ("[control]\noverrun_limit = 0\n", "control.overrun_limit"),
+            (
+                "[control]\nmax_waypoint_range_m = 5.0\n",
+                "control.max_waypoint_range_m",
+            ),
             ("[supervisor]\nmax_steer = 2.0\n", "supervisor.max_steer"),
             ("[inputs]\ntimeout_cycles = 0\n", "inputs.timeout_cycles"),
             ("[can]\ntransport = \"usb\"\n", "can.transport"),

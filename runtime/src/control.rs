@@ -29,11 +29,14 @@ pub struct ControlParams {
     pub overrun_limit: u32,
     /// Compensate waypoints for ego motion since capture.
     pub ego_motion_compensation: bool,
+    /// Farthest waypoint from the ego the controller accepts, m; farther
+    /// ones are a perception fault, not a command.
+    pub max_waypoint_range_m: f32,
     /// Send the status frame every this many ticks (>= 1).
     pub status_every: u32,
     /// E2E receiver tuning for the vehicle inputs.
     pub e2e: E2eConfig,
-    /// How long an error frame keeps `BUS_ERROR` set, ns.
+    /// How long a severe error frame keeps `BUS_ERROR` set, ns.
     pub bus_error_hold_ns: u64,
     /// Supervisor limits.
     pub supervisor: SupervisorConfig,
@@ -46,6 +49,7 @@ impl Default for ControlParams {
             max_perception_age_ns: 250_000_000,
             overrun_limit: 3,
             ego_motion_compensation: true,
+            max_waypoint_range_m: 100.0,
             status_every: 2,
             e2e: E2eConfig::default(),
             bus_error_hold_ns: 200_000_000,
@@ -69,6 +73,9 @@ pub struct TickInput {
     pub perception: PerceptionResult,
     /// Shutdown requested: safe stop.
     pub shutdown: bool,
+    /// The previous tick's frames did not all fit the transmit queue: its
+    /// actuation may never have reached the bus.
+    pub tx_overflow: bool,
 }
 
 /// Frames produced by one tick (at most an actuation and a status frame).
@@ -164,6 +171,7 @@ impl ControlCore {
         let mut faults = vin.faults;
         faults.set_if(overrun_tripped, Faults::OVERRUN);
         faults.set_if(input.shutdown, Faults::SHUTDOWN);
+        faults.set_if(input.tx_overflow, Faults::TX_OVERFLOW);
         rec.speed_mps = vin.speed_mps;
         rec.yaw_rate_rps = vin.yaw_rate_rps;
         rec.inputs_done_ns = clock();
@@ -195,10 +203,21 @@ impl ControlCore {
                 log.log(now, rtlog::id::PERCEPTION_NAN, &[p.seq]);
             }
             perception_ok = false;
+        } else {
+            let far_m = p.farthest_waypoint_m();
+            if far_m > self.params.max_waypoint_range_m {
+                faults.insert(Faults::PERCEPTION_IMPLAUSIBLE);
+                if self.last_faults.0 & Faults::PERCEPTION_IMPLAUSIBLE.0 == 0 {
+                    // Finite here: the cast saturates, never wraps.
+                    let far_cm = (far_m * 100.0) as u64;
+                    log.log(now, rtlog::id::PERCEPTION_IMPLAUSIBLE, &[p.seq, far_cm]);
+                }
+                perception_ok = false;
+            }
         }
 
         // 4. Controller (only with usable inputs; never on stale data).
-        let n = p.len as usize;
+        let n = p.waypoints().len();
         let mut command = None;
         let inputs_ok = !vin.faults.contains(Faults::SPEED_TIMEOUT)
             && !vin.faults.contains(Faults::SPEED_INVALID)
@@ -336,6 +355,12 @@ mod tests {
         route: E2eSender,
         t_ns: u64,
         tick: u64,
+        /// The waypoints every perception result carries.
+        wps: [[f32; 2]; 4],
+        /// Report a full transmit queue to every tick.
+        tx_overflow: bool,
+        /// The last tick's faults.
+        faults: Faults,
     }
 
     impl Rig {
@@ -347,6 +372,9 @@ mod tests {
                 route: E2eSender::default(),
                 t_ns: 0,
                 tick: 0,
+                wps: [[0.0, -3.0], [0.0, -6.0], [0.0, -9.0], [0.0, -12.0]],
+                tx_overflow: false,
+                faults: Faults::NONE,
             }
         }
 
@@ -385,7 +413,7 @@ mod tests {
                         self.tick + 1,
                         t - 10 * MS,
                         t - 5 * MS,
-                        &[[0.0, -3.0], [0.0, -6.0], [0.0, -9.0], [0.0, -12.0]],
+                        &self.wps,
                         false,
                     );
                     let input = TickInput {
@@ -395,9 +423,11 @@ mod tests {
                         overran: false,
                         perception: p,
                         shutdown: false,
+                        tx_overflow: self.tx_overflow,
                     };
                     let mut clock = || t;
                     let (_, rec) = self.core.tick(&input, &mut clock, &mut log);
+                    self.faults = rec.faults;
                     self.tick += 1;
                     last = (self.core.state(), rec.throttle, rec.brake);
                 }
@@ -427,5 +457,50 @@ mod tests {
         // Release and press again: engaged.
         r.run(2000 * MS, false, true);
         assert_eq!(r.run(2300 * MS, true, true).0, State::Engaged);
+    }
+
+    #[test]
+    fn far_finite_waypoints_are_a_perception_fault_not_a_command() {
+        let mut r = Rig::new();
+        r.run(500 * MS, false, true);
+        assert_eq!(r.run(1000 * MS, true, true).0, State::Engaged);
+        // Finite, but kilometres ahead: the controller would saturate them
+        // into a command instead of refusing.
+        r.wps = [[0.0, -1e3], [0.0, -2e3], [0.0, -3e3], [0.0, -4e3]];
+        let (state, throttle, brake) = r.run(1100 * MS, true, true);
+        assert_eq!(state, State::SafeStop);
+        assert_eq!(throttle, 0.0);
+        assert!(brake > 0.0, "brake {brake}");
+        assert!(
+            r.faults.contains(Faults::PERCEPTION_IMPLAUSIBLE),
+            "{}",
+            r.faults
+        );
+        assert!(!r.faults.contains(Faults::CONTROL_ERROR), "{}", r.faults);
+        // Just inside the default 100 m range is a plausible result again.
+        r.wps = [[0.0, -20.0], [0.0, -40.0], [0.0, -60.0], [0.0, -99.0]];
+        r.run(1200 * MS, true, true);
+        assert!(
+            !r.faults.contains(Faults::PERCEPTION_IMPLAUSIBLE),
+            "{}",
+            r.faults
+        );
+    }
+
+    #[test]
+    fn a_full_transmit_queue_is_a_fault_and_a_safe_stop() {
+        let mut r = Rig::new();
+        r.run(500 * MS, false, true);
+        assert_eq!(r.run(1000 * MS, true, true).0, State::Engaged);
+        r.tx_overflow = true;
+        let (state, _, brake) = r.run(1050 * MS, true, true);
+        assert_eq!(state, State::SafeStop);
+        assert!(brake > 0.0, "brake {brake}");
+        assert!(r.faults.contains(Faults::TX_OVERFLOW), "{}", r.faults);
+        // Drained again: the bit clears (the stop stays latched).
+        r.tx_overflow = false;
+        r.run(1150 * MS, true, true);
+        assert!(!r.faults.contains(Faults::TX_OVERFLOW), "{}", r.faults);
+        assert_eq!(r.core.state(), State::SafeStop);
     }
 }

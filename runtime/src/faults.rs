@@ -30,15 +30,19 @@ impl Faults {
     pub const OVERRUN: Faults = Faults(1 << 9);
     /// The controller refused its input or produced a non-finite command.
     pub const CONTROL_ERROR: Faults = Faults(1 << 10);
-    /// The CAN interface is down or reports error frames.
+    /// The CAN interface is down or reports severe error frames
+    /// ([`neat_can::BusErrorFrame::is_severe`]).
     pub const BUS_ERROR: Faults = Faults(1 << 11);
     /// Shutdown requested (SIGINT/SIGTERM): safe stop, then exit.
     pub const SHUTDOWN: Faults = Faults(1 << 12);
     /// Transmit queue full: a command frame could not be sent.
     pub const TX_OVERFLOW: Faults = Faults(1 << 13);
+    /// The model's waypoints are finite but farther from the ego than
+    /// `control.max_waypoint_range_m`: outside anything it can see.
+    pub const PERCEPTION_IMPLAUSIBLE: Faults = Faults(1 << 14);
 
     /// Names of the bits, index = bit number (for logs and reports).
-    pub const NAMES: [&'static str; 14] = [
+    pub const NAMES: [&'static str; 15] = [
         "speed_timeout",
         "speed_invalid",
         "route_timeout",
@@ -53,6 +57,7 @@ impl Faults {
         "bus_error",
         "shutdown",
         "tx_overflow",
+        "perception_implausible",
     ];
 
     /// True if no fault is set.
@@ -119,6 +124,13 @@ mod tests {
         assert!(f.contains(Faults::OVERRUN) && !f.contains(Faults::SHUTDOWN));
         assert_eq!(f.to_string(), "speed_timeout|overrun");
         assert_eq!(Faults::NONE.to_string(), "none");
-        assert_eq!(Faults::TX_OVERFLOW.0, 1 << (Faults::NAMES.len() - 1));
+        assert_eq!(
+            Faults::PERCEPTION_IMPLAUSIBLE.0,
+            1 << (Faults::NAMES.len() - 1)
+        );
+        assert_eq!(
+            Faults::PERCEPTION_IMPLAUSIBLE.to_string(),
+            "perception_implausible"
+        );
     }
 }

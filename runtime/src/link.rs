@@ -35,8 +35,12 @@ pub struct LinkCounters {
     pub rx_ok: u64,
     /// Frames refused (E2E, range, unknown id).
     pub rx_errors: u64,
-    /// Error frames and interface-down reports.
+    /// Severe error frames ([`neat_can::BusErrorFrame::is_severe`]) and
+    /// interface-down reports: each holds the bus fault.
     pub bus_errors: u64,
+    /// Other error frames (lost arbitration, single bus errors, warnings,
+    /// recovery): counted only.
+    pub bus_notices: u64,
     /// Frames lost by a receive overrun.
     pub rx_lost: u64,
 }
@@ -76,7 +80,7 @@ fn state_to_wire(s: State) -> RuntimeState {
 
 impl VehicleLink {
     /// A link whose receivers start at `now_ns`. `bus_hold_ns`: how long a
-    /// bus error frame keeps the `BUS_ERROR` fault set.
+    /// severe bus error frame keeps the `BUS_ERROR` fault set.
     pub fn new(cfg: E2eConfig, now_ns: u64, bus_hold_ns: u64) -> Self {
         Self {
             inbox: Inbox::for_node(neat_can::Node::Neat, cfg, now_ns / 1000),
@@ -150,8 +154,13 @@ impl VehicleLink {
             }
             Ok(RxEvent::Error(e)) => {
                 let _ = self.inbox.on_error_frame(e);
-                self.counters.bus_errors += 1;
-                self.bus_fault_until_us = now_us + self.bus_hold_us;
+                if e.is_severe() {
+                    self.counters.bus_errors += 1;
+                    self.bus_fault_until_us = now_us + self.bus_hold_us;
+                } else {
+                    // Lost arbitration, single bit errors, warnings: a busy bus, not a fault.
+                    self.counters.bus_notices += 1;
+                }
             }
             Err(CanError::InterfaceDown) => {
                 self.counters.bus_errors += 1;
@@ -288,5 +297,45 @@ mod tests {
                 && !faults.contains(Faults::HEARTBEAT_TIMEOUT),
             "{faults}"
         );
+    }
+
+    #[test]
+    fn only_severe_error_frames_hold_the_bus_fault() {
+        use neat_can::BusErrorFrame as E;
+        let hold = 200 * MS;
+        let mut link = VehicleLink::new(E2eConfig::default(), 0, hold);
+        let err = |class: u32, ctrl: u8| {
+            let mut data = [0u8; 8];
+            data[1] = ctrl;
+            Ok(RxEvent::Error(E { class, data }))
+        };
+        // A busy bus: lost arbitration, single bus errors, a warning level.
+        let mut t = 10 * MS;
+        for e in [
+            err(E::LOST_ARBITRATION, 0),
+            err(E::PROTOCOL | E::BUS_ERROR, 0),
+            err(E::CONTROLLER, E::CTRL_TX_WARNING),
+            err(E::RESTARTED, 0),
+        ] {
+            link.on_event(e, t);
+            assert!(!link.inputs(t).faults.contains(Faults::BUS_ERROR), "at {t}");
+            t += MS;
+        }
+        assert_eq!(link.counters().bus_notices, 4);
+        assert_eq!(link.counters().bus_errors, 0);
+        // Error-passive: the fault holds for `hold`, then clears by itself.
+        link.on_event(err(E::CONTROLLER, E::CTRL_TX_PASSIVE), t);
+        assert!(link.inputs(t).faults.contains(Faults::BUS_ERROR));
+        assert!(link
+            .inputs(t + hold - MS)
+            .faults
+            .contains(Faults::BUS_ERROR));
+        assert!(!link.inputs(t + hold).faults.contains(Faults::BUS_ERROR));
+        // Bus-off likewise.
+        t += 2 * hold;
+        link.on_event(err(E::BUS_OFF, 0), t);
+        assert!(link.inputs(t).faults.contains(Faults::BUS_ERROR));
+        assert_eq!(link.counters().bus_errors, 2);
+        assert_eq!(link.counters().bus_notices, 4);
     }
 }

@@ -118,6 +118,8 @@ impl<P: PerceptionSource> Lockstep<P> {
             overran: false,
             perception: self.latest,
             shutdown: self.shutdown,
+            // Lockstep hands the frames back to its caller: no queue to overflow.
+            tx_overflow: false,
         };
         let mut clock = move || now;
         let r = self.core.tick(&input, &mut clock, log);

@@ -60,9 +60,18 @@ impl PerceptionResult {
         r
     }
 
-    /// The valid waypoints.
+    /// The valid waypoints (a `len` set beyond the capacity reads as full).
     pub fn waypoints(&self) -> &[[f32; 2]] {
-        &self.waypoints[..self.len as usize]
+        &self.waypoints[..(self.len as usize).min(neat_models::MAX_PRED_LEN)]
+    }
+
+    /// Distance of the farthest waypoint from the ego, m (0 without waypoints;
+    /// NaN when a coordinate is NaN).
+    pub fn farthest_waypoint_m(&self) -> f32 {
+        self.waypoints()
+            .iter()
+            .map(|w| w[0].hypot(w[1]))
+            .fold(0.0, |a: f32, d| if d.is_nan() || d > a { d } else { a })
     }
 
     /// True if every waypoint coordinate is finite.
@@ -201,6 +210,19 @@ pub fn compensate_ego_motion(wps: &mut [[f32; 2]], speed_mps: f32, yaw_rate_rps:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn farthest_waypoint_and_a_len_beyond_capacity() {
+        let mut r = PerceptionResult::new(1, 0, 0, &[[3.0, -4.0], [0.0, -2.0]], false);
+        assert_eq!(r.farthest_waypoint_m(), 5.0);
+        assert_eq!(PerceptionResult::NONE.farthest_waypoint_m(), 0.0);
+        r.waypoints[1] = [f32::NAN, 0.0];
+        assert!(r.farthest_waypoint_m().is_nan());
+        // `len` is a public field: a hand-built result that overstates it
+        // reads as full, never as an out-of-bounds slice.
+        r.len = 200;
+        assert_eq!(r.waypoints().len(), neat_models::MAX_PRED_LEN);
+    }
 
     #[test]
     fn straight_motion_brings_waypoints_closer() {

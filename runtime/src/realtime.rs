@@ -423,6 +423,7 @@ fn control_task(
     let mut rx_events = 0u64;
     let mut shutdown_ticks: Option<u32> = None;
     let mut tick = 0u64;
+    let mut tx_overflow = false;
     let mut clock = monotonic_ns;
     loop {
         let wake = timer.wait();
@@ -443,11 +444,15 @@ fn control_task(
             overran: wake.overran || wake.skipped > 0,
             perception: perception.latest(),
             shutdown: shutdown_ticks.is_some(),
+            tx_overflow,
         };
         let (frames, rec) = core.tick(&input, &mut clock, log);
+        tx_overflow = false;
         for f in &frames {
             if tx.enqueue(*f).is_err() {
                 c.tx_dropped.fetch_add(1, Ordering::Relaxed);
+                // Reported to the supervisor on the next tick (TX_OVERFLOW).
+                tx_overflow = true;
             }
         }
         if let (false, Some(b)) = (frames.is_empty(), bell) {

@@ -106,6 +106,8 @@ pub mod id {
     pub const PERCEPTION_DONE: u16 = 9;
     /// Shutdown requested.
     pub const SHUTDOWN: u16 = 10;
+    /// Finite waypoints beyond the plausible range.
+    pub const PERCEPTION_IMPLAUSIBLE: u16 = 11;
 }
 
 /// The callsite table; index = id.
@@ -180,6 +182,11 @@ pub static CALLSITES: &[Callsite] = &[
         level: Level::Warn,
         message: "shutdown requested",
         fields: &[("tick", Kind::U)],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "implausible waypoints",
+        fields: &[("seq", Kind::U), ("farthest_cm", Kind::U)],
     },
 ];
 
@@ -567,7 +574,11 @@ mod tests {
 
     #[test]
     fn table_matches_ids() {
-        assert_eq!(CALLSITES.len(), id::SHUTDOWN as usize + 1);
+        assert_eq!(CALLSITES.len(), id::PERCEPTION_IMPLAUSIBLE as usize + 1);
+        assert_eq!(
+            CALLSITES[id::PERCEPTION_IMPLAUSIBLE as usize].message,
+            "implausible waypoints"
+        );
         assert_eq!(CALLSITES[id::DROPPED as usize].fields.len(), 2);
         assert!(CALLSITES.iter().all(|c| c.fields.len() <= MAX_ARGS));
     }

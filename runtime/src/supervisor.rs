@@ -150,6 +150,26 @@ impl SupervisorConfig {
         }
         Ok(())
     }
+
+    /// This config with every unusable limit replaced by its fail-closed
+    /// value: no throttle, no steering authority, full brake, at once.
+    /// Validated configs come back unchanged; a caller that skipped
+    /// [`validate`](Self::validate) gets a vehicle that stays stopped instead
+    /// of a panic in the control loop (`f32::clamp` with a NaN bound).
+    pub fn fail_closed(self) -> Self {
+        let ok = |v: f32| v.is_finite() && v > 0.0 && v <= 1.0;
+        let or = |v: f32, closed: f32| if ok(v) { v } else { closed };
+        let max_brake = or(self.max_brake, 1.0);
+        Self {
+            max_steer: or(self.max_steer, 0.0),
+            max_steer_delta_per_tick: or(self.max_steer_delta_per_tick, 0.0),
+            max_throttle: or(self.max_throttle, 0.0),
+            max_brake,
+            safe_stop_brake: or(self.safe_stop_brake, max_brake).min(max_brake),
+            safe_stop_brake_ramp_per_tick: or(self.safe_stop_brake_ramp_per_tick, 1.0),
+            safe_stop_steer_delta_per_tick: or(self.safe_stop_steer_delta_per_tick, 1.0),
+        }
+    }
 }
 
 /// What the supervisor sees each tick.
@@ -202,10 +222,14 @@ fn finite_or(v: f32, fallback: f32) -> f32 {
 }
 
 impl Supervisor {
-    /// Creates a supervisor in `Init`. `cfg` must have passed `validate`.
+    /// Creates a supervisor in `Init`. `cfg` should have passed `validate`;
+    /// an unvalidated one is logged and used [`fail_closed`](SupervisorConfig::fail_closed).
     pub fn new(cfg: SupervisorConfig) -> Self {
+        if let Err(e) = cfg.validate() {
+            tracing::error!(error = %e, "unvalidated supervisor limits; failing closed");
+        }
         Self {
-            cfg,
+            cfg: cfg.fail_closed(),
             state: State::Init,
             last: Actuation::default(),
             last_engage_request: false,
@@ -701,5 +725,32 @@ mod tests {
             assert_eq!(State::from_u8(s as u8), Some(s));
         }
         assert_eq!(State::from_u8(9), None);
+    }
+
+    #[test]
+    fn unvalidated_limits_fail_closed_instead_of_panicking() {
+        assert_eq!(
+            SupervisorConfig::default().fail_closed(),
+            SupervisorConfig::default()
+        );
+        let bad = SupervisorConfig {
+            max_steer: f32::NAN,
+            max_throttle: -1.0,
+            max_steer_delta_per_tick: f32::INFINITY,
+            max_brake: f32::NAN,
+            ..SupervisorConfig::default()
+        };
+        let closed = bad.fail_closed();
+        closed.validate().unwrap_err(); // zero authority is not a usable config...
+        let mut s = Supervisor::new(bad);
+        // ...but engaging with a drive command neither panics nor moves the car.
+        s.update(&inp(Faults::NONE, false, None));
+        for _ in 0..5 {
+            let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
+            assert_eq!(o.actuation.throttle, 0.0, "{o:?}");
+            assert_eq!(o.actuation.steer, 0.0, "{o:?}");
+        }
+        let o = s.update(&inp(Faults::SPEED_TIMEOUT, true, Some(DRIVE)));
+        assert!(o.actuation.brake > 0.0, "{o:?}");
     }
 }

@@ -108,6 +108,7 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
                 overran: false,
                 perception,
                 shutdown: false,
+                tx_overflow: false,
             };
             let mut clock = move || t;
             let (frames, rec) = core.tick(&input, &mut clock, &mut log);
