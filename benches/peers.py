@@ -411,7 +411,7 @@ def jitter_only(args) -> int:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    g = ap.add_mutually_exclusive_group(required=True)
+    g = ap.add_mutually_exclusive_group()  # one of them, unless --jitter-only
     g.add_argument("--weights", type=Path)
     g.add_argument("--dev-seed", type=int)
     ap.add_argument("--frames", type=int, default=50)
@@ -439,6 +439,8 @@ def main() -> int:
         NEAT_RT[:] = [str(args.neat_rt_bin.resolve())]
     if args.jitter_only:
         return jitter_only(args)
+    if not (args.weights or args.dev_seed is not None):
+        ap.error("one of the arguments --weights --dev-seed is required")
 
     cfg = ref.NeatRefConfig(attention_iters=args.attention_iters)
     enc, dec = ref.build(cfg)

@@ -156,7 +156,7 @@ impl VehicleLink {
                 let _ = self.inbox.on_error_frame(e);
                 if e.is_severe() {
                     self.counters.bus_errors += 1;
-                    self.bus_fault_until_us = now_us + self.bus_hold_us;
+                    self.bus_fault_until_us = now_us.saturating_add(self.bus_hold_us);
                 } else {
                     // Lost arbitration, single bit errors, warnings: a busy bus, not a fault.
                     self.counters.bus_notices += 1;
@@ -167,7 +167,7 @@ impl VehicleLink {
                 self.bus_down = true;
             }
             Err(CanError::RxOverrun { lost }) => {
-                self.counters.rx_lost += lost;
+                self.counters.rx_lost = self.counters.rx_lost.saturating_add(lost);
             }
             Err(_) => self.counters.rx_errors += 1,
         }

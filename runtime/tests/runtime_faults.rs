@@ -162,3 +162,49 @@ fn recovery_after_speed_returns() {
     h.run_until(8 * S, &mut RtLogger::disabled(&d));
     assert_eq!(h.ls.core().state(), State::Engaged, "did not re-engage");
 }
+
+/// An error frame with class `class` and controller detail `ctrl`.
+fn error_frame(class: u32, ctrl: u8) -> neat_can::RxEvent {
+    let mut data = [0u8; 8];
+    data[1] = ctrl;
+    neat_can::RxEvent::Error(neat_can::BusErrorFrame { class, data })
+}
+
+#[test]
+fn a_busy_bus_keeps_driving_and_bus_off_stops() {
+    use neat_can::BusErrorFrame as E;
+    let (mut h, d) = engaged_harness();
+    warm(&mut h, &d);
+    // One second of normal shared-bus life: a lost arbitration, a bus error
+    // or an error-warning report every 10 ms.
+    let benign = [
+        error_frame(E::LOST_ARBITRATION, 0),
+        error_frame(E::PROTOCOL | E::BUS_ERROR, 0),
+        error_frame(E::CONTROLLER, E::CTRL_TX_WARNING),
+    ];
+    let mut t = h.t_ns;
+    for k in 0..100 {
+        t += 10_000_000;
+        h.run_until(t, &mut RtLogger::disabled(&d));
+        h.ls.on_event(Ok(benign[k % benign.len()]), t);
+    }
+    h.run_until(t + 2 * PERIOD, &mut RtLogger::disabled(&d));
+    assert_eq!(
+        h.ls.core().state(),
+        State::Engaged,
+        "a busy bus stopped the car"
+    );
+    assert!(
+        h.records
+            .iter()
+            .all(|r| !r.faults.contains(Faults::BUS_ERROR)),
+        "benign error frames set bus_error"
+    );
+    assert!(h.ls.core().link().counters().bus_notices >= 100);
+    // Bus-off: detectable the moment its error frame arrives.
+    let t = h.t_ns + 3_000_000;
+    h.run_until(t, &mut RtLogger::disabled(&d));
+    h.ls.on_event(Ok(error_frame(E::BUS_OFF, 0)), t);
+    h.run_until(t + S, &mut RtLogger::disabled(&d));
+    check(&h, "bus-off error frame", t, Faults::BUS_ERROR);
+}

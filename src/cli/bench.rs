@@ -235,12 +235,36 @@ struct ControlSteps {
     /// Interrupts taken by the control CPU during the timed steps (see
     /// [`ControlLoop::control_cpu_interrupts`]).
     control_cpu_interrupts: BTreeMap<String, u64>,
+    /// The [`RETIMED_STEPS`] steps with the slowest fastest run, each run
+    /// [`RETIMES`] more times after the loop from its saved state and input,
+    /// rounds milliseconds apart; slowest first. A step whose code path is slow
+    /// stays slow here; one slowed by the platform does not.
+    slowest_steps_retimed: Vec<RetimedStep>,
+    /// Of those, the largest fastest re-run: the longest execution time found
+    /// for any step once its interference is gone.
+    retimed_fastest_max_us: f64,
     /// Index (into the 1024 input sets) of the set with the slowest median step.
     slowest_input_set: usize,
     slowest_input_set_p50_us: f64,
     allocations: u64,
     cpu: usize,
     rt: Granted,
+}
+
+/// One of the slowest steps, timed again (see [`ControlSteps::slowest_steps_retimed`]).
+#[derive(Serialize)]
+struct RetimedStep {
+    /// Index of the step in the timed sequence.
+    step: usize,
+    /// Its input set.
+    input_set: usize,
+    /// First run, as the loop saw it.
+    first_run_us: f64,
+    /// Fastest of its back-to-back runs.
+    fastest_of_runs_us: f64,
+    /// Fastest and median of the later re-runs.
+    retimed_fastest_us: f64,
+    retimed_p50_us: f64,
 }
 
 #[derive(Serialize)]
@@ -453,6 +477,17 @@ const STEPS_PER_BURST: usize = 10_000;
 /// [`ControlSteps::step_fastest_run_us`]).
 const RUNS_PER_STEP: usize = 3;
 
+/// Steps with the slowest fastest-of-[`RUNS_PER_STEP`] run that are kept (their
+/// controller state and input) and timed again after the loop.
+const RETIMED_STEPS: usize = 16;
+
+/// Later runs of each kept step, in rounds [`RETIME_GAP`] apart.
+const RETIMES: usize = 100;
+
+/// Pause between re-timing rounds: a platform slowdown that covered a step's
+/// three back-to-back runs does not cover runs milliseconds apart.
+const RETIME_GAP: Duration = Duration::from_millis(5);
+
 fn control_steps(
     ctl: &mut NeatController,
     sets: &[(Waypoints, f32, [f32; 2], bool)],
@@ -466,6 +501,11 @@ fn control_steps(
         step(ctl, set)?;
     }
     let elapsed_ns = |t0: Instant| t0.elapsed().as_nanos().min(u32::MAX as u128) as u32;
+    // Kept steps: (fastest run ns, step, controller state before it). The
+    // states are made here, so keeping one later is a move, not an allocation.
+    let mut kept: Vec<(u32, usize, NeatController)> =
+        (0..RETIMED_STEPS).map(|_| (0, 0, ctl.clone())).collect();
+    let mut kept_min = 0usize;
     let irq0 = cpu_interrupts(cpu);
     let a0 = count_allocations(true);
     for (k, (slot, best)) in ns.iter_mut().zip(fastest.iter_mut()).enumerate() {
@@ -489,9 +529,48 @@ fn control_steps(
             step(ctl, set)?;
             *best = (*best).min(elapsed_ns(t0));
         }
+        if *best > kept[kept_min].0 {
+            kept[kept_min] = (*best, k, before);
+            kept_min = (0..RETIMED_STEPS).min_by_key(|&i| kept[i].0).unwrap_or(0);
+        }
     }
+    // The timed loop's allocations (the re-timing below sets up its buffers).
     let allocations = count_allocations(false) - a0;
     let control_cpu_interrupts = interrupt_delta(&irq0, &cpu_interrupts(cpu));
+    // Re-time the kept steps, then leave the controller where the loop left it.
+    let after = ctl.clone();
+    kept.retain(|s| s.0 > 0);
+    kept.sort_by_key(|s| std::cmp::Reverse(s.0));
+    let mut reruns = vec![[0u32; RETIMES]; kept.len()];
+    for r in 0..RETIMES {
+        std::thread::sleep(RETIME_GAP);
+        for ((_, k, state), runs) in kept.iter().zip(reruns.iter_mut()) {
+            ctl.clone_from(state);
+            let t0 = Instant::now();
+            step(ctl, &sets[k % sets.len()])?;
+            runs[r] = elapsed_ns(t0);
+        }
+    }
+    ctl.clone_from(&after);
+    let slowest_steps_retimed: Vec<RetimedStep> = kept
+        .iter()
+        .zip(reruns.iter_mut())
+        .map(|((best, k, _), runs)| {
+            runs.sort_unstable();
+            RetimedStep {
+                step: *k,
+                input_set: k % sets.len(),
+                first_run_us: ns[*k] as f64 / 1e3,
+                fastest_of_runs_us: *best as f64 / 1e3,
+                retimed_fastest_us: runs[0] as f64 / 1e3,
+                retimed_p50_us: runs[RETIMES / 2] as f64 / 1e3,
+            }
+        })
+        .collect();
+    let retimed_fastest_max_us = slowest_steps_retimed
+        .iter()
+        .map(|s| s.retimed_fastest_us)
+        .fold(0.0, f64::max);
     let over = ns.iter().filter(|&&t| t > 5000).count();
     let fastest_over = fastest.iter().filter(|&&t| t > 5000).count();
     // Per input set: the median of its steps, to tell a slow input from preemption.
@@ -518,6 +597,8 @@ fn control_steps(
         step_fastest_run_us: Stats::of(&mut best_us),
         steps_fastest_run_over_5us: fastest_over,
         control_cpu_interrupts,
+        slowest_steps_retimed,
+        retimed_fastest_max_us,
         slowest_input_set: slowest_set,
         slowest_input_set_p50_us: slowest_ns as f64 / 1e3,
         allocations,
@@ -977,10 +1058,13 @@ fn print_table(report: &Report) {
     }
     if let Some(s) = &report.control_steps {
         println!(
-            "control steps: {} over 5 us ({} with the fastest of {} runs), {} allocations, rt {:?}",
+            "control steps: {} over 5 us ({} with the fastest of {} runs; the {} slowest re-timed {}x: max {:.3} us), {} allocations, rt {:?}",
             s.steps_over_5us,
             s.steps_fastest_run_over_5us,
             s.runs_per_step,
+            s.slowest_steps_retimed.len(),
+            RETIMES,
+            s.retimed_fastest_max_us,
             s.allocations,
             (s.rt.fifo, s.rt.mlocked, s.rt.pinned)
         );
@@ -1150,6 +1234,26 @@ mod tests {
         assert_eq!(r.runs_per_step, RUNS_PER_STEP);
         assert!(r.step_fastest_run_us.max <= r.step_us.max);
         assert!(r.step_fastest_run_us.p50 <= r.step_us.p50);
+        // The kept steps are the slowest by fastest run, slowest first, and
+        // their record matches the per-step numbers.
+        let kept = &r.slowest_steps_retimed;
+        assert_eq!(kept.len(), RETIMED_STEPS);
+        assert_eq!(kept[0].fastest_of_runs_us, r.step_fastest_run_us.max);
+        assert!(kept
+            .windows(2)
+            .all(|w| w[0].fastest_of_runs_us >= w[1].fastest_of_runs_us));
+        for s in kept {
+            assert!(s.fastest_of_runs_us <= s.first_run_us);
+            assert!(s.retimed_fastest_us <= s.retimed_p50_us);
+            assert!(s.retimed_fastest_us > 0.0);
+            assert_eq!(s.input_set, s.step % sets.len());
+        }
+        assert_eq!(
+            r.retimed_fastest_max_us,
+            kept.iter()
+                .map(|s| s.retimed_fastest_us)
+                .fold(0.0, f64::max)
+        );
     }
 
     #[test]
