@@ -153,6 +153,14 @@ impl BusErrorFrame {
     /// Controller detail: back to error-active (recovery).
     pub const CTRL_ACTIVE: u8 = 0x40;
 
+    /// An error frame of `class` whose controller detail (`data[1]`) is
+    /// `controller_detail`, other bytes zero: what fault injection sends.
+    pub const fn new(class: u32, controller_detail: u8) -> Self {
+        let mut data = [0u8; 8];
+        data[1] = controller_detail;
+        Self { class, data }
+    }
+
     /// True when the controller reports bus-off.
     pub const fn is_bus_off(&self) -> bool {
         self.class & Self::BUS_OFF != 0
@@ -269,9 +277,7 @@ mod tests {
     use super::BusErrorFrame as E;
 
     fn frame(class: u32, ctrl: u8) -> E {
-        let mut data = [0u8; 8];
-        data[1] = ctrl;
-        E { class, data }
+        E::new(class, ctrl)
     }
 
     #[test]

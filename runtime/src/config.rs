@@ -237,7 +237,8 @@ fn invalid(field: &str, value: impl ToString, reason: &'static str) -> RuntimeCo
     }
 }
 
-fn ms_in(
+/// `v` finite and in `[lo, hi]`, else the field named with `reason`.
+fn in_range(
     field: &str,
     v: f64,
     lo: f64,
@@ -274,14 +275,14 @@ impl RuntimeConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<(), RuntimeConfigError> {
         let c = &self.control;
-        ms_in(
+        in_range(
             "control.period_ms",
             c.period_ms,
             1.0,
             1000.0,
             "must be in [1, 1000] ms",
         )?;
-        ms_in(
+        in_range(
             "control.max_perception_age_ms",
             c.max_perception_age_ms,
             c.period_ms,
@@ -295,17 +296,14 @@ impl RuntimeConfig {
                 "must be in 1..=100",
             ));
         }
-        if !(c.max_waypoint_range_m.is_finite()
-            && c.max_waypoint_range_m >= 10.0
-            && c.max_waypoint_range_m <= 1000.0)
-        {
-            return Err(invalid(
-                "control.max_waypoint_range_m",
-                c.max_waypoint_range_m,
-                "must be in [10, 1000] m",
-            ));
-        }
-        ms_in(
+        in_range(
+            "control.max_waypoint_range_m",
+            c.max_waypoint_range_m,
+            10.0,
+            1000.0,
+            "must be in [10, 1000] m",
+        )?;
+        in_range(
             "control.status_period_ms",
             c.status_period_ms,
             c.period_ms,
@@ -356,7 +354,7 @@ impl RuntimeConfig {
                 "must be in 1..=100",
             ));
         }
-        ms_in(
+        in_range(
             "inputs.bus_error_hold_ms",
             i.bus_error_hold_ms,
             0.0,
@@ -421,7 +419,7 @@ impl RuntimeConfig {
                 "must be in 1..=64",
             ));
         }
-        ms_in(
+        in_range(
             "perception.min_period_ms",
             p.min_period_ms,
             0.0,
@@ -467,7 +465,7 @@ impl RuntimeConfig {
             }
         }
         let lat = self.realtime.cpu_latency_max_us;
-        if lat > i32::MAX as u32 {
+        if lat > crate::rt::CpuLatencyRequest::MAX_US {
             return Err(invalid(
                 "realtime.cpu_latency_max_us",
                 lat,

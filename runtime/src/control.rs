@@ -203,17 +203,14 @@ impl ControlCore {
                 log.log(now, rtlog::id::PERCEPTION_NAN, &[p.seq]);
             }
             perception_ok = false;
-        } else {
-            let far_m = p.farthest_waypoint_m();
-            if far_m > self.params.max_waypoint_range_m {
-                faults.insert(Faults::PERCEPTION_IMPLAUSIBLE);
-                if self.last_faults.0 & Faults::PERCEPTION_IMPLAUSIBLE.0 == 0 {
-                    // Finite here: the cast saturates, never wraps.
-                    let far_cm = (far_m * 100.0) as u64;
-                    log.log(now, rtlog::id::PERCEPTION_IMPLAUSIBLE, &[p.seq, far_cm]);
-                }
-                perception_ok = false;
+        } else if p.farthest_waypoint_m() > self.params.max_waypoint_range_m {
+            faults.insert(Faults::PERCEPTION_IMPLAUSIBLE);
+            if self.last_faults.0 & Faults::PERCEPTION_IMPLAUSIBLE.0 == 0 {
+                // Finite here: the cast saturates, never wraps.
+                let far_cm = (p.farthest_waypoint_m() * 100.0) as u64;
+                log.log(now, rtlog::id::PERCEPTION_IMPLAUSIBLE, &[p.seq, far_cm]);
             }
+            perception_ok = false;
         }
 
         // 4. Controller (only with usable inputs; never on stale data).

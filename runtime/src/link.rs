@@ -304,11 +304,7 @@ mod tests {
         use neat_can::BusErrorFrame as E;
         let hold = 200 * MS;
         let mut link = VehicleLink::new(E2eConfig::default(), 0, hold);
-        let err = |class: u32, ctrl: u8| {
-            let mut data = [0u8; 8];
-            data[1] = ctrl;
-            Ok(RxEvent::Error(E { class, data }))
-        };
+        let err = |class: u32, ctrl: u8| Ok(RxEvent::Error(E::new(class, ctrl)));
         // A busy bus: lost arbitration, single bus errors, a warning level.
         let mut t = 10 * MS;
         for e in [

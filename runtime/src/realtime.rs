@@ -644,6 +644,9 @@ fn can_io<T, R, F>(
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         // Sends every queued frame; true once control has stopped and all is sent.
         let mut drain = |tx: &mut T, push: &mut dyn FnMut(RxItem)| -> bool {
+            // Read before draining: control queues its last frames before it
+            // sets `done`, so when it is set they are all in the queue now.
+            let control_done = c.done.load(Ordering::SeqCst);
             let mut down = false;
             while let Some(f) = tx_q.dequeue() {
                 match tx.try_send(&f) {
@@ -662,17 +665,7 @@ fn can_io<T, R, F>(
             if down {
                 push(RxItem::Down);
             }
-            if c.done.load(Ordering::SeqCst) {
-                // Control has stopped: its last frames are in the queue or
-                // already sent.
-                while let Some(f) = tx_q.dequeue() {
-                    if tx.try_send(&f).is_ok() {
-                        c.frames_sent.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-                return true;
-            }
-            false
+            control_done
         };
         loop {
             tokio::select! {

@@ -172,7 +172,7 @@ pub enum CpuLatencyError {
     /// The bound does not fit the kernel's signed 32-bit request.
     #[error(
         "CPU wake-up latency bound {max_us} us is above the kernel's limit of {} us",
-        i32::MAX
+        CpuLatencyRequest::MAX_US
     )]
     TooLarge {
         /// The requested bound, us.
@@ -192,6 +192,9 @@ pub struct CpuLatencyRequest {
 }
 
 impl CpuLatencyRequest {
+    /// The largest bound the kernel takes (its request is a signed 32-bit value).
+    pub const MAX_US: u32 = i32::MAX as u32;
+
     /// Holds a request of `max_us` at [`CPU_DMA_LATENCY`].
     pub fn hold(max_us: u32) -> Result<Self, CpuLatencyError> {
         Self::hold_at(std::path::Path::new(CPU_DMA_LATENCY), max_us)

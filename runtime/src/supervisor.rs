@@ -102,6 +102,11 @@ impl Default for SupervisorConfig {
     }
 }
 
+/// A usable limit: finite and in (0, 1].
+fn in_unit(v: f32) -> bool {
+    v.is_finite() && v > 0.0 && v <= 1.0
+}
+
 /// A field of [`SupervisorConfig`] holding an unusable value.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("config field `supervisor.{field}` = {value}: {reason}")]
@@ -133,7 +138,7 @@ impl SupervisorConfig {
             ),
         ];
         for (field, value) in unit {
-            if !(value.is_finite() && value > 0.0 && value <= 1.0) {
+            if !in_unit(value) {
                 return Err(SupervisorConfigError {
                     field,
                     value,
@@ -157,8 +162,7 @@ impl SupervisorConfig {
     /// [`validate`](Self::validate) gets a vehicle that stays stopped instead
     /// of a panic in the control loop (`f32::clamp` with a NaN bound).
     pub fn fail_closed(self) -> Self {
-        let ok = |v: f32| v.is_finite() && v > 0.0 && v <= 1.0;
-        let or = |v: f32, closed: f32| if ok(v) { v } else { closed };
+        let or = |v: f32, closed: f32| if in_unit(v) { v } else { closed };
         let max_brake = or(self.max_brake, 1.0);
         Self {
             max_steer: or(self.max_steer, 0.0),

@@ -165,9 +165,7 @@ fn recovery_after_speed_returns() {
 
 /// An error frame with class `class` and controller detail `ctrl`.
 fn error_frame(class: u32, ctrl: u8) -> neat_can::RxEvent {
-    let mut data = [0u8; 8];
-    data[1] = ctrl;
-    neat_can::RxEvent::Error(neat_can::BusErrorFrame { class, data })
+    neat_can::RxEvent::Error(neat_can::BusErrorFrame::new(class, ctrl))
 }
 
 #[test]
