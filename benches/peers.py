@@ -341,6 +341,7 @@ def jitter(args) -> dict:
         o_pool = pooled([o.get("wakeup_histogram_us", []) for o in ours])
         c_pool = pooled([c.get("histogram_us", []) for c in cts])
         chunk_ratios = [o["wakeup_us"]["max"] / max(c["max_us"], 1) for o, c in zip(ours, cts)]
+        ours_higher = sum(r > 1 for r in chunk_ratios)
         irq = lambda runs: {k: sum(r.get("control_cpu_interrupts", {}).get(k, 0) for r in runs)  # noqa: E731
                             for k in ("LOC", "RES", "CAL", "TLB")}
         rows.append({"load": load, "ours_max_us": o_max, "cyclictest_max_us": c_max,
@@ -352,8 +353,8 @@ def jitter(args) -> dict:
                      "chunk_max_ratio_median": statistics.median(chunk_ratios),
                      # Chunks alternate, so each pair saw the same machine state: how often
                      # our max was the higher one, and whether that split could be chance.
-                     "chunks_ours_max_higher": sum(r > 1 for r in chunk_ratios),
-                     "chunk_sign_test_p": sign_test_p(sum(r > 1 for r in chunk_ratios), len(chunk_ratios)),
+                     "chunks_ours_max_higher": ours_higher,
+                     "chunk_sign_test_p": sign_test_p(ours_higher, len(chunk_ratios)),
                      "ours_control_cpu_interrupts": irq(ours),
                      "cyclictest_control_cpu_interrupts": irq(cts),
                      "ours_min_us": min(o["wakeup_us"]["min"] for o in ours),
@@ -383,6 +384,12 @@ def print_jitter(j: dict) -> None:
               f"{r['ratio_p999'] or float('nan'):.2f} | {o.get('p99')} | {c.get('p99')} |")
 
 
+def machine() -> dict:
+    """The machine block of a results file (the load average at its start)."""
+    return {"cpu_model": cpu_model(), "logical_cpus": os.cpu_count(), "platform": platform.platform(),
+            "kernel": platform.release(), "loadavg_start": loadavg()}
+
+
 def write_json(result: dict, path: Path | None) -> None:
     text = json.dumps(result, indent=1)
     if path:
@@ -399,10 +406,7 @@ def jitter_only(args) -> int:
     if not (args.cyclictest and args.neat_rt_model):
         print("--jitter-only needs --cyclictest and --neat-rt-model", file=sys.stderr)
         return 2
-    result = {"machine": {"cpu_model": cpu_model(), "logical_cpus": os.cpu_count(),
-                          "platform": platform.platform(), "kernel": platform.release(),
-                          "loadavg_start": loadavg()},
-              "jitter": jitter(args)}
+    result = {"machine": machine(), "jitter": jitter(args)}
     print_jitter(result["jitter"])
     result["machine"]["loadavg_end"] = loadavg()
     write_json(result, args.json)
@@ -463,8 +467,7 @@ def main() -> int:
     expect = {"features": feats.numpy(), "occupancy": occ.numpy(), "offsets": off.numpy(), "attention": att.numpy()}
 
     result = {
-        "machine": {"cpu_model": cpu_model(), "logical_cpus": os.cpu_count(), "platform": platform.platform(),
-                    "kernel": platform.release(), "loadavg_start": loadavg()},
+        "machine": machine(),
         "versions": {"torch": torch.__version__, "python": platform.python_version()},
         "frames": args.frames, "warmup": args.warmup, "attention_iters": args.attention_iters,
         "queries": int(inputs["queries"].shape[1]),
