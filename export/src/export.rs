@@ -2,9 +2,17 @@
 //! (`encoder_head.onnx`, `encoder_tail.onnx`, `encoder_fusion.onnx`) and
 //! `manifest.json`.
 //!
-//! The directory is assembled in a temporary sibling and renamed into place
-//! at the end, so a failed export leaves nothing behind and a reader never
-//! sees a half-written model.
+//! The files are assembled in a temporary sibling directory first, so a
+//! failed export leaves nothing behind. A new directory is then renamed into
+//! place as a whole. An existing export is updated file by file instead:
+//! each graph is renamed over its old version, the manifest last, and the
+//! graphs the old manifest listed that this export no longer writes are
+//! removed. Everything else in the directory (files the user put there) is
+//! kept, and a symlinked model directory stays a symlink (the files are
+//! written through it). A reader never sees a half-written file; during the
+//! swap it may see new graphs with the old manifest, which the hash check
+//! refuses. Files and directories are synced after the renames. Temporary
+//! directories left by a killed export are removed by the next one.
 
 use crate::encoder::{
     build_encoder, build_encoder_fusion, build_encoder_head, build_encoder_tail, ConvForm,
@@ -17,7 +25,7 @@ use neat_models::contract::{
     FIELD_FILE, MANIFEST_FILE,
 };
 use neat_models::manifest::{
-    sha256_file, sha256_hex, write_atomic, GraphFile, WeightsSource, MANIFEST_FORMAT,
+    sha256_file, sha256_hex, sync_dir, write_atomic, Exporter, GraphFile, WeightsSource,
 };
 use neat_models::{Manifest, NeatConfig};
 use std::path::{Path, PathBuf};
@@ -61,14 +69,17 @@ pub fn safetensors_source(file: &Path) -> Result<WeightsSource, ExportError> {
     })
 }
 
-/// Exporter name and version recorded in the manifest, with the graph forms.
-pub fn exporter_id(field: FieldForm, conv: ConvForm) -> String {
-    format!(
-        "neat-export {} (field form {}, conv form {})",
-        env!("CARGO_PKG_VERSION"),
-        field.as_str(),
-        conv.as_str()
-    )
+/// Name of the exporter recorded in the manifest.
+pub const EXPORTER_NAME: &str = "neat-export";
+
+/// The exporter recorded in the manifest: name, version and graph forms.
+pub fn exporter_id(field: FieldForm, conv: ConvForm) -> Exporter {
+    Exporter {
+        name: EXPORTER_NAME.to_string(),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        field_form: field.as_str().to_string(),
+        conv_form: conv.as_str().to_string(),
+    }
 }
 
 /// Loads a graph in tract with concrete input shapes (`q` queries) and optimises it.
@@ -94,40 +105,231 @@ pub fn tract_check(bytes: &[u8], graph: &str, shapes: &[Vec<usize>]) -> Result<(
     Ok(())
 }
 
-fn check_out_dir(out: &Path) -> Result<(), ExportError> {
-    let refuse = |reason: &str| ExportError::Output {
+/// Where an export writes: the real directory (a symlinked `out` resolved)
+/// and whether it already holds a previous export.
+struct Target {
+    dir: PathBuf,
+    existing: bool,
+}
+
+fn output_err(out: &Path, reason: impl Into<String>) -> ExportError {
+    ExportError::Output {
         path: out.display().to_string(),
-        reason: reason.to_string(),
-    };
-    if !out.exists() {
-        return Ok(());
-    }
-    if !out.is_dir() {
-        return Err(refuse("exists and is not a directory"));
-    }
-    let mut entries = std::fs::read_dir(out).map_err(|e| ExportError::io(out, e))?;
-    let empty = entries.next().is_none();
-    if empty || out.join(MANIFEST_FILE).is_file() {
-        Ok(())
-    } else {
-        Err(refuse("exists, is not empty and holds no previous export (manifest.json); refusing to replace it"))
+        reason: reason.into(),
     }
 }
 
-fn tmp_sibling(out: &Path, tag: &str) -> Result<PathBuf, ExportError> {
-    let name = out.file_name().ok_or_else(|| ExportError::Output {
-        path: out.display().to_string(),
-        reason: "has no final path component".into(),
-    })?;
-    Ok(out.with_file_name(format!(
+fn resolve_target(out: &Path) -> Result<Target, ExportError> {
+    if out.symlink_metadata().is_ok() && !out.exists() {
+        return Err(output_err(out, "is a symlink to nothing"));
+    }
+    if !out.exists() {
+        if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| ExportError::io(parent, e))?;
+        }
+        return Ok(Target {
+            dir: out.to_path_buf(),
+            existing: false,
+        });
+    }
+    if !out.is_dir() {
+        return Err(output_err(out, "exists and is not a directory"));
+    }
+    let dir = std::fs::canonicalize(out).map_err(|e| ExportError::io(out, e))?;
+    let mut entries = std::fs::read_dir(&dir).map_err(|e| ExportError::io(&dir, e))?;
+    if entries.next().is_none() {
+        return Ok(Target {
+            dir,
+            existing: true,
+        });
+    }
+    if !dir.join(MANIFEST_FILE).is_file() {
+        return Err(output_err(
+            out,
+            "exists, is not empty and holds no previous export (manifest.json); refusing to write into it",
+        ));
+    }
+    Ok(Target {
+        dir,
+        existing: true,
+    })
+}
+
+fn name_of(dir: &Path) -> Result<String, ExportError> {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| output_err(dir, "has no final path component"))
+}
+
+fn tmp_sibling(dir: &Path, tag: &str) -> Result<PathBuf, ExportError> {
+    Ok(dir.with_file_name(format!(
         ".{}.{tag}-{}",
-        name.to_string_lossy(),
+        name_of(dir)?,
         std::process::id()
     )))
 }
 
-/// Exports `weights` for `cfg` into the model directory `out` (created or
-/// replaced atomically). Returns the manifest written.
+/// Whether a process id from a temporary's name belongs to a live process.
+fn pid_alive(pid: u32) -> bool {
+    pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists()
+}
+
+/// `rest` is what follows `.NAME.` in a temporary's name: `TAG-PID`.
+fn stale_tag(rest: &str, tags: &[&str]) -> bool {
+    rest.rsplit_once('-').is_some_and(|(tag, pid)| {
+        tags.contains(&tag) && pid.parse::<u32>().is_ok_and(|pid| !pid_alive(pid))
+    })
+}
+
+/// Removes what killed exports left: `.NAME.tmp-PID` / `.NAME.old-PID` /
+/// `.NAME.prev.tmp-PID` siblings of `dir` and `.FILE.tmp-PID` files inside
+/// it, where PID is no live process.
+fn remove_stale_temporaries(dir: &Path) -> Result<(), ExportError> {
+    let name = name_of(dir)?;
+    let prefix = format!(".{name}.");
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let remove = |p: &Path| -> Result<(), ExportError> {
+        let r = if p.is_dir() && !p.is_symlink() {
+            std::fs::remove_dir_all(p)
+        } else {
+            std::fs::remove_file(p)
+        };
+        r.map_err(|e| ExportError::io(p, e))
+    };
+    if let Ok(entries) = std::fs::read_dir(parent) {
+        for entry in entries.flatten() {
+            let n = entry.file_name().to_string_lossy().into_owned();
+            if let Some(rest) = n.strip_prefix(&prefix) {
+                if stale_tag(rest, &["tmp", "old", "prev", "prev.tmp"]) {
+                    remove(&entry.path())?;
+                }
+            }
+        }
+    }
+    if dir.is_dir() {
+        let entries = std::fs::read_dir(dir).map_err(|e| ExportError::io(dir, e))?;
+        for entry in entries.flatten() {
+            let n = entry.file_name().to_string_lossy().into_owned();
+            let ours = |file: &str| {
+                n.strip_prefix(&format!(".{file}."))
+                    .is_some_and(|rest| stale_tag(rest, &["tmp"]))
+            };
+            if neat_models::manifest::GRAPH_FILES.iter().any(|f| ours(f)) || ours(MANIFEST_FILE) {
+                remove(&entry.path())?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The file names the manifest in `dir` lists, as far as it can be read:
+/// plain names inside the directory only. An unreadable manifest lists nothing.
+fn previously_listed(dir: &Path) -> Vec<String> {
+    let Ok(text) = std::fs::read_to_string(dir.join(MANIFEST_FILE)) else {
+        return Vec::new();
+    };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return Vec::new();
+    };
+    let plain = |f: &str| {
+        let mut c = Path::new(f).components();
+        matches!(
+            (c.next(), c.next()),
+            (Some(std::path::Component::Normal(_)), None)
+        ) && f != MANIFEST_FILE
+    };
+    v.get("graphs")
+        .and_then(|g| g.as_array())
+        .into_iter()
+        .flatten()
+        .filter_map(|g| g.get("file").and_then(|f| f.as_str()))
+        .filter(|f| plain(f))
+        .map(str::to_string)
+        .collect()
+}
+
+/// Moves the files of `tmp` into the existing export `dir`: graphs first,
+/// the manifest last, then removes the previously listed graphs this export
+/// does not write, syncs `dir` and removes `tmp`.
+fn update_in_place(tmp: &Path, dir: &Path, manifest: &Manifest) -> Result<(), ExportError> {
+    let old = previously_listed(dir);
+    for g in &manifest.graphs {
+        let to = dir.join(&g.file);
+        std::fs::rename(tmp.join(&g.file), &to).map_err(|e| ExportError::io(&to, e))?;
+    }
+    let to = dir.join(MANIFEST_FILE);
+    std::fs::rename(tmp.join(MANIFEST_FILE), &to).map_err(|e| ExportError::io(&to, e))?;
+    for f in old.iter().filter(|f| !manifest.lists_graph(f)) {
+        let p = dir.join(f);
+        if p.is_file() {
+            std::fs::remove_file(&p).map_err(|e| ExportError::io(&p, e))?;
+        }
+    }
+    sync_dir(dir)?;
+    std::fs::remove_dir_all(tmp).map_err(|e| ExportError::io(tmp, e))?;
+    Ok(())
+}
+
+/// Writes the graphs and the manifest of one export into `dir`.
+fn write_files(
+    weights: &WeightSet,
+    source: WeightsSource,
+    cfg: &NeatConfig,
+    dir: &Path,
+    opts: ExportOptions,
+) -> Result<Manifest, ExportError> {
+    let encoder = build_encoder(weights, cfg, opts.conv_form)?;
+    let field = build_field(weights, cfg, opts.field_form)?;
+    let head = build_encoder_head(weights, cfg, opts.conv_form)?;
+    let tail = build_encoder_tail(weights, cfg, opts.conv_form)?;
+    let fusion = build_encoder_fusion(weights, cfg)?;
+    let contract = ModelContract::for_config(cfg);
+    if opts.verify_with_tract {
+        let shapes = |specs: &[neat_models::TensorSpec]| {
+            specs
+                .iter()
+                .map(|s| s.concrete_shape(cfg.plan_queries() + cfg.light_queries()))
+                .collect::<Vec<_>>()
+        };
+        tract_check(&encoder, ENCODER_FILE, &shapes(&contract.encoder.inputs))?;
+        tract_check(&field, FIELD_FILE, &shapes(&contract.field.inputs))?;
+        if let Some(split) = &contract.split_encoder {
+            tract_check(&head, ENCODER_HEAD_FILE, &shapes(&split.head.inputs))?;
+            tract_check(&tail, ENCODER_TAIL_FILE, &shapes(&split.tail.inputs))?;
+            tract_check(&fusion, ENCODER_FUSION_FILE, &shapes(&split.fusion.inputs))?;
+        }
+    }
+    let mut graphs = Vec::new();
+    for (file, bytes) in [
+        (ENCODER_FILE, &encoder),
+        (FIELD_FILE, &field),
+        (ENCODER_HEAD_FILE, &head),
+        (ENCODER_TAIL_FILE, &tail),
+        (ENCODER_FUSION_FILE, &fusion),
+    ] {
+        write_atomic(&dir.join(file), bytes)?;
+        graphs.push(GraphFile {
+            file: file.to_string(),
+            sha256: sha256_hex(bytes),
+            bytes: bytes.len() as u64,
+        });
+    }
+    let manifest = Manifest::new(
+        exporter_id(opts.field_form, opts.conv_form),
+        cfg.clone(),
+        graphs,
+        source,
+    );
+    write_atomic(&dir.join(MANIFEST_FILE), manifest.to_json().as_bytes())?;
+    Ok(manifest)
+}
+
+/// Exports `weights` for `cfg` into the model directory `out`: created, or
+/// updated in place when it holds a previous export (see the module docs for
+/// what is replaced and what is kept). Returns the manifest written.
 pub fn export_model(
     weights: &WeightSet,
     source: WeightsSource,
@@ -136,90 +338,27 @@ pub fn export_model(
     opts: ExportOptions,
 ) -> Result<Manifest, ExportError> {
     cfg.validate()?;
-    check_out_dir(out)?;
-    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| ExportError::io(parent, e))?;
-    }
-    let tmp = tmp_sibling(out, "tmp")?;
+    let target = resolve_target(out)?;
+    remove_stale_temporaries(&target.dir)?;
+    let tmp = tmp_sibling(&target.dir, "tmp")?;
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
     }
     std::fs::create_dir(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
-    let result = (|| {
-        let encoder = build_encoder(weights, cfg, opts.conv_form)?;
-        let field = build_field(weights, cfg, opts.field_form)?;
-        let head = build_encoder_head(weights, cfg, opts.conv_form)?;
-        let tail = build_encoder_tail(weights, cfg, opts.conv_form)?;
-        let fusion = build_encoder_fusion(weights, cfg)?;
-        let contract = ModelContract::for_config(cfg);
-        if opts.verify_with_tract {
-            let shapes = |specs: &[neat_models::TensorSpec]| {
-                specs
-                    .iter()
-                    .map(|s| s.concrete_shape(cfg.plan_queries() + cfg.light_queries()))
-                    .collect::<Vec<_>>()
-            };
-            tract_check(&encoder, ENCODER_FILE, &shapes(&contract.encoder.inputs))?;
-            tract_check(&field, FIELD_FILE, &shapes(&contract.field.inputs))?;
-            if let Some(split) = &contract.split_encoder {
-                tract_check(&head, ENCODER_HEAD_FILE, &shapes(&split.head.inputs))?;
-                tract_check(&tail, ENCODER_TAIL_FILE, &shapes(&split.tail.inputs))?;
-                tract_check(&fusion, ENCODER_FUSION_FILE, &shapes(&split.fusion.inputs))?;
-            }
+    let result = write_files(weights, source, cfg, &tmp, opts).and_then(|manifest| {
+        if target.existing {
+            update_in_place(&tmp, &target.dir, &manifest)?;
+        } else {
+            std::fs::rename(&tmp, &target.dir).map_err(|e| ExportError::io(&target.dir, e))?;
         }
-        let mut graphs = Vec::new();
-        for (file, bytes) in [
-            (ENCODER_FILE, &encoder),
-            (FIELD_FILE, &field),
-            (ENCODER_HEAD_FILE, &head),
-            (ENCODER_TAIL_FILE, &tail),
-            (ENCODER_FUSION_FILE, &fusion),
-        ] {
-            write_atomic(&tmp.join(file), bytes)?;
-            graphs.push(GraphFile {
-                file: file.to_string(),
-                sha256: sha256_hex(bytes),
-                bytes: bytes.len() as u64,
-            });
-        }
-        let manifest = Manifest {
-            format: MANIFEST_FORMAT,
-            exporter: exporter_id(opts.field_form, opts.conv_form),
-            config: cfg.clone(),
-            contract,
-            graphs,
-            weights: source,
-        };
-        write_atomic(&tmp.join(MANIFEST_FILE), manifest.to_json().as_bytes())?;
+        let parent = target.dir.parent().unwrap_or(Path::new("."));
+        sync_dir(parent)?;
         Ok(manifest)
-    })();
-    let manifest = match result {
-        Ok(m) => m,
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-    // Swap into place: an existing export is moved aside first and removed after.
-    let old = tmp_sibling(out, "old")?;
-    let had_old = out.exists();
-    if had_old {
-        std::fs::rename(out, &old).map_err(|e| {
-            let _ = std::fs::remove_dir_all(&tmp);
-            ExportError::io(out, e)
-        })?;
-    }
-    if let Err(e) = std::fs::rename(&tmp, out) {
-        if had_old {
-            let _ = std::fs::rename(&old, out);
-        }
+    });
+    if result.is_err() && tmp.exists() {
         let _ = std::fs::remove_dir_all(&tmp);
-        return Err(ExportError::io(out, e));
     }
-    if had_old {
-        let _ = std::fs::remove_dir_all(&old);
-    }
-    Ok(manifest)
+    result
 }
 
 /// Where the weights of an export come from (the three CLI sources).

@@ -7,13 +7,16 @@
 //! * [`onnx`]: a small ONNX graph builder over tract's protobuf messages.
 //! * [`encoder`], [`field`]: the two graphs of the contract in
 //!   `neat_models::contract` (the field with the attention loop unrolled).
-//! * [`export`]: the model directory (graphs + manifest), written atomically.
+//! * [`readers`]: torch.save and safetensors readers, sizes checked before reading.
+//! * [`export`]: the model directory (graphs + manifest): created, or updated
+//!   in place keeping files the exporter does not own.
 
 pub mod encoder;
 pub mod error;
 pub mod export;
 pub mod field;
 pub mod onnx;
+pub mod readers;
 pub mod weights;
 pub mod winograd;
 

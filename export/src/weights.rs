@@ -8,9 +8,12 @@
 //! ([`encoder_specs`], [`decoder_specs`]); every source is checked against it.
 //!
 //! Sources: the official `best_encoder.pth` / `best_decoder.pth` (torch.save
-//! zip/pickle, read with `candle_core::pickle`), one safetensors file with
-//! `encoder.`/`decoder.` prefixed keys, or a seeded deterministic init.
+//! zip/pickle), one safetensors file with `encoder.`/`decoder.` prefixed keys
+//! (both read by [`crate::readers`], sizes checked before reading), or a
+//! seeded deterministic init.
 
+pub use crate::readers::{read_checkpoint_tensors, validate_tensors, MAX_WEIGHTS_FILE_BYTES};
+use crate::readers::{read_pth, read_safetensors, validate};
 use crate::ExportError;
 use neat_models::NeatConfig;
 use rand_core::{RngCore, SeedableRng};
@@ -242,322 +245,35 @@ pub struct WeightSet {
     pub decoder: BTreeMap<String, WeightTensor>,
 }
 
-/// One tensor as found in a file, before validation.
-struct RawTensor {
-    shape: Vec<usize>,
-    /// `Ok(values)` for float32, `Err(dtype name)` otherwise.
-    data: Result<Vec<f32>, String>,
-}
-
-/// Checks raw tensors against the specs: every key present with the right
-/// shape and dtype, finite values; ignored keys dropped; unknown keys refused.
-fn validate(
-    source_file: &str,
-    specs: &[ParamSpec],
-    mut raw: BTreeMap<String, RawTensor>,
-) -> Result<BTreeMap<String, WeightTensor>, ExportError> {
-    let mut out = BTreeMap::new();
-    for spec in specs {
-        let Some(t) = raw.remove(&spec.key) else {
-            return Err(ExportError::MissingKey {
-                source_file: source_file.to_string(),
-                key: spec.key.clone(),
-                expected: spec.shape.clone(),
-            });
-        };
-        let data = match t.data {
-            Ok(d) => d,
-            Err(found) => {
-                return Err(ExportError::Dtype {
-                    source_file: source_file.to_string(),
-                    key: spec.key.clone(),
-                    found,
-                    shape: t.shape,
-                })
-            }
-        };
-        if t.shape != spec.shape {
-            return Err(ExportError::Shape {
-                source_file: source_file.to_string(),
-                key: spec.key.clone(),
-                expected: spec.shape.clone(),
-                found: t.shape,
-            });
-        }
-        if let Some(index) = data.iter().position(|v| !v.is_finite()) {
-            return Err(ExportError::NonFinite {
-                source_file: source_file.to_string(),
-                key: spec.key.clone(),
-                index,
-            });
-        }
-        out.insert(
-            spec.key.clone(),
-            WeightTensor {
-                shape: t.shape,
-                data,
-            },
-        );
-    }
-    if let Some((key, t)) = raw.into_iter().find(|(k, _)| !is_ignored_key(k)) {
-        return Err(ExportError::UnexpectedKey {
-            source_file: source_file.to_string(),
-            key,
-            shape: t.shape,
-        });
-    }
-    Ok(out)
-}
-
-/// Checks float32 tensors against `specs` (every key present with its shape,
-/// finite values; ignored keys dropped; unknown keys refused), for callers
-/// that assemble a parameter set themselves.
-pub fn validate_tensors(
-    source_file: &str,
-    specs: &[ParamSpec],
-    tensors: BTreeMap<String, WeightTensor>,
-) -> Result<BTreeMap<String, WeightTensor>, ExportError> {
-    let raw = tensors
-        .into_iter()
-        .map(|(k, t)| {
-            (
-                k,
-                RawTensor {
-                    shape: t.shape,
-                    data: Ok(t.data),
-                },
-            )
-        })
-        .collect();
-    validate(source_file, specs, raw)
-}
-
-/// Reads every tensor of a torch.save checkpoint (zip + pickle).
-fn read_pth(path: &Path) -> Result<BTreeMap<String, RawTensor>, ExportError> {
-    use candle_core::DType;
-    let name = path.display().to_string();
-    if !path.is_file() {
-        return Err(ExportError::io(
-            path,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
-        ));
-    }
-    let unreadable = |e: candle_core::Error| ExportError::Unreadable {
-        path: name.clone(),
-        message: e.to_string(),
-    };
-    // torch.save writes a zip archive since PyTorch 1.6; tell the older format
-    // and a damaged file apart so the user knows what to do.
-    let mut magic = [0u8; 4];
-    {
-        use std::io::Read;
-        let mut f = std::fs::File::open(path).map_err(|e| ExportError::io(path, e))?;
-        let n = f.read(&mut magic).map_err(|e| ExportError::io(path, e))?;
-        if n < 4 || &magic != b"PK\x03\x04" {
-            return Err(ExportError::Unreadable {
-                path: name,
-                message: "not a zip-format torch.save file (legacy pre-1.6 / non-zip format?); \
-                          re-save it with torch.save(..., _use_new_zipfile_serialization=True)"
-                    .into(),
-            });
-        }
-    }
-    let unreadable_zip = |e: candle_core::Error| ExportError::Unreadable {
-        path: name.clone(),
-        message: format!("corrupt or truncated checkpoint: {e}"),
-    };
-    let pth = candle_core::pickle::PthTensors::new(path, None).map_err(unreadable_zip)?;
-    if pth.tensor_infos().is_empty() {
-        return Err(ExportError::Unreadable {
-            path: name,
-            message: "no tensors found (expected a state_dict saved with torch.save)".into(),
-        });
-    }
-    let mut out = BTreeMap::new();
-    let mut keys: Vec<&String> = pth.tensor_infos().keys().collect();
-    keys.sort();
-    for key in keys {
-        let info = &pth.tensor_infos()[key];
-        let shape = info.layout.dims().to_vec();
-        if is_ignored_key(key) {
-            out.insert(
-                key.clone(),
-                RawTensor {
-                    shape,
-                    data: Err("ignored".into()),
-                },
-            );
-            continue;
-        }
-        let data = if info.dtype == DType::F32 {
-            let t = pth
-                .get(key)
-                .map_err(unreadable)?
-                .ok_or_else(|| ExportError::Unreadable {
-                    path: name.clone(),
-                    message: format!("tensor `{key}` listed but not readable"),
-                })?;
-            Ok(t.flatten_all()
-                .and_then(|t| t.to_vec1::<f32>())
-                .map_err(unreadable)?)
-        } else {
-            Err(format!("{:?}", info.dtype).to_lowercase())
-        };
-        out.insert(key.clone(), RawTensor { shape, data });
-    }
-    Ok(out)
-}
-
-/// Reads every float32 tensor of a torch.save checkpoint (zip format), by key.
-/// Keys the network never uses ([`is_ignored_key`]) are dropped; any other
-/// non-float32 tensor is refused with an error naming its key and dtype.
-pub fn read_checkpoint_tensors(path: &Path) -> Result<BTreeMap<String, WeightTensor>, ExportError> {
-    let mut out = BTreeMap::new();
-    for (key, raw) in read_pth(path)? {
-        if is_ignored_key(&key) {
-            continue;
-        }
-        match raw.data {
-            Ok(data) => {
-                out.insert(
-                    key,
-                    WeightTensor {
-                        shape: raw.shape,
-                        data,
-                    },
-                );
-            }
-            Err(found) => {
-                return Err(ExportError::Dtype {
-                    source_file: path.display().to_string(),
-                    key,
-                    found,
-                    shape: raw.shape,
-                })
-            }
-        }
-    }
-    Ok(out)
-}
-
 impl WeightSet {
     /// Reads the official `best_encoder.pth` and `best_decoder.pth` and checks
-    /// them against `cfg`.
+    /// them against `cfg`: every tensor's shape is checked against the key's
+    /// expected shape, and its storage against the file size, before it is read.
     pub fn from_checkpoints(
         encoder: &Path,
         decoder: &Path,
         cfg: &NeatConfig,
     ) -> Result<Self, ExportError> {
         cfg.validate()?;
-        let enc = validate(
-            &encoder.display().to_string(),
-            &encoder_specs(cfg),
-            read_pth(encoder)?,
-        )?;
-        let dec = validate(
-            &decoder.display().to_string(),
-            &decoder_specs(cfg),
-            read_pth(decoder)?,
-        )?;
+        let enc_specs = encoder_specs(cfg);
+        let dec_specs = decoder_specs(cfg);
+        let enc = read_pth(encoder, Some(&enc_specs))?;
+        let enc = validate(&encoder.display().to_string(), &enc_specs, enc)?;
+        let dec = read_pth(decoder, Some(&dec_specs))?;
+        let dec = validate(&decoder.display().to_string(), &dec_specs, dec)?;
         Ok(Self {
             encoder: enc,
             decoder: dec,
         })
     }
 
-    /// Reads one safetensors file with `encoder.<key>` / `decoder.<key>` names.
+    /// Reads one safetensors file with `encoder.<key>` / `decoder.<key>` names
+    /// (at most [`MAX_WEIGHTS_FILE_BYTES`]); shapes are checked against the
+    /// keys' expected shapes before any tensor is converted.
     pub fn from_safetensors(path: &Path, cfg: &NeatConfig) -> Result<Self, ExportError> {
         cfg.validate()?;
-        let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|e| ExportError::io(path, e))?;
-        let st =
-            safetensors::SafeTensors::deserialize(&bytes).map_err(|e| ExportError::Unreadable {
-                path: name.clone(),
-                message: e.to_string(),
-            })?;
-        let mut enc = BTreeMap::new();
-        let mut dec = BTreeMap::new();
-        for (full, view) in st.tensors() {
-            let shape = view.shape().to_vec();
-            let data = if view.dtype() == safetensors::Dtype::F32 {
-                Ok(view
-                    .data()
-                    .chunks_exact(4)
-                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                    .collect())
-            } else {
-                Err(format!("{:?}", view.dtype()).to_lowercase())
-            };
-            let raw = RawTensor { shape, data };
-            if let Some(k) = full.strip_prefix(ENCODER_PREFIX) {
-                enc.insert(k.to_string(), raw);
-            } else if let Some(k) = full.strip_prefix(DECODER_PREFIX) {
-                dec.insert(k.to_string(), raw);
-            } else {
-                return Err(ExportError::UnexpectedKey {
-                    source_file: name,
-                    key: full,
-                    shape: raw.shape,
-                });
-            }
-        }
-        // Re-prefix keys in errors so that they name what is in the file.
-        let fix = |e: ExportError, prefix: &str| match e {
-            ExportError::MissingKey {
-                source_file,
-                key,
-                expected,
-            } => ExportError::MissingKey {
-                source_file,
-                key: format!("{prefix}{key}"),
-                expected,
-            },
-            ExportError::Shape {
-                source_file,
-                key,
-                expected,
-                found,
-            } => ExportError::Shape {
-                source_file,
-                key: format!("{prefix}{key}"),
-                expected,
-                found,
-            },
-            ExportError::Dtype {
-                source_file,
-                key,
-                found,
-                shape,
-            } => ExportError::Dtype {
-                source_file,
-                key: format!("{prefix}{key}"),
-                found,
-                shape,
-            },
-            ExportError::NonFinite {
-                source_file,
-                key,
-                index,
-            } => ExportError::NonFinite {
-                source_file,
-                key: format!("{prefix}{key}"),
-                index,
-            },
-            ExportError::UnexpectedKey {
-                source_file,
-                key,
-                shape,
-            } => ExportError::UnexpectedKey {
-                source_file,
-                key: format!("{prefix}{key}"),
-                shape,
-            },
-            other => other,
-        };
-        let encoder =
-            validate(&name, &encoder_specs(cfg), enc).map_err(|e| fix(e, ENCODER_PREFIX))?;
-        let decoder =
-            validate(&name, &decoder_specs(cfg), dec).map_err(|e| fix(e, DECODER_PREFIX))?;
+        let (encoder, decoder) =
+            read_safetensors(path, &encoder_specs(cfg), &decoder_specs(cfg))?;
         Ok(Self { encoder, decoder })
     }
 

@@ -32,7 +32,46 @@ pub enum ConfigError {
         /// Why it is refused.
         reason: &'static str,
     },
+    /// A size or count lies outside the range the model and runtime support.
+    #[error("config field `{field}` = {value}: must be in {min}..={max}")]
+    OutOfRange {
+        /// Dotted path of the field.
+        field: &'static str,
+        /// The value found.
+        value: u64,
+        /// Smallest accepted value.
+        min: u64,
+        /// Largest accepted value (a named bound of this module).
+        max: u64,
+    },
 }
+
+/// Largest `crop_px` accepted (official 256): bounds the encoder input and token count.
+pub const MAX_CROP_PX: u32 = 512;
+/// Largest image downscale factor accepted.
+pub const MAX_SCALE: u32 = 8;
+/// Largest `seq_len` accepted.
+pub const MAX_SEQ_LEN: usize = 4;
+/// Largest number of semantic classes accepted (official 5).
+pub const MAX_NUM_CLASS: usize = 64;
+/// Largest number of transformer blocks accepted (official 2).
+pub const MAX_N_LAYER: usize = 12;
+/// Largest MLP expansion factor accepted (official 4).
+pub const MAX_BLOCK_EXP: usize = 8;
+/// Largest number of unrolled attention iterations accepted (official 2).
+pub const MAX_ATTENTION_ITERS: usize = 8;
+/// Largest field hidden width accepted (official 128).
+pub const MAX_ONET_HIDDEN_SIZE: usize = 1024;
+/// Largest number of ResNet blocks per field branch accepted (official 5).
+pub const MAX_ONET_BLOCKS: usize = 16;
+/// Largest plan grid side accepted (official 1).
+pub const MAX_PLAN_POINTS: usize = 16;
+/// Largest number of plan refinement passes accepted (official 1).
+pub const MAX_PLAN_ITERS: usize = 8;
+/// Largest light grid side accepted, per axis (official 16 x 32).
+pub const MAX_LIGHT_STEPS: usize = 64;
+/// Largest BEV scene side accepted, pixels (official 256).
+pub const MAX_AXIS_PX: f32 = 4096.0;
 
 /// Gains and window length of one official-style PID controller.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -197,6 +236,19 @@ fn invalid(field: &'static str, value: impl ToString, reason: &'static str) -> C
     }
 }
 
+fn in_range(field: &'static str, v: usize, min: usize, max: usize) -> Result<(), ConfigError> {
+    if (min..=max).contains(&v) {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            field,
+            value: v as u64,
+            min: min as u64,
+            max: max as u64,
+        })
+    }
+}
+
 fn positive_finite(field: &'static str, v: f32) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -238,16 +290,11 @@ impl NeatConfig {
         if !(self.num_camera == 1 || self.num_camera == 3) {
             return Err(invalid("num_camera", self.num_camera, "must be 1 or 3"));
         }
-        if self.seq_len == 0 || self.seq_len > 4 {
-            return Err(invalid("seq_len", self.seq_len, "must be in 1..=4"));
-        }
-        if self.pred_len < 2 || self.pred_len > crate::decode::MAX_PRED_LEN {
-            return Err(invalid("pred_len", self.pred_len, "must be in 2..=8"));
-        }
-        if self.scale == 0 {
-            return Err(invalid("scale", self.scale, "must be >= 1"));
-        }
-        if self.crop_px == 0 || !self.crop_px.is_multiple_of(32) {
+        in_range("seq_len", self.seq_len, 1, MAX_SEQ_LEN)?;
+        in_range("pred_len", self.pred_len, 2, crate::decode::MAX_PRED_LEN)?;
+        in_range("scale", self.scale as usize, 1, MAX_SCALE as usize)?;
+        in_range("crop_px", self.crop_px as usize, 32, MAX_CROP_PX as usize)?;
+        if !self.crop_px.is_multiple_of(32) {
             return Err(invalid(
                 "crop_px",
                 self.crop_px,
@@ -256,7 +303,15 @@ impl NeatConfig {
         }
         positive_finite("resolution_m_per_px", self.resolution_m_per_px)?;
         positive_finite("axis_px", self.axis_px)?;
+        if self.axis_px > MAX_AXIS_PX {
+            return Err(invalid(
+                "axis_px",
+                self.axis_px,
+                "must be <= MAX_AXIS_PX (4096)",
+            ));
+        }
         finite("offset_px", self.offset_px)?;
+        in_range("num_class", self.num_class, 2, MAX_NUM_CLASS)?;
         if self.num_class <= self.red_light_class {
             return Err(invalid(
                 "num_class",
@@ -264,20 +319,9 @@ impl NeatConfig {
                 "must exceed red_light_class",
             ));
         }
-        if self.vert_anchors == 0 || self.vert_anchors > (self.crop_px / 32) as usize {
-            return Err(invalid(
-                "vert_anchors",
-                self.vert_anchors,
-                "must be in 1..=crop_px/32",
-            ));
-        }
-        if self.horz_anchors == 0 || self.horz_anchors > (self.crop_px / 32) as usize {
-            return Err(invalid(
-                "horz_anchors",
-                self.horz_anchors,
-                "must be in 1..=crop_px/32",
-            ));
-        }
+        let max_anchors = (self.crop_px / 32) as usize;
+        in_range("vert_anchors", self.vert_anchors, 1, max_anchors)?;
+        in_range("horz_anchors", self.horz_anchors, 1, max_anchors)?;
         if self.n_embd != 512 {
             return Err(invalid(
                 "n_embd",
@@ -288,43 +332,26 @@ impl NeatConfig {
         if self.n_head == 0 || !self.n_embd.is_multiple_of(self.n_head) {
             return Err(invalid("n_head", self.n_head, "must divide n_embd"));
         }
-        if self.block_exp == 0 {
-            return Err(invalid("block_exp", self.block_exp, "must be >= 1"));
-        }
-        if self.attention_iters == 0 || self.attention_iters > 8 {
-            return Err(invalid(
-                "attention_iters",
-                self.attention_iters,
-                "must be in 1..=8",
-            ));
-        }
-        if self.onet_hidden_size == 0 {
-            return Err(invalid(
-                "onet_hidden_size",
-                self.onet_hidden_size,
-                "must be >= 1",
-            ));
-        }
-        if self.onet_blocks == 0 {
-            return Err(invalid("onet_blocks", self.onet_blocks, "must be >= 1"));
-        }
-        if self.plan_points == 0 || self.plan_points > 16 {
-            return Err(invalid(
-                "plan_points",
-                self.plan_points,
-                "must be in 1..=16",
-            ));
-        }
+        in_range("n_layer", self.n_layer, 1, MAX_N_LAYER)?;
+        in_range("block_exp", self.block_exp, 1, MAX_BLOCK_EXP)?;
+        in_range(
+            "attention_iters",
+            self.attention_iters,
+            1,
+            MAX_ATTENTION_ITERS,
+        )?;
+        in_range(
+            "onet_hidden_size",
+            self.onet_hidden_size,
+            1,
+            MAX_ONET_HIDDEN_SIZE,
+        )?;
+        in_range("onet_blocks", self.onet_blocks, 1, MAX_ONET_BLOCKS)?;
+        in_range("plan_points", self.plan_points, 1, MAX_PLAN_POINTS)?;
         positive_finite("plan_scale", self.plan_scale)?;
-        if self.plan_iters == 0 || self.plan_iters > 8 {
-            return Err(invalid("plan_iters", self.plan_iters, "must be in 1..=8"));
-        }
-        if self.light_x_steps == 0 {
-            return Err(invalid("light_x_steps", self.light_x_steps, "must be >= 1"));
-        }
-        if self.light_y_steps == 0 {
-            return Err(invalid("light_y_steps", self.light_y_steps, "must be >= 1"));
-        }
+        in_range("plan_iters", self.plan_iters, 1, MAX_PLAN_ITERS)?;
+        in_range("light_x_steps", self.light_x_steps, 1, MAX_LIGHT_STEPS)?;
+        in_range("light_y_steps", self.light_y_steps, 1, MAX_LIGHT_STEPS)?;
         self.validate_controller()
     }
 
@@ -435,5 +462,36 @@ mod tests {
         assert!(e.to_string().contains("controller.turn"), "{e}");
         let e = NeatConfig::from_toml_str("resolution_m_per_px = nan\n", "t").unwrap_err();
         assert!(e.to_string().contains("resolution_m_per_px"), "{e}");
+    }
+
+    #[test]
+    fn sizes_have_named_upper_bounds() {
+        for (text, field) in [
+            ("light_x_steps = 100000\n", "light_x_steps"),
+            ("light_y_steps = 65\n", "light_y_steps"),
+            ("onet_hidden_size = 1000000\n", "onet_hidden_size"),
+            ("onet_blocks = 17\n", "onet_blocks"),
+            ("n_layer = 100\n", "n_layer"),
+            ("block_exp = 1000\n", "block_exp"),
+            ("num_class = 100000\n", "num_class"),
+            ("crop_px = 32768\n", "crop_px"),
+            ("scale = 1000\n", "scale"),
+            ("seq_len = 1000\n", "seq_len"),
+            ("axis_px = 1e9\n", "axis_px"),
+        ] {
+            let e = NeatConfig::from_toml_str(text, "t").unwrap_err().to_string();
+            assert!(e.contains(&format!("`{field}`")), "{text}: {e}");
+        }
+        let e = NeatConfig::from_toml_str("light_x_steps = 65\n", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("1..={MAX_LIGHT_STEPS}")), "{e}");
+        let big = NeatConfig {
+            light_x_steps: MAX_LIGHT_STEPS,
+            light_y_steps: MAX_LIGHT_STEPS,
+            crop_px: MAX_CROP_PX,
+            ..NeatConfig::default()
+        };
+        big.validate().unwrap();
     }
 }

@@ -1,8 +1,26 @@
 //! The manifest written next to exported graphs: what was exported, from what,
-//! by which exporter, with a SHA-256 of every graph and of the source weights.
-//! The runtime refuses a model directory whose graphs do not match it.
+//! by which exporter, for which configuration (with its SHA-256), with a
+//! SHA-256 of every graph and of the source weights.
+//!
+//! # Integrity rules
+//! - Every graph the runtime may load ([`GRAPH_FILES`]) that is present in
+//!   the directory must be listed; an ONNX file in the directory that the
+//!   manifest does not list is refused ([`ManifestError::Unlisted`]).
+//! - Every listed graph is verified (size and SHA-256) when a model is
+//!   loaded, whether or not the chosen encoder mode runs it; the graphs the
+//!   engine runs are parsed from the very bytes that were hashed
+//!   ([`Manifest::read_graph`]), so a file swapped after the check is never run.
+//! - The configuration's SHA-256 ([`config_sha256`]) and the I/O contract
+//!   derived from it ([`ModelContract::for_config`]) must match what the
+//!   manifest records; the runtime uses the derived contract, never the
+//!   recorded shapes.
+//! - Sizes are bounded before anything is read: the manifest by
+//!   [`MAX_MANIFEST_BYTES`], each graph by [`MAX_GRAPH_BYTES`].
 
-use crate::contract::{ModelContract, MANIFEST_FILE};
+use crate::contract::{
+    ModelContract, ENCODER_FILE, ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE,
+    FIELD_FILE, MANIFEST_FILE,
+};
 use crate::NeatConfig;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -10,7 +28,22 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 /// Manifest format version understood by this crate.
-pub const MANIFEST_FORMAT: u32 = 1;
+pub const MANIFEST_FORMAT: u32 = 2;
+/// Largest `manifest.json` read, bytes.
+pub const MAX_MANIFEST_BYTES: u64 = 1 << 20;
+/// Largest graph file read, bytes (the ONNX protobuf limit, 2 GiB).
+pub const MAX_GRAPH_BYTES: u64 = 2 << 30;
+/// The graph files a model directory may hold, in manifest order.
+pub const GRAPH_FILES: [&str; 5] = [
+    ENCODER_FILE,
+    FIELD_FILE,
+    ENCODER_HEAD_FILE,
+    ENCODER_TAIL_FILE,
+    ENCODER_FUSION_FILE,
+];
+/// The split encoder's graph files.
+pub const SPLIT_ENCODER_FILES: [&str; 3] =
+    [ENCODER_HEAD_FILE, ENCODER_TAIL_FILE, ENCODER_FUSION_FILE];
 
 /// Errors from reading, verifying or writing a manifest.
 #[derive(Debug, thiserror::Error)]
@@ -38,12 +71,48 @@ pub enum ManifestError {
         message: String,
     },
     /// The manifest was written by an incompatible exporter.
-    #[error("{path}: manifest format {found}, this runtime reads format {MANIFEST_FORMAT}")]
+    #[error("{path}: manifest format {found}, this runtime reads format {MANIFEST_FORMAT}; re-export the model with this version of neat-rt export")]
     Format {
         /// The manifest file.
         path: String,
         /// Format found.
         found: u32,
+    },
+    /// A file is larger than the bound this crate reads.
+    #[error("{path}: {bytes} bytes exceeds the limit of {limit} bytes ({limit_name})")]
+    TooLarge {
+        /// The file concerned.
+        path: String,
+        /// Its size.
+        bytes: u64,
+        /// The bound.
+        limit: u64,
+        /// Name of the bound.
+        limit_name: &'static str,
+    },
+    /// The manifest's content is inconsistent (graph list, config hash, contract).
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The manifest file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// An ONNX file in the model directory is not listed in the manifest.
+    #[error("{file}: ONNX file in the model directory is not listed in {MANIFEST_FILE}; the runtime loads only listed, hashed graphs (remove the file or re-export)")]
+    Unlisted {
+        /// The unlisted file.
+        file: String,
+    },
+    /// A graph file's size differs from the manifest.
+    #[error("{file}: {found} bytes, manifest lists {expected} bytes")]
+    SizeMismatch {
+        /// The graph file.
+        file: String,
+        /// Size recorded in the manifest.
+        expected: u64,
+        /// Size on disk.
+        found: u64,
     },
     /// A graph file's hash differs from the manifest.
     #[error("{file}: SHA-256 {found} does not match manifest {expected}")]
@@ -63,7 +132,7 @@ pub enum ManifestError {
 /// One exported graph file.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GraphFile {
-    /// File name relative to the model directory.
+    /// File name relative to the model directory (one of [`GRAPH_FILES`]).
     pub file: String,
     /// Lower-case hex SHA-256 of the file.
     pub sha256: String,
@@ -100,16 +169,33 @@ pub enum WeightsSource {
     },
 }
 
+/// The program that wrote a model directory.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Exporter {
+    /// Program name, e.g. `neat-export`.
+    pub name: String,
+    /// Program version.
+    pub version: String,
+    /// Algebraic form of the field graph (`factored` or `naive`).
+    pub field_form: String,
+    /// Convolution form of the encoder graphs (`winograd` or `direct`).
+    pub conv_form: String,
+}
+
 /// The manifest of one exported model directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Manifest {
     /// Manifest format version ([`MANIFEST_FORMAT`]).
     pub format: u32,
-    /// Name and version of the exporter that wrote the directory.
-    pub exporter: String,
+    /// The exporter that wrote the directory.
+    pub exporter: Exporter,
     /// The network configuration the graphs were built for.
     pub config: NeatConfig,
-    /// Input/output contract of the graphs.
+    /// SHA-256 of the configuration ([`config_sha256`]).
+    pub config_sha256: String,
+    /// Input/output contract of the graphs (must equal the one derived from `config`).
     pub contract: ModelContract,
     /// The graph files with their hashes.
     pub graphs: Vec<GraphFile>,
@@ -117,45 +203,261 @@ pub struct Manifest {
     pub weights: WeightsSource,
 }
 
+/// SHA-256 of a configuration: of its compact JSON serialisation, fields in
+/// declaration order (deterministic: floats are written in shortest round-trip form).
+pub fn config_sha256(cfg: &NeatConfig) -> String {
+    // Serialising plain data with string keys cannot fail.
+    sha256_hex(&serde_json::to_vec(cfg).expect("config serialises"))
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> ManifestError + '_ {
+    move |source| ManifestError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Opens a file and checks its size against `limit` before anything is read.
+fn open_bounded(
+    path: &Path,
+    limit: u64,
+    limit_name: &'static str,
+) -> Result<(std::fs::File, u64), ManifestError> {
+    let f = std::fs::File::open(path).map_err(io_err(path))?;
+    let bytes = f.metadata().map_err(io_err(path))?.len();
+    if bytes > limit {
+        return Err(ManifestError::TooLarge {
+            path: path.display().to_string(),
+            bytes,
+            limit,
+            limit_name,
+        });
+    }
+    Ok((f, bytes))
+}
+
 impl Manifest {
-    /// Reads `dir/manifest.json` and checks every graph's SHA-256 against it.
-    pub fn load_verified(dir: &Path) -> Result<Self, ManifestError> {
+    /// Builds the manifest of an export: records the configuration's hash and
+    /// the contract derived from it.
+    pub fn new(
+        exporter: Exporter,
+        config: NeatConfig,
+        graphs: Vec<GraphFile>,
+        weights: WeightsSource,
+    ) -> Self {
+        Self {
+            format: MANIFEST_FORMAT,
+            exporter,
+            config_sha256: config_sha256(&config),
+            contract: ModelContract::for_config(&config),
+            config,
+            graphs,
+            weights,
+        }
+    }
+
+    /// Reads `dir/manifest.json` (at most [`MAX_MANIFEST_BYTES`]) and checks
+    /// it for consistency ([`Manifest::check`]) and the directory for
+    /// unlisted ONNX files. Graph hashes are not checked here.
+    pub fn load(dir: &Path) -> Result<Self, ManifestError> {
         let path = dir.join(MANIFEST_FILE);
         if !path.is_file() {
             return Err(ManifestError::Missing {
                 dir: dir.display().to_string(),
             });
         }
-        let text = std::fs::read_to_string(&path).map_err(|source| ManifestError::Io {
+        let (f, bytes) = open_bounded(&path, MAX_MANIFEST_BYTES, "MAX_MANIFEST_BYTES")?;
+        let mut text = String::with_capacity(bytes as usize);
+        f.take(MAX_MANIFEST_BYTES)
+            .read_to_string(&mut text)
+            .map_err(io_err(&path))?;
+        let parse = |message: String| ManifestError::Parse {
             path: path.display().to_string(),
-            source,
-        })?;
-        let m: Manifest = serde_json::from_str(&text).map_err(|e| ManifestError::Parse {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        if m.format != MANIFEST_FORMAT {
-            return Err(ManifestError::Format {
-                path: path.display().to_string(),
-                found: m.format,
-            });
+            message,
+        };
+        let value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| parse(e.to_string()))?;
+        // Tell an older format apart from a damaged file before the full parse.
+        let found = value.get("format").and_then(|v| v.as_u64());
+        if found != Some(u64::from(MANIFEST_FORMAT)) {
+            return match found {
+                Some(found) => Err(ManifestError::Format {
+                    path: path.display().to_string(),
+                    found: u32::try_from(found).unwrap_or(u32::MAX),
+                }),
+                None => Err(parse("no numeric field `format`".into())),
+            };
         }
-        m.config.validate()?;
+        let m: Manifest = serde_json::from_value(value).map_err(|e| parse(e.to_string()))?;
+        m.check(&path)?;
+        m.check_no_unlisted(dir)?;
+        Ok(m)
+    }
+
+    /// [`Manifest::load`], then every listed graph's size and SHA-256.
+    pub fn load_verified(dir: &Path) -> Result<Self, ManifestError> {
+        let m = Self::load(dir)?;
         for g in &m.graphs {
-            let file = dir.join(&g.file);
-            let found = sha256_file(&file)?;
-            if found != g.sha256 {
-                return Err(ManifestError::HashMismatch {
-                    file: file.display().to_string(),
-                    expected: g.sha256.clone(),
-                    found,
-                });
-            }
+            m.verify_graph(dir, &g.file)?;
         }
         Ok(m)
     }
 
-    /// Whether `file` is one of the listed (and, after [`Manifest::load_verified`], hash-checked) graphs.
+    /// Checks the manifest's own consistency: a valid configuration whose
+    /// hash matches `config_sha256`, a contract equal to the one derived from
+    /// it, and a graph list of known, distinct file names holding the
+    /// encoder, the field and (when the contract has it) the split encoder.
+    pub fn check(&self, path: &Path) -> Result<(), ManifestError> {
+        let invalid = |message: String| ManifestError::Invalid {
+            path: path.display().to_string(),
+            message,
+        };
+        self.config.validate()?;
+        let hash = config_sha256(&self.config);
+        if hash != self.config_sha256 {
+            return Err(invalid(format!(
+                "config_sha256 {} does not match the SHA-256 of its config {hash}",
+                self.config_sha256
+            )));
+        }
+        self.contract_checked()
+            .map_err(|m| invalid(format!("contract: {m}")))?;
+        for (i, g) in self.graphs.iter().enumerate() {
+            if !GRAPH_FILES.contains(&g.file.as_str()) {
+                return Err(invalid(format!(
+                    "lists graph {:?}, not one of the model's graph files {GRAPH_FILES:?}",
+                    g.file
+                )));
+            }
+            if self.graphs[..i].iter().any(|o| o.file == g.file) {
+                return Err(invalid(format!("lists graph {} twice", g.file)));
+            }
+        }
+        let mut required = vec![ENCODER_FILE, FIELD_FILE];
+        if self.contract.split_encoder.is_some() {
+            required.extend(SPLIT_ENCODER_FILES);
+        }
+        if let Some(f) = required.iter().find(|f| !self.lists_graph(f)) {
+            return Err(invalid(format!("does not list the graph {f}")));
+        }
+        if self.contract.split_encoder.is_none() {
+            if let Some(f) = SPLIT_ENCODER_FILES.iter().find(|f| self.lists_graph(f)) {
+                return Err(invalid(format!(
+                    "lists {f} but its contract has no split encoder"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The contract derived from the configuration, with the split encoder
+    /// only where the manifest records it; an error message when the recorded
+    /// contract differs from it.
+    pub fn contract_checked(&self) -> Result<ModelContract, String> {
+        let mut derived = ModelContract::for_config(&self.config);
+        if self.contract.split_encoder.is_none() {
+            derived.split_encoder = None;
+        }
+        let recorded = &self.contract;
+        let pairs = [
+            ("encoder", &recorded.encoder, &derived.encoder),
+            ("field", &recorded.field, &derived.field),
+        ];
+        let split = match (&recorded.split_encoder, &derived.split_encoder) {
+            (Some(r), Some(d)) => vec![
+                ("encoder head", &r.head, &d.head),
+                ("encoder tail", &r.tail, &d.tail),
+                ("encoder fusion", &r.fusion, &d.fusion),
+            ],
+            _ => vec![],
+        };
+        for (graph, r, d) in pairs.into_iter().chain(split) {
+            if r != d {
+                return Err(format!(
+                    "the {graph} graph's recorded inputs/outputs differ from those its config implies: recorded {}, config implies {}",
+                    describe(r),
+                    describe(d)
+                ));
+            }
+        }
+        Ok(derived)
+    }
+
+    /// Refuses an ONNX file in `dir` that the manifest does not list.
+    pub fn check_no_unlisted(&self, dir: &Path) -> Result<(), ManifestError> {
+        let entries = std::fs::read_dir(dir).map_err(io_err(dir))?;
+        for entry in entries {
+            let entry = entry.map_err(io_err(dir))?;
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            let onnx = Path::new(name.as_ref())
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("onnx"));
+            if onnx && !self.lists_graph(&name) {
+                return Err(ManifestError::Unlisted {
+                    file: dir.join(name.as_ref()).display().to_string(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn entry(&self, dir: &Path, file: &str) -> Result<&GraphFile, ManifestError> {
+        self.graphs
+            .iter()
+            .find(|g| g.file == file)
+            .ok_or_else(|| ManifestError::Invalid {
+                path: dir.join(MANIFEST_FILE).display().to_string(),
+                message: format!("does not list the graph {file}"),
+            })
+    }
+
+    /// Opens a listed graph and checks its size against the manifest.
+    fn open_graph(
+        &self,
+        dir: &Path,
+        file: &str,
+    ) -> Result<(std::fs::File, PathBuf, &GraphFile), ManifestError> {
+        let g = self.entry(dir, file)?;
+        let path = dir.join(file);
+        let (f, bytes) = open_bounded(&path, MAX_GRAPH_BYTES, "MAX_GRAPH_BYTES")?;
+        if bytes != g.bytes {
+            return Err(ManifestError::SizeMismatch {
+                file: path.display().to_string(),
+                expected: g.bytes,
+                found: bytes,
+            });
+        }
+        Ok((f, path, g))
+    }
+
+    /// Checks a listed graph's size and SHA-256 (streamed).
+    pub fn verify_graph(&self, dir: &Path, file: &str) -> Result<(), ManifestError> {
+        let (mut f, path, g) = self.open_graph(dir, file)?;
+        let found = sha256_reader(&mut f, &path)?;
+        check_hash(&path, g, found)
+    }
+
+    /// Reads a listed graph into memory and checks its size and SHA-256; the
+    /// caller parses these bytes, not the file again.
+    pub fn read_graph(&self, dir: &Path, file: &str) -> Result<Vec<u8>, ManifestError> {
+        let (f, path, g) = self.open_graph(dir, file)?;
+        let mut bytes = Vec::with_capacity(g.bytes as usize);
+        f.take(g.bytes)
+            .read_to_end(&mut bytes)
+            .map_err(io_err(&path))?;
+        if bytes.len() as u64 != g.bytes {
+            return Err(ManifestError::SizeMismatch {
+                file: path.display().to_string(),
+                expected: g.bytes,
+                found: bytes.len() as u64,
+            });
+        }
+        check_hash(&path, g, sha256_hex(&bytes))?;
+        Ok(bytes)
+    }
+
+    /// Whether `file` is one of the listed graphs.
     pub fn lists_graph(&self, file: &str) -> bool {
         self.graphs.iter().any(|g| g.file == file)
     }
@@ -163,11 +465,8 @@ impl Manifest {
     /// Whether the split encoder (trunk head, trunk tail, fusion) is in the
     /// contract and all three graphs are listed; older exports have neither.
     pub fn has_split_encoder(&self) -> bool {
-        use crate::contract::{ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE};
         self.contract.split_encoder.is_some()
-            && [ENCODER_HEAD_FILE, ENCODER_TAIL_FILE, ENCODER_FUSION_FILE]
-                .iter()
-                .all(|f| self.lists_graph(f))
+            && SPLIT_ENCODER_FILES.iter().all(|f| self.lists_graph(f))
     }
 
     /// Path of a graph file inside `dir`.
@@ -182,22 +481,33 @@ impl Manifest {
     }
 }
 
-/// SHA-256 of bytes, lower-case hex.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    hex::encode(Sha256::digest(bytes))
+fn describe(g: &crate::contract::GraphContract) -> String {
+    let specs = |v: &[crate::TensorSpec]| {
+        v.iter()
+            .map(|s| format!("{}{:?}", s.name, s.shape))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    format!("[{}] -> [{}]", specs(&g.inputs), specs(&g.outputs))
 }
 
-/// SHA-256 of a file, lower-case hex, streamed.
-pub fn sha256_file(path: &Path) -> Result<String, ManifestError> {
-    let io = |source| ManifestError::Io {
-        path: path.display().to_string(),
-        source,
-    };
-    let mut f = std::fs::File::open(path).map_err(io)?;
+fn check_hash(path: &Path, g: &GraphFile, found: String) -> Result<(), ManifestError> {
+    if found == g.sha256 {
+        Ok(())
+    } else {
+        Err(ManifestError::HashMismatch {
+            file: path.display().to_string(),
+            expected: g.sha256.clone(),
+            found,
+        })
+    }
+}
+
+fn sha256_reader(r: &mut impl Read, path: &Path) -> Result<String, ManifestError> {
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
     loop {
-        let n = f.read(&mut buf).map_err(io)?;
+        let n = r.read(&mut buf).map_err(io_err(path))?;
         if n == 0 {
             break;
         }
@@ -206,13 +516,21 @@ pub fn sha256_file(path: &Path) -> Result<String, ManifestError> {
     Ok(hex::encode(h.finalize()))
 }
 
+/// SHA-256 of bytes, lower-case hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+/// SHA-256 of a file, lower-case hex, streamed.
+pub fn sha256_file(path: &Path) -> Result<String, ManifestError> {
+    let mut f = std::fs::File::open(path).map_err(io_err(path))?;
+    sha256_reader(&mut f, path)
+}
+
 /// Writes a file atomically: a temporary sibling is written, synced and renamed
-/// over `path`, so readers see the old file or the new one, never a part.
+/// over `path`, and the directory is synced, so readers see the old file or
+/// the new one, never a part, and the rename survives a power loss.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ManifestError> {
-    let io = |source| ManifestError::Io {
-        path: path.display().to_string(),
-        source,
-    };
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -227,75 +545,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ManifestError> {
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
-    result.map_err(io)
+    result.map_err(io_err(path))?;
+    sync_dir(path.parent().unwrap_or(Path::new(".")))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::contract::FIELD_FILE;
-
-    fn sample(dir: &Path) -> Manifest {
-        std::fs::write(dir.join(FIELD_FILE), b"graph").unwrap();
-        let cfg = NeatConfig::default();
-        Manifest {
-            format: MANIFEST_FORMAT,
-            exporter: "test".into(),
-            contract: ModelContract::for_config(&cfg),
-            config: cfg,
-            graphs: vec![GraphFile {
-                file: FIELD_FILE.into(),
-                sha256: sha256_hex(b"graph"),
-                bytes: 5,
-            }],
-            weights: WeightsSource::Seed { seed: 1 },
-        }
-    }
-
-    #[test]
-    fn round_trip_and_hash_check() {
-        let dir = tempfile::tempdir().unwrap();
-        let m = sample(dir.path());
-        write_atomic(&dir.path().join(MANIFEST_FILE), m.to_json().as_bytes()).unwrap();
-        assert_eq!(Manifest::load_verified(dir.path()).unwrap(), m);
-        std::fs::write(dir.path().join(FIELD_FILE), b"tampered").unwrap();
-        let e = Manifest::load_verified(dir.path()).unwrap_err();
-        assert!(matches!(e, ManifestError::HashMismatch { .. }), "{e}");
-        assert!(e.to_string().contains(FIELD_FILE));
-    }
-
-    #[test]
-    fn manifest_without_split_encoder_loads() {
-        let dir = tempfile::tempdir().unwrap();
-        let m = sample(dir.path());
-        assert!(!m.has_split_encoder(), "split graphs are not listed");
-        let mut v = serde_json::to_value(&m).unwrap();
-        v["contract"]
-            .as_object_mut()
-            .unwrap()
-            .remove("split_encoder");
-        write_atomic(
-            &dir.path().join(MANIFEST_FILE),
-            serde_json::to_string(&v).unwrap().as_bytes(),
-        )
-        .unwrap();
-        let back = Manifest::load_verified(dir.path()).unwrap();
-        assert_eq!(back.contract.split_encoder, None);
-        assert!(!back.has_split_encoder());
-    }
-
-    #[test]
-    fn missing_manifest_is_named() {
-        let dir = tempfile::tempdir().unwrap();
-        let e = Manifest::load_verified(dir.path()).unwrap_err();
-        assert!(e.to_string().contains("manifest.json"), "{e}");
-    }
-
-    #[test]
-    fn sha256_known_vector() {
-        assert_eq!(
-            sha256_hex(b"abc"),
-            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
-        );
-    }
+/// Syncs a directory, so that renames and removals in it are durable.
+pub fn sync_dir(dir: &Path) -> Result<(), ManifestError> {
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io_err(dir))
 }

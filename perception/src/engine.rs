@@ -44,15 +44,21 @@
 //! split path is bit-identical run to run.
 
 use crate::error::PerceptionError;
+use crate::graph::{
+    build_plan, build_split_plans, load_graph, out_slice, slice_mut, spawn, write_queries, zeros,
+    Graph,
+};
+pub use crate::output::{FieldMaps, PerceptionOutput, RawOutputs, StageTimings};
 use crate::preprocess::crop_into;
 use crate::source::CameraFrame;
 use neat_models::contract::{
-    GraphContract, ENCODER_FILE, ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE,
-    FEATURES, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES, TARGET_POINT, VELOCITY,
+    GraphContract, ENCODER_FILE, FEATURES, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES,
+    TARGET_POINT, VELOCITY,
 };
 use neat_models::decode::{self, MAX_TOT_LEN};
 use neat_models::grid::{light_grid, plan_grid, Query};
-use neat_models::{Manifest, NeatConfig, Waypoints};
+use neat_models::manifest::SPLIT_ENCODER_FILES;
+use neat_models::{Manifest, ModelContract, NeatConfig, Waypoints};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -105,108 +111,6 @@ enum Encoder {
     Split(crate::encoder_par::ParallelEncoder),
 }
 
-/// The optimised plans of the split encoder.
-pub(crate) struct SplitPlans {
-    /// Trunk head, single-thread executor.
-    pub(crate) head: Plan,
-    /// Trunk tail, single-thread executor.
-    pub(crate) tail: Plan,
-    /// Fusion, the caller's executor.
-    pub(crate) fusion: Plan,
-}
-
-/// Parses and optimises the split encoder graphs listed in `manifest`.
-pub(crate) fn build_split_plans(
-    dir: &Path,
-    manifest: &Manifest,
-    fusion_executor: &Executor,
-) -> Result<SplitPlans, PerceptionError> {
-    let split = manifest
-        .contract
-        .split_encoder
-        .as_ref()
-        .filter(|_| manifest.has_split_encoder())
-        .ok_or_else(|| PerceptionError::Unsupported {
-            field: "encoder",
-            value: "split".into(),
-            reason: "the model directory has no split encoder graphs (re-export it)",
-        })?;
-    let one = |file: &str, c: &GraphContract, ex: &Executor| -> Result<Plan, PerceptionError> {
-        let path = dir.join(file);
-        let model = parse_graph(&path, c)?;
-        build_plan(&model, &path, c, 0, ex, None)
-    };
-    Ok(SplitPlans {
-        head: one(ENCODER_HEAD_FILE, &split.head, &Executor::SingleThread)?,
-        tail: one(ENCODER_TAIL_FILE, &split.tail, &Executor::SingleThread)?,
-        fusion: one(ENCODER_FUSION_FILE, &split.fusion, fusion_executor)?,
-    })
-}
-
-/// Wall time of each stage of the last frame.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct StageTimings {
-    /// Centre crop into the encoder input.
-    pub preprocess: Duration,
-    /// Encoder graph.
-    pub encoder: Duration,
-    /// All field calls of the frame (plan passes and light grid).
-    pub field: Duration,
-    /// Offsets, waypoints, red-light count, raw-output copies.
-    pub decode: Duration,
-}
-
-impl StageTimings {
-    /// Sum of all stages.
-    pub fn total(&self) -> Duration {
-        self.preprocess + self.encoder + self.field + self.decode
-    }
-}
-
-/// Decoded result of one frame.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PerceptionOutput {
-    /// Future waypoints `[x, y]`, metres, official `plan` convention (forward negative y).
-    pub waypoints_m: Waypoints,
-    /// Plan-grid mean for every time step `0..seq_len+pred_len`, metres.
-    pub plan_means_m: heapless::Vec<[f32; 2], MAX_TOT_LEN>,
-    /// Light-grid queries classified red (0 when `red_light_mult >= 1`, as official).
-    pub red_light_count: usize,
-    /// `red_light_count > 0`, the flag the control law uses.
-    pub red_light: bool,
-    /// Stage timings.
-    pub timings: StageTimings,
-}
-
-/// Raw network outputs of the last frame, in the contract layouts (class or
-/// axis major): the final plan pass and the light grid.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RawOutputs {
-    /// Plan-grid occupancy logits `[K][Q_plan]` of the final plan pass.
-    pub plan_occupancy: Vec<f32>,
-    /// Plan-grid offsets `[2][Q_plan]`, BEV pixels, of the final plan pass.
-    pub plan_offsets: Vec<f32>,
-    /// Light-grid occupancy logits `[K][Q_light]`.
-    pub light_occupancy: Vec<f32>,
-    /// Number of plan queries.
-    pub q_plan: usize,
-    /// Number of light queries.
-    pub q_light: usize,
-}
-
-/// Outputs of the field for an arbitrary query list (visualisation).
-#[derive(Debug, Clone, PartialEq)]
-pub struct FieldMaps {
-    /// Occupancy logits `[K][N]`.
-    pub occupancy: Vec<f32>,
-    /// Offsets `[2][N]`, BEV pixels.
-    pub offsets: Vec<f32>,
-    /// Attention `[tokens][N]` (only when asked for).
-    pub attention: Option<Vec<f32>>,
-}
-
-pub(crate) type Plan = Arc<TypedSimplePlan>;
-
 /// The field outputs the per-frame plans compute. The attention weights are a
 /// visualisation output: asking tract for them in the contract layout
 /// (`[1, T, Q]`) makes its optimiser carry the final transpose back through
@@ -215,171 +119,12 @@ pub(crate) type Plan = Arc<TypedSimplePlan>;
 /// [`Perception::field_maps`] builds a separate plan with all outputs on first use.
 const HOT_FIELD_OUTPUTS: &[&str] = &[OCCUPANCY, OFFSETS];
 
-fn tract_msg(e: impl std::fmt::Display) -> String {
-    format!("{e:#}")
-}
-
-/// One optimised graph with its reusable state.
-struct Graph {
-    state: TypedSimpleState,
-}
-
-impl Graph {
-    fn run(
-        &mut self,
-        name: &'static str,
-        inputs: TVec<TValue>,
-    ) -> Result<TVec<TValue>, PerceptionError> {
-        self.state
-            .run(inputs)
-            .map_err(|e| PerceptionError::run(name, e))
-    }
-}
-
-/// Parses a graph and checks that its inputs and outputs carry the contract names.
-fn parse_graph(path: &Path, contract: &GraphContract) -> Result<InferenceModel, PerceptionError> {
-    let file = path.display().to_string();
-    let mut model = tract_onnx::onnx()
-        .model_for_path(path)
-        .map_err(|e| PerceptionError::Load {
-            file: file.clone(),
-            message: tract_msg(e),
-        })?;
-    let input_names: Vec<String> = model
-        .input_outlets()
-        .map_err(|e| PerceptionError::Load {
-            file: file.clone(),
-            message: tract_msg(e),
-        })?
-        .iter()
-        .map(|o| model.node(o.node).name.clone())
-        .collect();
-    for spec in &contract.inputs {
-        if !input_names.iter().any(|n| n == &spec.name) {
-            return Err(PerceptionError::Contract {
-                file,
-                message: format!("no input `{}` (graph inputs: {input_names:?})", spec.name),
-            });
-        }
-    }
-    let output_names: Vec<String> = model
-        .output_outlets()
-        .map_err(|e| PerceptionError::Load {
-            file: file.clone(),
-            message: tract_msg(e),
-        })?
-        .iter()
-        .map(|o| {
-            model
-                .outlet_label(*o)
-                .map(str::to_string)
-                .unwrap_or_else(|| model.node(o.node).name.clone())
-        })
-        .collect();
-    for spec in &contract.outputs {
-        if !output_names.iter().any(|n| n == &spec.name) {
-            return Err(PerceptionError::Contract {
-                file,
-                message: format!(
-                    "no output `{}` (graph outputs: {output_names:?})",
-                    spec.name
-                ),
-            });
-        }
-    }
-    let map = |e| PerceptionError::Contract {
-        file: file.clone(),
-        message: tract_msg(e),
-    };
-    model
-        .select_inputs_by_name(contract.inputs.iter().map(|s| s.name.as_str()))
-        .map_err(map)?;
-    model
-        .select_outputs_by_name(contract.outputs.iter().map(|s| s.name.as_str()))
-        .map_err(map)?;
-    Ok(model)
-}
-
-/// Fixes the input shapes (symbolic `Q` -> `q`), optimises and builds a plan.
-/// `outputs`: the subset of the contract outputs the plan computes (`None`: all).
-fn build_plan(
-    model: &InferenceModel,
-    path: &Path,
-    contract: &GraphContract,
-    q: usize,
-    executor: &Executor,
-    outputs: Option<&[&str]>,
-) -> Result<Plan, PerceptionError> {
-    let file = path.display().to_string();
-    let err = |e: TractError| PerceptionError::Load {
-        file: file.clone(),
-        message: tract_msg(e),
-    };
-    let mut model = model.clone();
-    if let Some(outputs) = outputs {
-        model
-            .select_outputs_by_name(outputs.iter().copied())
-            .map_err(err)?;
-    }
-    for (i, spec) in contract.inputs.iter().enumerate() {
-        let shape = spec.concrete_shape(q);
-        model
-            .set_input_fact(i, f32::fact(&shape).into())
-            .map_err(err)?;
-    }
-    let typed = model.into_optimized().map_err(err)?;
-    let options = RunOptions {
-        executor: Some(executor.clone()),
-        ..RunOptions::default()
-    };
-    typed.into_runnable_with_options(&options).map_err(err)
-}
-
-fn spawn(plan: &Plan, path: &Path) -> Result<Graph, PerceptionError> {
-    let state = plan.spawn().map_err(|e| PerceptionError::Load {
-        file: path.display().to_string(),
-        message: tract_msg(e),
-    })?;
-    Ok(Graph { state })
-}
-
-fn zeros(shape: &[usize]) -> Arc<Tensor> {
-    // Tensor::zero only fails for non-numeric datum types.
-    Arc::new(Tensor::zero::<f32>(shape).expect("f32 zero tensor"))
-}
-
-/// Mutable f32 view of a preallocated input tensor. The plan drops its
-/// references at the end of every run, so this does not copy in steady state.
-fn slice_mut(t: &mut Arc<Tensor>) -> &mut [f32] {
-    let t = Arc::make_mut(t);
-    debug_assert_eq!(t.datum_type(), f32::datum_type());
-    // SAFETY: every tensor passed here is created by `zeros` in this module as
-    // a plain host f32 tensor, so its storage holds `len()` f32 values.
-    unsafe { t.as_slice_mut_unchecked::<f32>() }
-}
-
-fn out_slice<'a>(
-    outs: &'a TVec<TValue>,
-    i: usize,
-    graph: &'static str,
-) -> Result<&'a [f32], PerceptionError> {
-    outs.get(i)
-        .ok_or_else(|| PerceptionError::run(graph, format!("missing output {i}")))?
-        .try_as_plain_ram()
-        .and_then(|v| v.as_slice::<f32>())
-        .map_err(|e| PerceptionError::run(graph, e))
-}
-
-fn write_queries(dst: &mut [f32], queries: &[Query]) {
-    for (d, q) in dst.chunks_exact_mut(3).zip(queries) {
-        d.copy_from_slice(q);
-    }
-}
-
 /// NEAT perception on tract. Build once per model; call [`Perception::run`] per frame.
 pub struct Perception {
     cfg: NeatConfig,
     manifest: Manifest,
+    /// The I/O contract derived from `cfg` (checked against the manifest and the graphs).
+    contract: ModelContract,
     dir: PathBuf,
     options: PerceptionOptions,
     encoder: Encoder,
@@ -409,8 +154,11 @@ pub struct Perception {
 }
 
 impl Perception {
-    /// Loads a model directory (manifest verified against the graph hashes),
-    /// fixes concrete shapes, optimises and builds the plans and their states.
+    /// Loads a model directory: the manifest is checked (config hash, the
+    /// contract derived from its config, no unlisted ONNX file), every listed
+    /// graph is verified (size and SHA-256), the graphs to run are parsed from
+    /// the verified bytes and checked against the derived contract, shapes
+    /// are fixed, and the plans and their states are built.
     /// The encoder runs as [`EncoderMode::Auto`] picks.
     pub fn load(dir: &Path, options: PerceptionOptions) -> Result<Self, PerceptionError> {
         Self::load_with_encoder(dir, options, EncoderMode::Auto)
@@ -423,7 +171,7 @@ impl Perception {
         options: PerceptionOptions,
         mode: EncoderMode,
     ) -> Result<Self, PerceptionError> {
-        let manifest = Manifest::load_verified(dir)?;
+        let manifest = Manifest::load(dir)?;
         let cfg = manifest.config.clone();
         if cfg.scale != 1 {
             return Err(PerceptionError::Unsupported {
@@ -439,23 +187,50 @@ impl Perception {
                 reason: "must be in 1..=64",
             });
         }
-        let executor = if options.threads == 1 {
-            Executor::SingleThread
-        } else {
-            Executor::multithread_with_name(options.threads, "neat-tract")
-        };
-        let contract = &manifest.contract;
-        let enc_path = dir.join(ENCODER_FILE);
-        let field_path = dir.join(FIELD_FILE);
-        check_contract_names(contract, dir)?;
-
+        // The contract comes from the config; the manifest's copy only has to agree.
+        let contract = manifest
+            .contract_checked()
+            .map_err(|message| PerceptionError::Contract {
+                file: dir.join(neat_models::contract::MANIFEST_FILE).display().to_string(),
+                message,
+            })?;
         let split = match mode {
             EncoderMode::Auto => manifest.has_split_encoder(),
             EncoderMode::Whole => false,
             EncoderMode::Split => true,
         };
+        if split && !manifest.has_split_encoder() {
+            return Err(PerceptionError::Unsupported {
+                field: "encoder",
+                value: "split".into(),
+                reason: "the model directory has no split encoder graphs (re-export it)",
+            });
+        }
+        // Every listed graph is verified, also those this mode does not run;
+        // the ones it runs are verified as they are read below.
+        let runs = |f: &str| {
+            f == FIELD_FILE
+                || if split {
+                    SPLIT_ENCODER_FILES.contains(&f)
+                } else {
+                    f == ENCODER_FILE
+                }
+        };
+        for g in &manifest.graphs {
+            if !runs(&g.file) {
+                manifest.verify_graph(dir, &g.file)?;
+            }
+        }
+        let executor = if options.threads == 1 {
+            Executor::SingleThread
+        } else {
+            Executor::multithread_with_name(options.threads, "neat-tract")
+        };
+        let enc_path = dir.join(ENCODER_FILE);
+        let field_path = dir.join(FIELD_FILE);
+
         let encoder = if split {
-            let plans = build_split_plans(dir, &manifest, &executor)?;
+            let plans = build_split_plans(dir, &manifest, &contract, &executor)?;
             Encoder::Split(crate::encoder_par::ParallelEncoder::new(
                 plans.head,
                 plans.tail,
@@ -465,7 +240,7 @@ impl Perception {
                 options.threads,
             )?)
         } else {
-            let enc_model = parse_graph(&enc_path, &contract.encoder)?;
+            let enc_model = load_graph(dir, &manifest, ENCODER_FILE, &contract.encoder)?;
             let enc_plan =
                 build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor, None)?;
             Encoder::Whole(spawn(&enc_plan, &enc_path)?)
@@ -475,7 +250,7 @@ impl Perception {
         let light = light_grid(&cfg);
         let q_plan = fresh_plan.len();
         let q_light = light.len();
-        let field_model = parse_graph(&field_path, &contract.field)?;
+        let field_model = load_graph(dir, &manifest, FIELD_FILE, &contract.field)?;
         let full_plan = build_plan(
             &field_model,
             &field_path,
@@ -531,6 +306,7 @@ impl Perception {
             last_speed_mps: 0.0,
             cfg,
             manifest,
+            contract,
             dir: dir.to_path_buf(),
             options,
             encoder,
@@ -696,8 +472,8 @@ impl Perception {
             let f1 = Instant::now();
             field_time += f1 - f0;
 
-            let occ = out_slice(&outs, 0, "field")?;
-            let off = out_slice(&outs, 1, "field")?;
+            let occ = out_slice(&outs, 0, "field", k * q_total)?;
+            let off = out_slice(&outs, 1, "field", 2 * q_total)?;
             decode::apply_plan_offsets(&mut self.plan, off, q_total)?;
             if pass == 0 {
                 if self.cfg.controller.red_light_mult < 1.0 {
@@ -805,7 +581,7 @@ impl Perception {
             let plan = build_plan(
                 &self.field_model,
                 &path,
-                &self.manifest.contract.field,
+                &self.contract.field,
                 chunk,
                 &self.executor,
                 None,
@@ -831,8 +607,8 @@ impl Perception {
                 ]
             };
             let outs = self.field_full.run("field", inputs())?;
-            let occ = out_slice(&outs, 0, "field")?;
-            let off = out_slice(&outs, 1, "field")?;
+            let occ = out_slice(&outs, 0, "field", k * chunk)?;
+            let off = out_slice(&outs, 1, "field", 2 * chunk)?;
             for c in 0..k {
                 maps.occupancy[c * n + start..c * n + start + len]
                     .copy_from_slice(&occ[c * chunk..c * chunk + len]);
@@ -843,7 +619,7 @@ impl Perception {
             }
             if let (Some(att), Some(viz)) = (maps.attention.as_mut(), self.field_viz.as_mut()) {
                 let outs = viz.run("field", inputs())?;
-                let src = out_slice(&outs, 2, "field")?;
+                let src = out_slice(&outs, 2, "field", tokens * chunk)?;
                 for tok in 0..tokens {
                     att[tok * n + start..tok * n + start + len]
                         .copy_from_slice(&src[tok * chunk..tok * chunk + len]);
@@ -866,26 +642,4 @@ fn check_finite(name: &'static str, value: f32) -> Result<(), PerceptionError> {
     } else {
         Err(PerceptionError::NonFinite { name, value })
     }
-}
-
-fn check_contract_names(
-    contract: &neat_models::ModelContract,
-    dir: &Path,
-) -> Result<(), PerceptionError> {
-    let need = |g: &GraphContract, file: &str, inputs: &[&str]| -> Result<(), PerceptionError> {
-        let names: Vec<&str> = g.inputs.iter().map(|s| s.name.as_str()).collect();
-        if names != inputs {
-            return Err(PerceptionError::Contract {
-                file: dir.join(file).display().to_string(),
-                message: format!("manifest lists inputs {names:?}, this runtime needs {inputs:?}"),
-            });
-        }
-        Ok(())
-    };
-    need(&contract.encoder, ENCODER_FILE, &[IMAGES, VELOCITY])?;
-    need(
-        &contract.field,
-        FIELD_FILE,
-        &[FEATURES, TARGET_POINT, QUERIES],
-    )
 }

@@ -42,6 +42,20 @@ pub enum PerceptionError {
         /// Side of the crop.
         crop_px: u32,
     },
+    /// An image header claims a size above the decoding bound; nothing was allocated for it.
+    #[error("image {name}: header claims {width_px}x{height_px} px, above the limit of {max_side_px}x{max_side_px} px and {max_pixels} pixels (MAX_IMAGE_SIDE_PX, MAX_IMAGE_PIXELS)")]
+    TooLarge {
+        /// The image file.
+        name: String,
+        /// Width from the header.
+        width_px: u32,
+        /// Height from the header.
+        height_px: u32,
+        /// Largest side accepted.
+        max_side_px: u32,
+        /// Largest pixel count accepted.
+        max_pixels: u64,
+    },
     /// A scalar input is NaN or infinite.
     #[error("input `{name}` = {value}: must be finite")]
     NonFinite {
@@ -101,6 +115,16 @@ pub enum PerceptionError {
 }
 
 impl PerceptionError {
+    /// Whether the error is the model's (manifest, integrity, contract,
+    /// graph load, unsupported model configuration) rather than an input's:
+    /// the `neat-rt` binary exits with the model-error code for these.
+    pub fn is_model_error(&self) -> bool {
+        matches!(
+            self,
+            Self::Manifest(_) | Self::Contract { .. } | Self::Load { .. } | Self::Unsupported { .. }
+        )
+    }
+
     pub(crate) fn run(graph: &'static str, e: impl std::fmt::Display) -> Self {
         Self::Run {
             graph,

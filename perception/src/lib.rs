@@ -11,6 +11,8 @@
 pub mod encoder_par;
 pub mod engine;
 pub mod error;
+mod graph;
+pub mod output;
 pub mod preprocess;
 pub mod source;
 pub mod viz;

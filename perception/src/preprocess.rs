@@ -12,10 +12,40 @@
 //! wrongly configured camera. JPEG files are decoded with the `image` crate's
 //! decoder, which can differ from libjpeg (PIL) by one grey level in places; PNG
 //! decoding is exact.
+//!
+//! Sizes: an image's header is read first and its dimensions checked against
+//! [`MAX_IMAGE_SIDE_PX`] and [`MAX_IMAGE_PIXELS`] before any pixel buffer is
+//! allocated; the decoder's own buffers are bounded by [`MAX_DECODER_ALLOC_BYTES`].
+//! A header claiming a huge image is an error naming the file, never an
+//! allocation failure.
 
 use crate::error::PerceptionError;
-use image::{ColorType, ImageDecoder, ImageReader, RgbImage};
+use image::{ColorType, ImageDecoder, ImageReader, Limits, RgbImage};
 use std::path::Path;
+
+/// Largest image side decoded, pixels (camera frames are 400x300 in the
+/// official data; 8K video is 7680 wide).
+pub const MAX_IMAGE_SIDE_PX: u32 = 8192;
+/// Largest pixel count decoded (width x height): 8K UHD, 7680 x 4320.
+pub const MAX_IMAGE_PIXELS: u64 = 7680 * 4320;
+/// Bound on the decoder's own allocations, bytes.
+pub const MAX_DECODER_ALLOC_BYTES: u64 = 256 << 20;
+
+/// Checks header dimensions against [`MAX_IMAGE_SIDE_PX`] and [`MAX_IMAGE_PIXELS`].
+pub fn check_image_size(name: &str, width_px: u32, height_px: u32) -> Result<(), PerceptionError> {
+    let pixels = u64::from(width_px) * u64::from(height_px);
+    if width_px > MAX_IMAGE_SIDE_PX || height_px > MAX_IMAGE_SIDE_PX || pixels > MAX_IMAGE_PIXELS
+    {
+        return Err(PerceptionError::TooLarge {
+            name: name.to_string(),
+            width_px,
+            height_px,
+            max_side_px: MAX_IMAGE_SIDE_PX,
+            max_pixels: MAX_IMAGE_PIXELS,
+        });
+    }
+    Ok(())
+}
 
 fn decode_error(path: &Path, e: image::ImageError) -> PerceptionError {
     match e {
@@ -31,9 +61,10 @@ fn decode_error(path: &Path, e: image::ImageError) -> PerceptionError {
 }
 
 /// Decodes an 8-bit RGB PNG or JPEG into `out`, reusing its pixel storage when
-/// the size is unchanged (the usual case for a fixed camera).
+/// the size is unchanged (the usual case for a fixed camera). The header's
+/// dimensions are checked ([`check_image_size`]) before anything is allocated.
 pub fn load_rgb_into(path: &Path, out: &mut RgbImage) -> Result<(), PerceptionError> {
-    let reader = ImageReader::open(path)
+    let mut reader = ImageReader::open(path)
         .map_err(|source| PerceptionError::ImageIo {
             path: path.display().to_string(),
             source,
@@ -43,7 +74,16 @@ pub fn load_rgb_into(path: &Path, out: &mut RgbImage) -> Result<(), PerceptionEr
             path: path.display().to_string(),
             source,
         })?;
+    // The dimensions are checked below with their values in the error; the
+    // limits bound what the decoder allocates while reading the header and rows.
+    let mut limits = Limits::default();
+    limits.max_image_width = None;
+    limits.max_image_height = None;
+    limits.max_alloc = Some(MAX_DECODER_ALLOC_BYTES);
+    reader.limits(limits);
     let decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
+    let (w, h) = decoder.dimensions();
+    check_image_size(&path.display().to_string(), w, h)?;
     let color = decoder.color_type();
     if color != ColorType::Rgb8 {
         return Err(PerceptionError::PixelFormat {
@@ -51,7 +91,6 @@ pub fn load_rgb_into(path: &Path, out: &mut RgbImage) -> Result<(), PerceptionEr
             found: format!("{color:?}"),
         });
     }
-    let (w, h) = decoder.dimensions();
     if out.width() != w || out.height() != h {
         *out = RgbImage::new(w, h);
     }
@@ -95,7 +134,16 @@ pub fn crop_into(
     check_crop(img, crop_px, name)?;
     let c = crop_px as usize;
     let plane = c * c;
-    assert_eq!(out.len(), 3 * plane, "crop buffer sized by the caller");
+    if out.len() != 3 * plane {
+        return Err(PerceptionError::run(
+            "preprocess",
+            format!(
+                "crop buffer holds {} values, a {crop_px}x{crop_px} crop needs {}",
+                out.len(),
+                3 * plane
+            ),
+        ));
+    }
     let (row0, col0) = crop_origin(img.width(), img.height(), crop_px);
     let stride = img.width() as usize * 3;
     let raw: &[u8] = img.as_raw();
@@ -160,6 +208,37 @@ mod tests {
         assert!(s.contains("left.png") && s.contains("300x255"), "{s}");
     }
 
+    /// A PNG whose header claims `w` x `h` RGB pixels, with one tiny IDAT.
+    pub(crate) fn huge_png_header(w: u32, h: u32) -> Vec<u8> {
+        fn crc32(bytes: &[u8]) -> u32 {
+            let mut c = 0xffff_ffffu32;
+            for &b in bytes {
+                c ^= u32::from(b);
+                for _ in 0..8 {
+                    c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+                }
+            }
+            !c
+        }
+        fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
+            out.extend((data.len() as u32).to_be_bytes());
+            let start = out.len();
+            out.extend(kind);
+            out.extend(data);
+            let crc = crc32(&out[start..]);
+            out.extend(crc.to_be_bytes());
+        }
+        let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = Vec::new();
+        ihdr.extend(w.to_be_bytes());
+        ihdr.extend(h.to_be_bytes());
+        ihdr.extend([8, 2, 0, 0, 0]); // 8-bit RGB, deflate, no filter, no interlace
+        chunk(&mut png, b"IHDR", &ihdr);
+        chunk(&mut png, b"IDAT", &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]);
+        chunk(&mut png, b"IEND", &[]);
+        png
+    }
+
     #[test]
     fn files_round_trip_and_bad_files_are_named() {
         let dir = tempfile::tempdir().unwrap();
@@ -189,6 +268,18 @@ mod tests {
         let p = dir.path().join("missing.png");
         let e = load_rgb(&p).unwrap_err().to_string();
         assert!(e.contains("missing.png"), "{e}");
+
+        // A header claiming 100000 x 100000 px is refused before allocating.
+        let p = dir.path().join("huge.png");
+        std::fs::write(&p, huge_png_header(100_000, 100_000)).unwrap();
+        let e = load_rgb(&p).unwrap_err();
+        assert!(matches!(e, PerceptionError::TooLarge { .. }), "{e}");
+        let s = e.to_string();
+        assert!(s.contains("huge.png") && s.contains("100000x100000"), "{s}");
+        // Within each side bound but above the pixel bound.
+        std::fs::write(&p, huge_png_header(8192, 8192)).unwrap();
+        let e = load_rgb(&p).unwrap_err();
+        assert!(matches!(e, PerceptionError::TooLarge { .. }), "{e}");
 
         let p = dir.path().join("ok.jpg");
         img.save(&p).unwrap();

@@ -83,7 +83,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .as_deref()
         .map(|s| parse_finite("--attend-t", s))
         .transpose()?;
-    let manifest = neat_models::Manifest::load_verified(&args.model)?;
+    // The cheap checks first; the model build verifies every graph's hash.
+    let manifest = neat_models::Manifest::load(&args.model)?;
     let frame = single_frame(
         &args.front,
         &args.left,

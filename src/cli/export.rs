@@ -23,7 +23,9 @@ pub struct Args {
     /// Deterministic seeded weights (tests, benchmarks, demo).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Output model directory (created; must not exist or be empty).
+    /// Output model directory: created, or updated in place when it holds a
+    /// previous export (the exporter's files are replaced, other files are
+    /// kept, a symlink stays a symlink); any other non-empty directory is refused.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// NeatConfig TOML; official defaults otherwise.

@@ -284,8 +284,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     ) else {
         bail!("give --front, --left, --right, --speed and --target, or --dataset with --frames");
     };
-    // Check the cheap inputs (manifest, numbers, images) before the slow model build.
-    let manifest = neat_models::Manifest::load_verified(&args.model)?;
+    // Check the cheap inputs (manifest, numbers, images) before the slow model
+    // build, which verifies every graph's hash.
+    let manifest = neat_models::Manifest::load(&args.model)?;
     let frame = single_frame(front, left, right, speed, target, manifest.config.crop_px)?;
     let mut perception = Perception::load(
         &args.model,
