@@ -162,11 +162,7 @@ fn name_of(dir: &Path) -> Result<String, ExportError> {
 }
 
 fn tmp_sibling(dir: &Path, tag: &str) -> Result<PathBuf, ExportError> {
-    Ok(dir.with_file_name(format!(
-        ".{}.{tag}-{}",
-        name_of(dir)?,
-        std::process::id()
-    )))
+    Ok(dir.with_file_name(format!(".{}.{tag}-{}", name_of(dir)?, std::process::id())))
 }
 
 /// Whether a process id from a temporary's name belongs to a live process.

@@ -358,10 +358,11 @@ pub(crate) fn read_safetensors(
         .read_to_end(&mut bytes)
         .map_err(|e| ExportError::io(path, e))?;
     // The header's offsets and shapes are checked against the buffer here.
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| ExportError::Unreadable {
-        path: name.clone(),
-        message: e.to_string(),
-    })?;
+    let st =
+        safetensors::SafeTensors::deserialize(&bytes).map_err(|e| ExportError::Unreadable {
+            path: name.clone(),
+            message: e.to_string(),
+        })?;
     let mut enc = BTreeMap::new();
     let mut dec = BTreeMap::new();
     for (full, view) in st.tensors() {
@@ -392,9 +393,7 @@ pub(crate) fn read_safetensors(
         };
         map.insert(key.to_string(), RawTensor { shape, data });
     }
-    let encoder =
-        validate(&name, encoder_specs, enc).map_err(|e| prefixed(e, ENCODER_PREFIX))?;
-    let decoder =
-        validate(&name, decoder_specs, dec).map_err(|e| prefixed(e, DECODER_PREFIX))?;
+    let encoder = validate(&name, encoder_specs, enc).map_err(|e| prefixed(e, ENCODER_PREFIX))?;
+    let decoder = validate(&name, decoder_specs, dec).map_err(|e| prefixed(e, DECODER_PREFIX))?;
     Ok((encoder, decoder))
 }

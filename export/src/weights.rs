@@ -272,8 +272,7 @@ impl WeightSet {
     /// keys' expected shapes before any tensor is converted.
     pub fn from_safetensors(path: &Path, cfg: &NeatConfig) -> Result<Self, ExportError> {
         cfg.validate()?;
-        let (encoder, decoder) =
-            read_safetensors(path, &encoder_specs(cfg), &decoder_specs(cfg))?;
+        let (encoder, decoder) = read_safetensors(path, &encoder_specs(cfg), &decoder_specs(cfg))?;
         Ok(Self { encoder, decoder })
     }
 

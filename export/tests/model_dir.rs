@@ -49,8 +49,7 @@ fn user_files_are_kept_and_stale_temporaries_removed() {
     std::fs::write(&stale_file, b"{").unwrap();
     // A graph an older export listed that this one does not write.
     let mut m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join(MANIFEST_FILE)).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(out.join(MANIFEST_FILE)).unwrap()).unwrap();
     m["graphs"].as_array_mut().unwrap().push(serde_json::json!({
         "file": "field_old.onnx", "sha256": "00", "bytes": 1
     }));
@@ -61,7 +60,10 @@ fn user_files_are_kept_and_stale_temporaries_removed() {
     assert_eq!(Manifest::load_verified(&out).unwrap(), m2);
     assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
     assert!(out.join("calibration/cam.json").is_file());
-    assert!(!out.join("field_old.onnx").exists(), "old listed graph removed");
+    assert!(
+        !out.join("field_old.onnx").exists(),
+        "old listed graph removed"
+    );
     assert!(!stale.exists() && !stale_prev.exists() && !stale_file.exists());
     let names: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()

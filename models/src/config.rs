@@ -479,7 +479,9 @@ mod tests {
             ("seq_len = 1000\n", "seq_len"),
             ("axis_px = 1e9\n", "axis_px"),
         ] {
-            let e = NeatConfig::from_toml_str(text, "t").unwrap_err().to_string();
+            let e = NeatConfig::from_toml_str(text, "t")
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(&format!("`{field}`")), "{text}: {e}");
         }
         let e = NeatConfig::from_toml_str("light_x_steps = 65\n", "t")

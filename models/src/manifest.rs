@@ -289,8 +289,8 @@ impl Manifest {
             };
         }
         let m: Manifest = serde_json::from_value(value).map_err(|e| parse(e.to_string()))?;
-        m.check(&path)?;
         m.check_no_unlisted(dir)?;
+        m.check(&path)?;
         Ok(m)
     }
 

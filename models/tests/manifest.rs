@@ -86,7 +86,10 @@ fn unlisted_onnx_is_refused() {
         v["graphs"].as_array_mut().unwrap().remove(0);
     });
     let e = Manifest::load(dir.path()).unwrap_err().to_string();
-    assert!(e.contains("encoder.onnx"), "{e}");
+    assert!(
+        e.contains("encoder.onnx") && e.contains("not listed"),
+        "{e}"
+    );
     std::fs::remove_file(dir.path().join(ENCODER_FILE)).unwrap();
     let e = Manifest::load(dir.path()).unwrap_err().to_string();
     assert!(e.contains("does not list the graph encoder.onnx"), "{e}");
@@ -108,7 +111,10 @@ fn edited_shapes_config_and_names_are_refused() {
     assert!(e.contains("config_sha256"), "{e}");
 
     sample(dir.path());
-    rewrite(dir.path(), |v| v["graphs"][1]["file"] = "../field.onnx".into());
+    rewrite(dir.path(), |v| {
+        v["graphs"][1]["file"] = "../field.onnx".into()
+    });
+    std::fs::remove_file(dir.path().join(FIELD_FILE)).unwrap();
     let e = Manifest::load(dir.path()).unwrap_err().to_string();
     assert!(e.contains("../field.onnx"), "{e}");
 

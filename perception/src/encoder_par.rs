@@ -38,8 +38,8 @@
 //! machines tested the features are also bit-identical to `encoder.onnx`'s
 //! at one thread; the tests bound the difference at 1e-5.
 
-use crate::graph::Plan;
 use crate::error::PerceptionError;
+use crate::graph::Plan;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::Arc;
@@ -437,7 +437,7 @@ mod tests {
 
     mod model {
         use super::super::*;
-        use crate::graph::{build_split_plans, SplitPlans};
+        use crate::graph::{build_split_plans, SplitPlans, VerifiedGraphs};
         use neat_export::export::{export_from, WeightsInput};
         use neat_export::ExportOptions;
         use neat_models::NeatConfig;
@@ -462,8 +462,12 @@ mod tests {
 
         fn encoder(dir: &std::path::Path, cfg: &NeatConfig) -> ParallelEncoder {
             let m = neat_models::Manifest::load_verified(dir).unwrap();
-            let SplitPlans { head, tail, fusion } =
-                build_split_plans(dir, &m, &m.contract, &Executor::SingleThread).unwrap();
+            let SplitPlans { head, tail, fusion } = build_split_plans(
+                &mut VerifiedGraphs::read(dir, &m, |_| true).unwrap(),
+                &m.contract,
+                &Executor::SingleThread,
+            )
+            .unwrap();
             ParallelEncoder::new(head, tail, &fusion, cfg.num_images(), 64, 2).unwrap()
         }
 

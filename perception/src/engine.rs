@@ -45,20 +45,20 @@
 
 use crate::error::PerceptionError;
 use crate::graph::{
-    build_plan, build_split_plans, load_graph, out_slice, slice_mut, spawn, write_queries, zeros,
-    Graph,
+    build_plan, build_split_plans, out_slice, slice_mut, spawn, write_queries, zeros, Graph,
+    VerifiedGraphs,
 };
 pub use crate::output::{FieldMaps, PerceptionOutput, RawOutputs, StageTimings};
 use crate::preprocess::crop_into;
 use crate::source::CameraFrame;
 use neat_models::contract::{
-    GraphContract, ENCODER_FILE, FEATURES, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES,
-    TARGET_POINT, VELOCITY,
+    GraphContract, ENCODER_FILE, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES, TARGET_POINT,
+    VELOCITY,
 };
-use neat_models::decode::{self, MAX_TOT_LEN};
+use neat_models::decode;
 use neat_models::grid::{light_grid, plan_grid, Query};
 use neat_models::manifest::SPLIT_ENCODER_FILES;
-use neat_models::{Manifest, ModelContract, NeatConfig, Waypoints};
+use neat_models::{Manifest, ModelContract, NeatConfig};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -188,12 +188,16 @@ impl Perception {
             });
         }
         // The contract comes from the config; the manifest's copy only has to agree.
-        let contract = manifest
-            .contract_checked()
-            .map_err(|message| PerceptionError::Contract {
-                file: dir.join(neat_models::contract::MANIFEST_FILE).display().to_string(),
-                message,
-            })?;
+        let contract =
+            manifest
+                .contract_checked()
+                .map_err(|message| PerceptionError::Contract {
+                    file: dir
+                        .join(neat_models::contract::MANIFEST_FILE)
+                        .display()
+                        .to_string(),
+                    message,
+                })?;
         let split = match mode {
             EncoderMode::Auto => manifest.has_split_encoder(),
             EncoderMode::Whole => false,
@@ -207,20 +211,15 @@ impl Perception {
             });
         }
         // Every listed graph is verified, also those this mode does not run;
-        // the ones it runs are verified as they are read below.
-        let runs = |f: &str| {
+        // the ones it runs are parsed from the bytes that were hashed.
+        let mut graphs = VerifiedGraphs::read(dir, &manifest, |f| {
             f == FIELD_FILE
                 || if split {
                     SPLIT_ENCODER_FILES.contains(&f)
                 } else {
                     f == ENCODER_FILE
                 }
-        };
-        for g in &manifest.graphs {
-            if !runs(&g.file) {
-                manifest.verify_graph(dir, &g.file)?;
-            }
-        }
+        })?;
         let executor = if options.threads == 1 {
             Executor::SingleThread
         } else {
@@ -230,7 +229,7 @@ impl Perception {
         let field_path = dir.join(FIELD_FILE);
 
         let encoder = if split {
-            let plans = build_split_plans(dir, &manifest, &contract, &executor)?;
+            let plans = build_split_plans(&mut graphs, &contract, &executor)?;
             Encoder::Split(crate::encoder_par::ParallelEncoder::new(
                 plans.head,
                 plans.tail,
@@ -240,7 +239,7 @@ impl Perception {
                 options.threads,
             )?)
         } else {
-            let enc_model = load_graph(dir, &manifest, ENCODER_FILE, &contract.encoder)?;
+            let enc_model = graphs.parse(ENCODER_FILE, &contract.encoder)?;
             let enc_plan =
                 build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor, None)?;
             Encoder::Whole(spawn(&enc_plan, &enc_path)?)
@@ -250,7 +249,7 @@ impl Perception {
         let light = light_grid(&cfg);
         let q_plan = fresh_plan.len();
         let q_light = light.len();
-        let field_model = load_graph(dir, &manifest, FIELD_FILE, &contract.field)?;
+        let field_model = graphs.parse(FIELD_FILE, &contract.field)?;
         let full_plan = build_plan(
             &field_model,
             &field_path,

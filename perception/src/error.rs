@@ -121,7 +121,10 @@ impl PerceptionError {
     pub fn is_model_error(&self) -> bool {
         matches!(
             self,
-            Self::Manifest(_) | Self::Contract { .. } | Self::Load { .. } | Self::Unsupported { .. }
+            Self::Manifest(_)
+                | Self::Contract { .. }
+                | Self::Load { .. }
+                | Self::Unsupported { .. }
         )
     }
 

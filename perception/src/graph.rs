@@ -9,10 +9,11 @@ use neat_models::contract::{
 };
 use neat_models::grid::Query;
 use neat_models::{Manifest, ModelContract, TensorSpec};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tract_linalg::multithread::Executor;
 use tract_onnx::prelude::*;
+use tract_onnx::tract_hir::infer::Factoid;
 
 /// An optimised, runnable graph.
 pub(crate) type Plan = Arc<TypedSimplePlan>;
@@ -71,7 +72,11 @@ fn check_input_fact(
     let dims: Vec<Option<usize>> = fact
         .shape
         .dims()
-        .map(|d| d.concretize().and_then(|d| d.to_usize().ok()))
+        .map(|d| {
+            d.concretize()
+                .and_then(|d| d.as_i64())
+                .and_then(|d| usize::try_from(d).ok())
+        })
         .collect();
     let found = dims
         .iter()
@@ -193,7 +198,10 @@ pub(crate) fn build_plan(
     let typed = model.into_optimized().map_err(err)?;
     for (i, name) in names.iter().enumerate() {
         let Some(spec) = contract.outputs.iter().find(|s| s.name == *name) else {
-            return Err(contract_err(path, format!("no output `{name}` in the contract")));
+            return Err(contract_err(
+                path,
+                format!("no output `{name}` in the contract"),
+            ));
         };
         let expected = spec.concrete_shape(q);
         let fact = typed.output_fact(i).map_err(err)?;
@@ -224,15 +232,54 @@ pub(crate) fn spawn(plan: &Plan, path: &Path) -> Result<Graph, PerceptionError> 
     Ok(Graph { state })
 }
 
-/// Reads a listed graph (size and SHA-256 checked) and parses those bytes.
-pub(crate) fn load_graph(
-    dir: &Path,
-    manifest: &Manifest,
-    file: &str,
-    contract: &GraphContract,
-) -> Result<InferenceModel, PerceptionError> {
-    let bytes = manifest.read_graph(dir, file)?;
-    parse_graph(&bytes, &dir.join(file), contract)
+/// The graphs of a model directory, verified against the manifest.
+pub(crate) struct VerifiedGraphs {
+    dir: PathBuf,
+    /// Bytes of the graphs to parse, as hashed.
+    bytes: Vec<(String, Vec<u8>)>,
+}
+
+impl VerifiedGraphs {
+    /// Verifies every listed graph (size and SHA-256) in manifest order and
+    /// keeps the bytes of those `keep` selects, so that they are parsed from
+    /// exactly what was hashed.
+    pub(crate) fn read(
+        dir: &Path,
+        manifest: &Manifest,
+        keep: impl Fn(&str) -> bool,
+    ) -> Result<Self, PerceptionError> {
+        let mut bytes = Vec::new();
+        for g in &manifest.graphs {
+            if keep(&g.file) {
+                bytes.push((g.file.clone(), manifest.read_graph(dir, &g.file)?));
+            } else {
+                manifest.verify_graph(dir, &g.file)?;
+            }
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            bytes,
+        })
+    }
+
+    /// Parses a kept graph (its bytes are released) against `contract`.
+    pub(crate) fn parse(
+        &mut self,
+        file: &str,
+        contract: &GraphContract,
+    ) -> Result<InferenceModel, PerceptionError> {
+        let path = self.dir.join(file);
+        let i = self
+            .bytes
+            .iter()
+            .position(|(f, _)| f == file)
+            .ok_or_else(|| PerceptionError::Load {
+                file: path.display().to_string(),
+                message: "not read with the verified graphs".into(),
+            })?;
+        let (_, bytes) = self.bytes.swap_remove(i);
+        parse_graph(&bytes, &path, contract)
+    }
 }
 
 /// The optimised plans of the split encoder.
@@ -245,26 +292,24 @@ pub(crate) struct SplitPlans {
     pub(crate) fusion: Plan,
 }
 
-/// Parses and optimises the split encoder graphs listed in `manifest`,
-/// against `contract` (derived from the manifest's config).
+/// Parses and optimises the split encoder graphs against `contract`
+/// (derived from the manifest's config).
 pub(crate) fn build_split_plans(
-    dir: &Path,
-    manifest: &Manifest,
+    graphs: &mut VerifiedGraphs,
     contract: &ModelContract,
     fusion_executor: &Executor,
 ) -> Result<SplitPlans, PerceptionError> {
     let split = contract
         .split_encoder
         .as_ref()
-        .filter(|_| manifest.has_split_encoder())
         .ok_or_else(|| PerceptionError::Unsupported {
             field: "encoder",
             value: "split".into(),
             reason: "the model directory has no split encoder graphs (re-export it)",
         })?;
-    let one = |file: &str, c: &GraphContract, ex: &Executor| -> Result<Plan, PerceptionError> {
-        let model = load_graph(dir, manifest, file, c)?;
-        build_plan(&model, &dir.join(file), c, 0, ex, None)
+    let mut one = |file: &str, c: &GraphContract, ex: &Executor| -> Result<Plan, PerceptionError> {
+        let model = graphs.parse(file, c)?;
+        build_plan(&model, &graphs.dir.join(file), c, 0, ex, None)
     };
     Ok(SplitPlans {
         head: one(ENCODER_HEAD_FILE, &split.head, &Executor::SingleThread)?,

@@ -34,8 +34,7 @@ pub const MAX_DECODER_ALLOC_BYTES: u64 = 256 << 20;
 /// Checks header dimensions against [`MAX_IMAGE_SIDE_PX`] and [`MAX_IMAGE_PIXELS`].
 pub fn check_image_size(name: &str, width_px: u32, height_px: u32) -> Result<(), PerceptionError> {
     let pixels = u64::from(width_px) * u64::from(height_px);
-    if width_px > MAX_IMAGE_SIDE_PX || height_px > MAX_IMAGE_SIDE_PX || pixels > MAX_IMAGE_PIXELS
-    {
+    if width_px > MAX_IMAGE_SIDE_PX || height_px > MAX_IMAGE_SIDE_PX || pixels > MAX_IMAGE_PIXELS {
         return Err(PerceptionError::TooLarge {
             name: name.to_string(),
             width_px,
@@ -215,7 +214,11 @@ mod tests {
             for &b in bytes {
                 c ^= u32::from(b);
                 for _ in 0..8 {
-                    c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+                    c = if c & 1 != 0 {
+                        0xedb8_8320 ^ (c >> 1)
+                    } else {
+                        c >> 1
+                    };
                 }
             }
             !c
@@ -234,7 +237,11 @@ mod tests {
         ihdr.extend(h.to_be_bytes());
         ihdr.extend([8, 2, 0, 0, 0]); // 8-bit RGB, deflate, no filter, no interlace
         chunk(&mut png, b"IHDR", &ihdr);
-        chunk(&mut png, b"IDAT", &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]);
+        chunk(
+            &mut png,
+            b"IDAT",
+            &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+        );
         chunk(&mut png, b"IEND", &[]);
         png
     }
