@@ -119,13 +119,12 @@ impl PerceptionError {
     /// graph load, unsupported model configuration) rather than an input's:
     /// the `neat-rt` binary exits with the model-error code for these.
     pub fn is_model_error(&self) -> bool {
-        matches!(
-            self,
-            Self::Manifest(_)
-                | Self::Contract { .. }
-                | Self::Load { .. }
-                | Self::Unsupported { .. }
-        )
+        match self {
+            Self::Manifest(_) | Self::Contract { .. } | Self::Load { .. } => true,
+            // `threads` is a caller's option, not a property of the model.
+            Self::Unsupported { field, .. } => *field != "threads",
+            _ => false,
+        }
     }
 
     pub(crate) fn run(graph: &'static str, e: impl std::fmt::Display) -> Self {
@@ -133,5 +132,36 @@ impl PerceptionError {
             graph,
             message: format!("{e:#}"),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn model_errors_are_told_from_input_errors() {
+        let manifest = PerceptionError::Manifest(ManifestError::Missing { dir: "m".into() });
+        assert!(manifest.is_model_error());
+        let scale = PerceptionError::Unsupported {
+            field: "scale",
+            value: "2".into(),
+            reason: "",
+        };
+        assert!(scale.is_model_error());
+        let threads = PerceptionError::Unsupported {
+            field: "threads",
+            value: "0".into(),
+            reason: "",
+        };
+        assert!(!threads.is_model_error());
+        let image = PerceptionError::TooLarge {
+            name: "f.png".into(),
+            width_px: 1,
+            height_px: 1,
+            max_side_px: 1,
+            max_pixels: 1,
+        };
+        assert!(!image.is_model_error());
     }
 }
