@@ -12,7 +12,7 @@ use crate::socketcan_bus::{data_event, error_event, id_of, to_socketcan};
 use crate::CanError;
 use socketcan::dump::CanDumpRecord;
 use socketcan::CanAnyFrame;
-use std::io::{BufRead, Write};
+use std::io::{BufRead, Read, Write};
 use std::path::{Path, PathBuf};
 
 /// SocketCAN `CAN_ERR_FLAG`: marks an error frame's identifier.
@@ -85,30 +85,98 @@ pub fn parse_line(text: &str, line: usize) -> Result<LogRecord, CanError> {
     })
 }
 
+/// Longest line a candump log may hold, bytes (a classical frame's line is
+/// under 100); a longer one is refused before it is buffered whole.
+pub const MAX_LINE_BYTES: usize = 4096;
+
+/// Streams the records of a candump log, one line at a time (no line is
+/// buffered beyond [`MAX_LINE_BYTES`]); blank lines are skipped and the
+/// first bad line is an error naming it, after which the stream ends.
+#[derive(Debug)]
+pub struct LogReader<R> {
+    rdr: R,
+    line: usize,
+    buf: Vec<u8>,
+    done: bool,
+}
+
+impl<R: BufRead> LogReader<R> {
+    /// Reads records from `rdr`.
+    pub fn new(rdr: R) -> Self {
+        Self {
+            rdr,
+            line: 0,
+            buf: Vec::with_capacity(128),
+            done: false,
+        }
+    }
+
+    /// The next line and its 1-based number; `None` at the end.
+    fn next_line(&mut self) -> Result<Option<(&str, usize)>, CanError> {
+        self.buf.clear();
+        self.line += 1;
+        let line = self.line;
+        let bad = |reason: String| CanError::LogParse { line, reason };
+        let limit = MAX_LINE_BYTES as u64 + 1;
+        let n = (&mut self.rdr)
+            .take(limit)
+            .read_until(b'\n', &mut self.buf)
+            .map_err(|e| bad(e.to_string()))?;
+        if n == 0 {
+            return Ok(None);
+        }
+        if self.buf.last() == Some(&b'\n') {
+            self.buf.pop();
+        }
+        if self.buf.len() > MAX_LINE_BYTES {
+            return Err(bad(format!(
+                "line longer than {MAX_LINE_BYTES} bytes (MAX_LINE_BYTES)"
+            )));
+        }
+        std::str::from_utf8(&self.buf)
+            .map(|text| Some((text, line)))
+            .map_err(|e| bad(format!("not UTF-8 text: {e}")))
+    }
+}
+
+impl<R: BufRead> Iterator for LogReader<R> {
+    type Item = Result<LogRecord, CanError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while !self.done {
+            let item = match self.next_line() {
+                Ok(None) => None,
+                Ok(Some((text, _))) if text.trim().is_empty() => continue,
+                Ok(Some((text, line))) => Some(parse_line(text, line)),
+                Err(e) => Some(Err(e)),
+            };
+            self.done = !matches!(item, Some(Ok(_)));
+            return item;
+        }
+        None
+    }
+}
+
 /// Reads a whole candump log; blank lines are skipped, the first bad line
 /// is an error naming it.
 pub fn read_log(reader: impl BufRead) -> Result<Vec<LogRecord>, CanError> {
-    let mut out = Vec::new();
-    for (i, line) in reader.lines().enumerate() {
-        let line = line.map_err(|e| CanError::LogParse {
-            line: i + 1,
-            reason: e.to_string(),
-        })?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        out.push(parse_line(&line, i + 1)?);
-    }
-    Ok(out)
+    LogReader::new(reader).collect()
 }
 
-/// Reads a candump log file.
-pub fn read_log_file(path: &Path) -> Result<Vec<LogRecord>, CanError> {
+/// Opens a candump log file for streaming.
+pub fn open_log_file(
+    path: &Path,
+) -> Result<LogReader<std::io::BufReader<std::fs::File>>, CanError> {
     let f = std::fs::File::open(path).map_err(|e| CanError::LogIo {
         path: path.display().to_string(),
         reason: e.to_string(),
     })?;
-    read_log(std::io::BufReader::new(f))
+    Ok(LogReader::new(std::io::BufReader::new(f)))
+}
+
+/// Reads a candump log file.
+pub fn read_log_file(path: &Path) -> Result<Vec<LogRecord>, CanError> {
+    open_log_file(path)?.collect()
 }
 
 /// Writes records as a candump log, atomically (temp file, then rename).
@@ -237,6 +305,23 @@ mod tests {
                 "{what}: {e}"
             );
         }
+    }
+
+    #[test]
+    fn long_and_binary_lines_are_refused_by_line() {
+        let long = format!(
+            "(0.000001) vcan0 0B0#00\n(1.000000) {} 0B0#00\n",
+            "x".repeat(10_000)
+        );
+        let e = read_log(long.as_bytes()).unwrap_err();
+        assert!(matches!(e, CanError::LogParse { line: 2, .. }), "{e}");
+        assert!(e.to_string().contains("MAX_LINE_BYTES"), "{e}");
+        let bin = b"(0.000001) vcan0 0B0#00\n\xff\xfe(1.0)\n";
+        let e = read_log(&bin[..]).unwrap_err();
+        assert!(matches!(e, CanError::LogParse { line: 2, .. }), "{e}");
+        let mut r = LogReader::new(&b"x\n(0.000001) vcan0 0B0#00\n"[..]);
+        assert!(r.next().unwrap().is_err());
+        assert!(r.next().is_none(), "the stream ends at the first bad line");
     }
 
     #[test]

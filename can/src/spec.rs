@@ -6,8 +6,12 @@
 //! proves every message and signal here matches it (ID, DLC, sender, cycle
 //! time, send type, data ID, start bit, length, byte order, signedness,
 //! scale, offset, range, unit, value tables), so the two cannot drift apart.
+//! The physical ranges of speed, yaw rate and route target are the shared
+//! plausibility limits of `neat_models::limits`, so that test also proves
+//! those limits equal the DBC.
 
 use crate::{frame::CanId, CanError};
+use neat_models::limits::{MAX_SPEED_MPS, MAX_TARGET_M, MAX_YAW_RATE_RADPS, MIN_SPEED_MPS};
 
 /// The DBC text, embedded so tools can print or re-parse it.
 pub const DBC_TEXT: &str = include_str!("../neat.dbc");
@@ -340,8 +344,26 @@ pub const VEHICLE_SPEED: MessageSpec = MessageSpec {
     signals: &[
         crc("VSP_CRC"),
         counter("VSP_Counter"),
-        data("VSP_Speed", 16, 16, false, 0.01, 0.0, 100.0, "m/s"),
-        data("VSP_YawRate", 32, 16, true, 0.0001, -3.0, 3.0, "rad/s"),
+        data(
+            "VSP_Speed",
+            16,
+            16,
+            false,
+            0.01,
+            MIN_SPEED_MPS,
+            MAX_SPEED_MPS,
+            "m/s",
+        ),
+        data(
+            "VSP_YawRate",
+            32,
+            16,
+            true,
+            0.0001,
+            -MAX_YAW_RATE_RADPS,
+            MAX_YAW_RATE_RADPS,
+            "rad/s",
+        ),
     ],
 };
 
@@ -376,8 +398,26 @@ pub const ROUTE_TARGET: MessageSpec = MessageSpec {
     signals: &[
         crc("RTG_CRC"),
         counter("RTG_Counter"),
-        data("RTG_TargetX", 16, 16, true, 0.01, -300.0, 300.0, "m"),
-        data("RTG_TargetY", 32, 16, true, 0.01, -300.0, 300.0, "m"),
+        data(
+            "RTG_TargetX",
+            16,
+            16,
+            true,
+            0.01,
+            -MAX_TARGET_M,
+            MAX_TARGET_M,
+            "m",
+        ),
+        data(
+            "RTG_TargetY",
+            32,
+            16,
+            true,
+            0.01,
+            -MAX_TARGET_M,
+            MAX_TARGET_M,
+            "m",
+        ),
     ],
 };
 

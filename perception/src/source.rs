@@ -159,6 +159,10 @@ impl DatasetSource {
                 ));
             }
         }
+        // The plausibility limits of the bus and the CLI (`neat_models::limits`).
+        neat_models::limits::check_speed_mps(m.speed)
+            .and_then(|()| neat_models::limits::check_target_m(m.target_point_m().map(f64::from)))
+            .map_err(|e| dataset_err(&path, format!("implausible measurement: {e}")))?;
         Ok(m)
     }
 }
@@ -374,6 +378,22 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("0001.json") && e.contains("y_command"), "{e}");
+        for (bad, needle) in [
+            (r#""speed": -1e30, "x_command": 1.0"#, "MAX_SPEED_MPS"),
+            (r#""speed": 1.0, "x_command": 1e30"#, "MAX_TARGET_M"),
+        ] {
+            std::fs::write(
+                dir.path().join("measurements/0001.json"),
+                format!(r#"{{"x": 1.0, "y": 2.0, "theta": 0.0, {bad}, "y_command": 12.0}}"#),
+            )
+            .unwrap();
+            let e = DatasetSource::open(dir.path(), 1..2)
+                .unwrap()
+                .next_frame(&mut f)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("0001.json") && e.contains(needle), "{e}");
+        }
 
         std::fs::remove_dir_all(dir.path().join("rgb_left")).unwrap();
         let e = DatasetSource::open(dir.path(), 0..1)

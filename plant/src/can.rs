@@ -16,6 +16,7 @@ use neat_can::{
     CanError, CanFrame, CanRx, CanTx, DriverHeartbeat, E2eConfig, E2eCounters, E2eReceiver,
     Message, RouteTarget, RuntimeState, RxEvent, VehicleSpeed,
 };
+use neat_models::limits::{MAX_SPEED_MPS, MAX_TARGET_M, MAX_YAW_RATE_RADPS, MIN_SPEED_MPS};
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::Duration;
 
@@ -314,8 +315,12 @@ impl VehicleNode {
         };
         if self.speed.due(now_us) {
             let msg = VehicleSpeed {
-                speed_mps: clamp_f32(st.speed_mps, 0.0, 100.0),
-                yaw_rate_radps: clamp_f32(st.yaw_rate_rad_s, -3.0, 3.0),
+                speed_mps: clamp_f32(st.speed_mps, MIN_SPEED_MPS, MAX_SPEED_MPS),
+                yaw_rate_radps: clamp_f32(
+                    st.yaw_rate_rad_s,
+                    -MAX_YAW_RATE_RADPS,
+                    MAX_YAW_RATE_RADPS,
+                ),
             };
             out(self.speed.seal(&msg, controls), &mut self.stats);
         }
@@ -331,17 +336,24 @@ impl VehicleNode {
         if self.target.due(now_us) {
             let t = self.plant.route_target_ego_m();
             let msg = RouteTarget {
-                x_m: clamp_f32(t.x as f64, -300.0, 300.0),
-                y_m: clamp_f32(t.y as f64, -300.0, 300.0),
+                x_m: clamp_f32(t.x as f64, -MAX_TARGET_M, MAX_TARGET_M),
+                y_m: clamp_f32(t.y as f64, -MAX_TARGET_M, MAX_TARGET_M),
             };
             out(self.target.seal(&msg, controls), &mut self.stats);
         }
     }
 }
 
+/// Shortest poll period of [`run`] (a shorter one, zero included, is raised to it).
+pub const MIN_POLL_PERIOD: Duration = Duration::from_millis(1);
+
+/// Longest poll period of [`run`] (a longer one is lowered to it).
+pub const MAX_POLL_PERIOD: Duration = Duration::from_secs(1);
+
 /// Runs `node` in real time on a transport until `stop` resolves: polls every
 /// `poll_period` (use <= 5 ms so 20 ms messages keep their cycle within a few
-/// ms) and handles frames as they arrive. `now_us` is the monotonic clock the
+/// ms; clamped to [`MIN_POLL_PERIOD`]..=[`MAX_POLL_PERIOD`]) and handles
+/// frames as they arrive. `now_us` is the monotonic clock the
 /// node was created on. Receive errors (interface down, error frames) are
 /// counted and the node goes on; the SocketCAN transport reconnects itself.
 /// `after_poll` sees the node after every poll (for telemetry).
@@ -356,6 +368,7 @@ pub async fn run<T: CanTx, R: CanRx>(
     stop: impl std::future::Future<Output = ()>,
     mut after_poll: impl FnMut(&VehicleNode),
 ) {
+    let poll_period = poll_period.clamp(MIN_POLL_PERIOD, MAX_POLL_PERIOD);
     let mut tick = tokio::time::interval(poll_period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(stop);

@@ -6,6 +6,7 @@ use crate::light::{LightPhase, TrafficLight};
 use crate::route::Route;
 use crate::vehicle::{self, wrap_angle, Actuation, VehicleParams, VehicleState};
 use neat_models::bev::EgoPointM;
+use neat_models::limits::{MAX_SPEED_MPS, MIN_SPEED_MPS};
 use neat_models::{Waypoints, MAX_PRED_LEN};
 
 /// Settings of the simulation and of its scripted route planner and perception.
@@ -78,8 +79,14 @@ impl PlantConfig {
                 return Err(param(field, v, "must be finite and > 0"));
             }
         }
+        if !(self.cruise_speed_mps >= MIN_SPEED_MPS && self.cruise_speed_mps <= MAX_SPEED_MPS) {
+            return Err(param(
+                "cruise_speed_mps",
+                self.cruise_speed_mps,
+                "must be in [0, 100] m/s (MIN_SPEED_MPS..=MAX_SPEED_MPS, the DBC range of VSP_Speed)",
+            ));
+        }
         for (field, v) in [
-            ("cruise_speed_mps", self.cruise_speed_mps),
             ("stopped_below_mps", self.stopped_below_mps),
             ("light_behind_tolerance_m", self.light_behind_tolerance_m),
             ("rear_axle_to_front_m", self.rear_axle_to_front_m),

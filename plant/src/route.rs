@@ -12,6 +12,18 @@ use std::path::Path;
 /// Spacing of the points the builder samples along arcs, metres.
 pub const ARC_STEP_M: f64 = 0.25;
 
+/// Longest route, metres (bounds the points a spec's arcs are sampled into).
+pub const MAX_ROUTE_LENGTH_M: f64 = 100_000.0;
+
+/// Largest coordinate magnitude of a route point, metres.
+pub const MAX_COORD_M: f64 = 1_000_000.0;
+
+/// Most points a route may have.
+pub const MAX_POINTS: usize = 1_000_000;
+
+/// Largest route file, bytes.
+pub const MAX_FILE_BYTES: u64 = 64 << 20;
+
 /// A polyline route with cumulative arc length.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Route {
@@ -41,6 +53,12 @@ impl Route {
                 points.len()
             )));
         }
+        if points.len() > MAX_POINTS {
+            return Err(PlantError::Route(format!(
+                "has {} points, more than {MAX_POINTS} (MAX_POINTS)",
+                points.len()
+            )));
+        }
         let mut cum_s = Vec::with_capacity(points.len());
         cum_s.push(0.0);
         for (i, w) in points.windows(2).enumerate() {
@@ -48,6 +66,14 @@ impl Route {
                 if !(p.x.is_finite() && p.y.is_finite()) {
                     return Err(PlantError::Route(format!(
                         "point {} = ({}, {}) is not finite",
+                        i + j,
+                        p.x,
+                        p.y
+                    )));
+                }
+                if p.x.abs().max(p.y.abs()) > MAX_COORD_M {
+                    return Err(PlantError::Route(format!(
+                        "point {} = ({}, {}) lies beyond {MAX_COORD_M} m (MAX_COORD_M)",
                         i + j,
                         p.x,
                         p.y
@@ -62,7 +88,14 @@ impl Route {
                     i + 1
                 )));
             }
-            cum_s.push(cum_s[i] + len);
+            let s = cum_s[i] + len;
+            if s > MAX_ROUTE_LENGTH_M {
+                return Err(PlantError::Route(format!(
+                    "longer than {MAX_ROUTE_LENGTH_M} m (MAX_ROUTE_LENGTH_M) at point {}",
+                    i + 1
+                )));
+            }
+            cum_s.push(s);
         }
         Ok(Self { points, cum_s })
     }
@@ -72,6 +105,7 @@ impl Route {
         RouteBuilder {
             points: vec![start_m],
             heading_rad,
+            length_m: 0.0,
             error: None,
         }
     }
@@ -117,9 +151,15 @@ impl Route {
     /// Reads a route file: JSON `[[x, y], ...]`, or text with one `x y` (or
     /// `x,y`) pair per line (`#` starts a comment).
     pub fn load(path: &Path) -> Result<Self, PlantError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| PlantError::Route(format!("cannot read {}: {e}", path.display())))?;
         let name = path.display();
+        let cannot = |e: std::io::Error| PlantError::Route(format!("cannot read {name}: {e}"));
+        let bytes = std::fs::metadata(path).map_err(cannot)?.len();
+        if bytes > MAX_FILE_BYTES {
+            return Err(PlantError::Route(format!(
+                "{name}: {bytes} bytes, more than {MAX_FILE_BYTES} (MAX_FILE_BYTES)"
+            )));
+        }
+        let text = std::fs::read_to_string(path).map_err(cannot)?;
         let points: Vec<Point2<f64>> = if text.trim_start().starts_with('[') {
             let raw: Vec<[f64; 2]> = serde_json::from_str(&text).map_err(|e| {
                 PlantError::Route(format!("{name}: not a JSON [[x, y], ...] list: {e}"))
@@ -239,6 +279,8 @@ impl Route {
 pub struct RouteBuilder {
     points: Vec<Point2<f64>>,
     heading_rad: f64,
+    /// Length so far (arcs counted at their radius), metres.
+    length_m: f64,
     error: Option<PlantError>,
 }
 
@@ -250,12 +292,28 @@ impl RouteBuilder {
             .expect("builder always has a start point")
     }
 
+    /// Adds `len_m` to the route's length; false (and the error recorded)
+    /// past [`MAX_ROUTE_LENGTH_M`], before any point of the piece is made.
+    fn grow(&mut self, len_m: f64) -> bool {
+        self.length_m += len_m;
+        if self.length_m <= MAX_ROUTE_LENGTH_M {
+            return true;
+        }
+        self.error.get_or_insert(PlantError::Route(format!(
+            "longer than {MAX_ROUTE_LENGTH_M} m (MAX_ROUTE_LENGTH_M)"
+        )));
+        false
+    }
+
     /// Appends a straight of `length_m` (> 0) along the current heading.
     pub fn straight(mut self, length_m: f64) -> Self {
         if !(length_m.is_finite() && length_m > 0.0) {
             self.error.get_or_insert(PlantError::Route(format!(
                 "straight length {length_m} must be > 0"
             )));
+            return self;
+        }
+        if self.error.is_some() || !self.grow(length_m) {
             return self;
         }
         let d = Vector2::new(self.heading_rad.cos(), self.heading_rad.sin()) * length_m;
@@ -274,6 +332,9 @@ impl RouteBuilder {
             return self;
         }
         let angle = angle_deg.to_radians();
+        if self.error.is_some() || !self.grow(radius_m * angle.abs()) {
+            return self;
+        }
         let side = angle.signum(); // +1 left: centre to the left of the heading
         let h0 = self.heading_rad;
         let centre = self.last() + Vector2::new(-h0.sin(), h0.cos()) * (side * radius_m);
@@ -356,6 +417,18 @@ mod tests {
         assert!(e.to_string().contains("`lft:5:90`"), "{e}");
         let e = Route::parse_spec("straight:-3").unwrap_err();
         assert!(e.to_string().contains("-3"), "{e}");
+        // Finite but absurd: refused before the arc is sampled into points.
+        for spec in [
+            "straight:1e300",
+            "left:1e300:90",
+            "left:10:1e12",
+            "straight:60000,straight:60000",
+        ] {
+            let e = Route::parse_spec(spec).unwrap_err().to_string();
+            assert!(e.contains("MAX_ROUTE_LENGTH_M"), "{spec}: {e}");
+        }
+        let e = Route::from_points(vec![Point2::new(0.0, 0.0), Point2::new(2e6, 0.0)]).unwrap_err();
+        assert!(e.to_string().contains("MAX_COORD_M"), "{e}");
     }
 
     #[test]

@@ -72,7 +72,7 @@ impl Default for ControlSection {
             ego_motion_compensation: true,
             status_period_ms: 100.0,
             exit_safe_stop_periods: 3,
-            max_waypoint_range_m: 100.0,
+            max_waypoint_range_m: neat_models::limits::MAX_WAYPOINT_RANGE_M,
         }
     }
 }

@@ -49,7 +49,7 @@ impl Default for ControlParams {
             max_perception_age_ns: 250_000_000,
             overrun_limit: 3,
             ego_motion_compensation: true,
-            max_waypoint_range_m: 100.0,
+            max_waypoint_range_m: neat_models::limits::MAX_WAYPOINT_RANGE_M as f32,
             status_every: 2,
             e2e: E2eConfig::default(),
             bus_error_hold_ns: 200_000_000,

@@ -731,11 +731,25 @@ fn on_control_thread<T: Send>(
 
 /// Runs `neat-rt bench`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.frames == 0 {
-        bail!("--frames must be >= 1");
+    // Each count sizes a sample buffer allocated up front: bounded here.
+    for (option, n, max) in [
+        ("--frames", args.frames, 1_000_000),
+        ("--warmup", args.warmup, 1_000_000),
+        ("--control-steps", args.control_steps, 100_000_000),
+        ("--periods", args.periods, 100_000_000),
+    ] {
+        if n > max || (option == "--frames" && n == 0) {
+            bail!(
+                "{option} {n}: must be in {}..={max}",
+                usize::from(option == "--frames")
+            );
+        }
     }
-    if args.period_us == 0 {
-        bail!("--period-us must be >= 1");
+    if !(1..=1_000_000).contains(&args.period_us) {
+        bail!(
+            "--period-us {}: must be in 1..=1000000 (1 s)",
+            args.period_us
+        );
     }
     let cpus = logical_cpus();
     if args.control_cpu >= cpus {
@@ -748,13 +762,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if load_cpu >= cpus {
         bail!("--load-cpu {load_cpu} does not exist ({cpus} logical CPUs)");
     }
-    if let Some(s) = args.load_seconds {
-        if !(s.is_finite() && s > 0.0) {
-            bail!("--load-seconds must be a positive number of seconds, got {s}");
-        }
-    }
     if let Some(secs) = args.load_seconds {
-        return load_only(&args.model, load_cpu, secs);
+        let load_for = super::args::duration_s("--load-seconds", secs)?;
+        return load_only(&args.model, load_cpu, load_for);
     }
     let load_start = load_average();
     let mut perception = Perception::load(
@@ -982,7 +992,7 @@ fn wait_ready(
     Ok(())
 }
 
-fn load_only(model: &Path, cpu: usize, secs: f64) -> anyhow::Result<()> {
+fn load_only(model: &Path, cpu: usize, load_for: Duration) -> anyhow::Result<()> {
     let stop = AtomicBool::new(false);
     let ready = AtomicBool::new(false);
     let mut times = Vec::with_capacity(1 << 16);
@@ -996,8 +1006,9 @@ fn load_only(model: &Path, cpu: usize, secs: f64) -> anyhow::Result<()> {
             };
         }
         // Scripts wait for this line before timing anything against the load.
+        let secs = load_for.as_secs_f64();
         eprintln!("neat-rt bench: load running on cpu {cpu} for {secs} s");
-        std::thread::sleep(Duration::from_secs_f64(secs));
+        std::thread::sleep(load_for);
         stop.store(true, Ordering::Relaxed);
         h.join()
             .map_err(|_| anyhow::anyhow!("load thread panicked"))?

@@ -4,8 +4,9 @@
 //! `NEAT_` message prefix and the three-letter signal prefix may be left out,
 //! so `actuation steer=0.1` means `NEAT_Actuation ACT_Steer=0.1`).
 
+use super::args;
 use anyhow::{bail, Context, Result};
-use neat_can::candump::{read_log_file, CandumpWriter, LogRecord};
+use neat_can::candump::{open_log_file, CandumpWriter, LogRecord};
 use neat_can::codec::SignalValues;
 use neat_can::e2e::{E2eConfig, Inbox};
 use neat_can::socketcan_bus::{self, SocketCanConfig};
@@ -110,8 +111,16 @@ pub fn run(args: Args) -> Result<()> {
             counter,
         } => {
             let v = values(&message, &signals)?;
-            let period = Duration::from_millis(period_ms.unwrap_or(u64::from(v.spec.cycle_ms)));
-            runtime()?.block_on(send(&iface, v, count, period, check_counter(counter)?))
+            if count == 0 {
+                bail!("--count must be >= 1");
+            }
+            // Checked before the bus is opened: the frame must encode.
+            v.encode(check_counter(counter)?)?;
+            let period = args::period_ms(
+                "--period-ms",
+                period_ms.unwrap_or(u64::from(v.spec.cycle_ms)),
+            )?;
+            runtime()?.block_on(send(&iface, v, count, period, counter))
         }
         Cmd::Decode { frames, log, quiet } => match log {
             Some(p) => decode_log(&p, quiet),
@@ -134,16 +143,10 @@ pub fn run(args: Args) -> Result<()> {
             duration_s,
             record,
         } => {
-            if let Some(d) = duration_s {
-                if !(d.is_finite() && d > 0.0) {
-                    bail!("--duration-s must be a positive number of seconds, got {d}");
-                }
-            }
-            runtime()?.block_on(monitor(
-                &iface,
-                duration_s.map(Duration::from_secs_f64),
-                record,
-            ))
+            let duration = duration_s
+                .map(|d| args::duration_s("--duration-s", d))
+                .transpose()?;
+            runtime()?.block_on(monitor(&iface, duration, record))
         }
     }
 }
@@ -265,6 +268,15 @@ fn parse_frame(text: &str) -> Result<CanFrame> {
     let (id, data) = text
         .split_once('#')
         .with_context(|| format!("frame `{text}` must be ID#DATA"))?;
+    // Only ASCII hex digits from here on, so byte offsets are char boundaries
+    // (and `from_str_radix` sees no sign).
+    let hex = |s: &str| s.bytes().all(|b| b.is_ascii_hexdigit());
+    if !hex(id) {
+        bail!("frame `{text}`: ID is not hex");
+    }
+    if !hex(data) {
+        bail!("frame `{text}`: data is not hex");
+    }
     let raw =
         u32::from_str_radix(id, 16).with_context(|| format!("frame `{text}`: ID is not hex"))?;
     let id = match id.len() {
@@ -366,12 +378,16 @@ fn summary(inbox: &Inbox) {
 }
 
 fn decode_log(path: &std::path::Path, quiet: bool) -> Result<()> {
-    let recs = read_log_file(path)?;
-    let Some(first) = recs.first() else {
-        bail!("candump log {} has no frames", path.display());
+    let name = path.display();
+    let mut recs = open_log_file(path)?.peekable();
+    let first_us = match recs.peek() {
+        Some(Ok(r)) => r.t_us,
+        Some(Err(_)) => 0,
+        None => bail!("candump log {name} has no frames"),
     };
-    let mut inbox = Inbox::all(E2eConfig::default(), first.t_us);
-    for r in &recs {
+    let mut inbox = Inbox::all(E2eConfig::default(), first_us);
+    for r in recs {
+        let r = r.with_context(|| format!("candump log {name}"))?;
         let line = describe(&mut inbox, &r.event, r.t_us);
         let timeout = inbox.poll(r.t_us).err();
         if !quiet {

@@ -13,9 +13,10 @@
 
 use anyhow::{bail, Context};
 use neat_control::{ControlFlags, ControlInput, ControlOutput, ControllerOptions, NeatController};
-use neat_models::{ControllerConfig, NeatConfig};
+use neat_models::limits::{self, MAX_WAYPOINT_RANGE_M};
+use neat_models::{ControllerConfig, LimitError, NeatConfig};
 use serde::{Deserialize, Serialize};
-use std::io::{BufRead, Write};
+use std::io::{BufRead, Read, Write};
 use std::path::PathBuf;
 
 /// Arguments of `neat-rt control`.
@@ -134,6 +135,47 @@ fn step_out(s: &StepIn, o: &ControlOutput, raw: bool) -> StepOut {
     }
 }
 
+/// Longest line of a steps file, bytes (one step is a few hundred).
+const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// Most steps one file may hold: the output is kept in memory until the end,
+/// so that a bad line leaves no partial output.
+const MAX_STEPS: usize = 1_000_000;
+
+/// Reads the next line (at most [`MAX_LINE_BYTES`], UTF-8) into `buf`;
+/// `no` becomes its 1-based number. `None` at the end of the input.
+fn next_line<'b>(
+    reader: &mut dyn BufRead,
+    buf: &'b mut Vec<u8>,
+    name: &str,
+    no: &mut usize,
+) -> anyhow::Result<Option<&'b str>> {
+    buf.clear();
+    *no += 1;
+    let n = reader
+        .take(MAX_LINE_BYTES as u64 + 1)
+        .read_until(b'\n', buf)
+        .with_context(|| format!("{name}: cannot read line {no}"))?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if buf.last() == Some(&b'\n') {
+        buf.pop();
+    }
+    if buf.len() > MAX_LINE_BYTES {
+        bail!("{name} line {no}: longer than {MAX_LINE_BYTES} bytes (MAX_LINE_BYTES)");
+    }
+    let text = std::str::from_utf8(buf).with_context(|| format!("{name} line {no}: not UTF-8"))?;
+    Ok(Some(text))
+}
+
+/// The physical plausibility limits of one step (speed, target, waypoint range).
+fn check_step(s: &StepIn) -> Result<(), LimitError> {
+    limits::check_speed_mps(s.speed.into())?;
+    limits::check_target_m(s.target.map(f64::from))?;
+    limits::check_waypoints_m(&s.waypoints, MAX_WAYPOINT_RANGE_M)
+}
+
 fn controller_config(args: &Args) -> anyhow::Result<ControllerConfig> {
     Ok(match &args.config {
         Some(path) => NeatConfig::from_file(path)?.controller,
@@ -151,7 +193,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut ctl = NeatController::try_new(&cfg, opts)?;
     let name = args.input.display().to_string();
-    let reader: Box<dyn BufRead> = if name == "-" {
+    let mut reader: Box<dyn BufRead> = if name == "-" {
         Box::new(std::io::stdin().lock())
     } else {
         let f = std::fs::File::open(&args.input)
@@ -160,18 +202,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut out = Vec::new();
     let mut steps = 0usize;
-    for (no, line) in reader.lines().enumerate() {
-        let line = line.with_context(|| format!("{name}: cannot read line {}", no + 1))?;
+    let mut buf = Vec::new();
+    let mut no = 0usize;
+    while let Some(line) = next_line(&mut reader, &mut buf, &name, &mut no)? {
         if line.trim().is_empty() {
             continue;
         }
-        let s: StepIn =
-            serde_json::from_str(&line).with_context(|| format!("{name} line {}", no + 1))?;
+        if steps == MAX_STEPS {
+            bail!("{name} line {no}: more than {MAX_STEPS} steps (MAX_STEPS)");
+        }
+        let at = || format!("{name} line {no}");
+        let s: StepIn = serde_json::from_str(line).with_context(at)?;
         let red_light = match s.red_light {
             RedLight::Flag(b) => b,
-            RedLight::Count(c) if c.is_finite() => c != 0.0,
-            RedLight::Count(c) => bail!("{name} line {}: `red_light` is {c}", no + 1),
+            RedLight::Count(c) if c.is_finite() && c >= 0.0 => c != 0.0,
+            RedLight::Count(c) => bail!("{}: `red_light` count {c} must be finite and >= 0", at()),
         };
+        check_step(&s).with_context(at)?;
         let o = ctl
             .step(&ControlInput {
                 waypoints_m: &s.waypoints,
@@ -179,17 +226,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 target_m: s.target,
                 red_light,
             })
-            .with_context(|| format!("{name} line {}", no + 1))?;
+            .with_context(at)?;
         if o.flags.intersects(
             ControlFlags::WAYPOINT_SATURATED
                 | ControlFlags::SPEED_SATURATED
                 | ControlFlags::TARGET_SATURATED,
         ) {
-            tracing::warn!("{name} line {}: input saturated ({:?})", no + 1, o.flags);
+            tracing::warn!("{}: input saturated ({:?})", at(), o.flags);
         }
         serde_json::to_writer(&mut out, &step_out(&s, &o, args.raw))?;
         out.push(b'\n');
         steps += 1;
+    }
+    if steps == 0 {
+        bail!("steps file {name} holds no steps (empty, or only blank lines)");
     }
     match &args.output {
         Some(path) => {

@@ -121,11 +121,26 @@ fn parse_frames(text: &str) -> anyhow::Result<std::ops::Range<u64>> {
     };
     let a: u64 = a.trim().parse().with_context(bad)?;
     let b: u64 = b.trim().parse().with_context(bad)?;
-    let end = if inclusive { b + 1 } else { b };
+    let end = if inclusive {
+        b.checked_add(1).with_context(bad)?
+    } else {
+        b
+    };
     if end <= a {
         bail!("--frames {text:?}: empty range");
     }
     Ok(a..end)
+}
+
+/// Parses `--speed` and `--target` and checks them against the plausibility
+/// limits (`neat_models::limits`); errors name the option and the limit.
+pub(crate) fn ego_inputs(speed: &str, target: &str) -> anyhow::Result<(f32, [f32; 2])> {
+    use neat_models::limits;
+    let speed_mps = parse_finite("--speed", speed)?;
+    let target_point_m = parse_point("--target", target)?;
+    limits::check_speed_mps(speed_mps.into()).context("--speed")?;
+    limits::check_target_m(target_point_m.map(f64::from)).context("--target")?;
+    Ok((speed_mps, target_point_m))
 }
 
 /// Loads one camera image and checks it is large enough; errors name the file.
@@ -147,8 +162,7 @@ pub(crate) fn single_frame(
     target: &str,
     crop_px: u32,
 ) -> anyhow::Result<CameraFrame> {
-    let speed_mps = parse_finite("--speed", speed)?;
-    let target_point_m = parse_point("--target", target)?;
+    let (speed_mps, target_point_m) = ego_inputs(speed, target)?;
     Ok(CameraFrame {
         index: 0,
         front: load_camera(front, crop_px)?,
@@ -284,7 +298,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     ) else {
         bail!("give --front, --left, --right, --speed and --target, or --dataset with --frames");
     };
-    // Check the cheap inputs (manifest, numbers, images) before the slow model build.
+    // Check the cheap inputs (numbers, manifest, images) before the slow model build.
+    ego_inputs(speed, target)?;
     let manifest = neat_models::Manifest::load_verified(&args.model)?;
     let frame = single_frame(front, left, right, speed, target, manifest.config.crop_px)?;
     let mut perception = Perception::load(
@@ -325,5 +340,11 @@ mod tests {
         assert_eq!(parse_frames("3..=5").unwrap(), 3..6);
         assert!(parse_frames("5..5").is_err());
         assert!(parse_frames("x").is_err());
+        assert!(parse_frames("0..=18446744073709551615").is_err());
+        let e = format!("{:#}", ego_inputs("-1e30", "0,0").unwrap_err());
+        assert!(e.contains("--speed") && e.contains("MAX_SPEED_MPS"), "{e}");
+        let e = format!("{:#}", ego_inputs("4.2", "1.5,1e30").unwrap_err());
+        assert!(e.contains("--target") && e.contains("MAX_TARGET_M"), "{e}");
+        assert_eq!(ego_inputs("4.2", "1.5,-12").unwrap(), (4.2, [1.5, -12.0]));
     }
 }

@@ -1,5 +1,6 @@
 //! Subcommands of `neat-rt`, one module each.
 
+pub mod args;
 pub mod bench;
 pub mod bev;
 pub mod can;

@@ -6,11 +6,12 @@
 //! route-following figures every `--report-s` seconds to stderr and a JSON
 //! summary to stdout at the end.
 
+use super::args;
 use anyhow::Context;
 use neat_plant::can::{run_on_socketcan, NodeConfig, NodeControls, VehicleNode};
 use neat_plant::{Plant, PlantConfig, Route, TrafficLight, VehicleParams};
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// Arguments of `neat-rt plant`.
 #[derive(clap::Args)]
@@ -56,15 +57,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..PlantConfig::default()
     };
     let plant = Plant::new(VehicleParams::default(), cfg, route, light).context("plant")?;
-    let duration = match args.duration_s {
-        Some(d) if !(d.is_finite() && d > 0.0) => anyhow::bail!("--duration-s {d} must be > 0"),
-        Some(d) => Some(Duration::from_secs_f64(d)),
-        None => None,
-    };
-    let report_every_ns = if args.report_s.is_finite() && args.report_s > 0.0 {
-        (args.report_s * 1e9) as u64
-    } else {
+    let duration = args
+        .duration_s
+        .map(|d| args::duration_s("--duration-s", d))
+        .transpose()?;
+    let report_every_ns = if args.report_s == 0.0 {
         u64::MAX
+    } else {
+        let every = args::duration_s("--report-s", args.report_s)?;
+        u64::try_from(every.as_nanos()).unwrap_or(u64::MAX)
     };
     let controls = NodeControls::default();
     controls
