@@ -114,6 +114,25 @@ fn non_finite_numbers_are_named() {
 }
 
 #[test]
+fn implausible_numbers_are_refused_with_the_limit() {
+    let [f, l, r] = [
+        fixture("front.png"),
+        fixture("left.png"),
+        fixture("right.png"),
+    ];
+    for (speed, target, option, limit) in [
+        ("-1e30", "1.5,-12", "--speed", "MAX_SPEED_MPS"),
+        ("100.5", "1.5,-12", "--speed", "MAX_SPEED_MPS"),
+        ("4.2", "1e30,-12", "--target", "MAX_TARGET_M"),
+        ("4.2", "1.5,-1e30", "--target", "MAX_TARGET_M"),
+    ] {
+        let out = infer(model(), [&f, &l, &r], speed, target);
+        assert_fails_naming(&out, option);
+        assert_fails_naming(&out, limit);
+    }
+}
+
+#[test]
 fn bad_model_directories_are_named() {
     let [f, l, r] = [
         fixture("front.png"),
