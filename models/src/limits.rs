@@ -86,15 +86,16 @@ pub fn check_target_m(target_m: [f64; 2]) -> Result<(), LimitError> {
     within("target[1]", target_m[1], range, "m", LIMIT)
 }
 
-/// Checks that no waypoint lies farther than `max_range_m` from the ego
-/// (the CLI passes [`MAX_WAYPOINT_RANGE_M`]); a NaN coordinate is refused.
-pub fn check_waypoints_m(waypoints_m: &[[f32; 2]], max_range_m: f64) -> Result<(), LimitError> {
+/// Checks that no waypoint lies farther than [`MAX_WAYPOINT_RANGE_M`] from
+/// the ego; a NaN coordinate is refused. (The runtime checks its configured
+/// `control.max_waypoint_range_m` instead, whose default this is.)
+pub fn check_waypoints_m(waypoints_m: &[[f32; 2]]) -> Result<(), LimitError> {
     for w in waypoints_m {
         let d = f64::from(w[0]).hypot(f64::from(w[1]));
         within(
             "waypoint distance",
             d,
-            (0.0, max_range_m),
+            (0.0, MAX_WAYPOINT_RANGE_M),
             "m",
             "MAX_WAYPOINT_RANGE_M, the runtime's default control.max_waypoint_range_m",
         )?;
@@ -117,9 +118,10 @@ mod tests {
         let e = check_target_m([1.0, 1e30]).unwrap_err();
         assert_eq!(e.quantity, "target[1]");
         assert!(e.to_string().contains("MAX_TARGET_M"), "{e}");
-        assert!(check_waypoints_m(&[[3.0, -4.0]], 5.0).is_ok());
-        let e = check_waypoints_m(&[[0.0, -1.0], [60.0, -80.0]], 99.0).unwrap_err();
-        assert_eq!(e.value, 100.0);
-        assert!(check_waypoints_m(&[[f32::NAN, 0.0]], 99.0).is_err());
+        assert!(check_waypoints_m(&[[3.0, -4.0], [60.0, -80.0]]).is_ok());
+        let e = check_waypoints_m(&[[0.0, -1.0], [60.0, -81.0]]).unwrap_err();
+        assert!(e.value > MAX_WAYPOINT_RANGE_M, "{e}");
+        assert!(e.to_string().contains("MAX_WAYPOINT_RANGE_M"), "{e}");
+        assert!(check_waypoints_m(&[[f32::NAN, 0.0]]).is_err());
     }
 }

@@ -5,6 +5,8 @@
 //! Input line (official conventions, metres, forward negative y):
 //! `{"waypoints": [[x, y], ...], "speed": v, "target": [x, y], "red_light": false}`
 //! (`red_light` may also be the official red-light count; non-zero = red).
+//! Speed, target and waypoints must lie within the plausibility limits of
+//! `neat_models::limits`; a file with no step is an error.
 //!
 //! Output line: `steer`, `throttle`, `brake` and the official metadata
 //! (`speed`, `target`, `desired_speed`, `angle`, `angle_last`,
@@ -13,7 +15,7 @@
 
 use anyhow::{bail, Context};
 use neat_control::{ControlFlags, ControlInput, ControlOutput, ControllerOptions, NeatController};
-use neat_models::limits::{self, MAX_WAYPOINT_RANGE_M};
+use neat_models::limits;
 use neat_models::{ControllerConfig, LimitError, NeatConfig};
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, Read, Write};
@@ -173,7 +175,7 @@ fn next_line<'b>(
 fn check_step(s: &StepIn) -> Result<(), LimitError> {
     limits::check_speed_mps(s.speed.into())?;
     limits::check_target_m(s.target.map(f64::from))?;
-    limits::check_waypoints_m(&s.waypoints, MAX_WAYPOINT_RANGE_M)
+    limits::check_waypoints_m(&s.waypoints)
 }
 
 fn controller_config(args: &Args) -> anyhow::Result<ControllerConfig> {
