@@ -444,5 +444,16 @@ mod tests {
         std::fs::write(&t, "0 0\n1 2 3\n").unwrap();
         let e = Route::load(&t).unwrap_err();
         assert!(e.to_string().contains("line 2"), "{e}");
+        // Sizes are checked before anything is read or built.
+        let big = dir.path().join("big.txt");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(MAX_FILE_BYTES + 1)
+            .unwrap();
+        let e = Route::load(&big).unwrap_err();
+        assert!(e.to_string().contains("MAX_FILE_BYTES"), "{e}");
+        let many = (0..=MAX_POINTS).map(|i| Point2::new(0.0, i as f64 * 0.01));
+        let e = Route::from_points(many.collect()).unwrap_err();
+        assert!(e.to_string().contains("MAX_POINTS"), "{e}");
     }
 }
