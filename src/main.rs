@@ -3,12 +3,14 @@
 //! One binary, one subcommand per job; each subcommand lives in `src/cli/`.
 
 mod cli;
+mod exit;
 
 use clap::{Parser, Subcommand};
+use std::process::ExitCode;
 
 /// NEAT on vehicle compute: export, inference, control, CAN, runtime, HIL, benchmarks.
 #[derive(Parser)]
-#[command(name = "neat-rt", version, about)]
+#[command(name = "neat-rt", version, about, after_help = exit::HELP)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -40,7 +42,7 @@ enum Command {
     Report(cli::report::Args),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -48,7 +50,8 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    match Cli::parse().command {
+    // Usage errors exit with clap's code 2 here, `--help` with 0.
+    let result = match Cli::parse().command {
         Command::Export(a) => cli::export::run(a),
         Command::Infer(a) => cli::infer::run(a),
         Command::Bev(a) => cli::bev::run(a),
@@ -60,5 +63,13 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(a) => cli::bench::run(a),
         Command::Log(a) => cli::log::run(a),
         Command::Report(a) => cli::report::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::from(exit::OK),
+        Err(e) => {
+            // `{:#}` keeps the whole chain on one line: "what: why: cause".
+            eprintln!("error: {e:#}");
+            ExitCode::from(exit::code_of(&e))
+        }
     }
 }

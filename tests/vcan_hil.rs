@@ -548,6 +548,8 @@ struct Setup {
     /// The precondition window ends at this mark (the injection); `None`:
     /// the whole run is the measurement (closed loop).
     quiet_until: Option<&'static str>,
+    /// One environment variable for the child process (`RuntimeMode::Child`).
+    child_env: Option<(&'static str, &'static str)>,
 }
 
 impl Setup {
@@ -561,6 +563,7 @@ impl Setup {
             runtime: RuntimeMode::InProcess { ticks },
             stall_ref_id: VEHICLE_SPEED.id,
             quiet_until: Some("fault"),
+            child_env: None,
         }
     }
 }
@@ -912,6 +915,8 @@ fn runtime_options(ticks: u64, telemetry: &Path) -> RunOptions {
         // Scripted perception at the control rate (the model's rate on the
         // vehicle computer is lower; the age check covers that).
         perception_min_period_ns: 50_000_000,
+        perception_watchdog_ns: cfg.perception_watchdog_ns(),
+        inject_panic: None,
         exit_safe_stop_periods: cfg.control.exit_safe_stop_periods,
         max_ticks: Some(ticks),
         telemetry_path: Some(telemetry.to_path_buf()),
@@ -1129,7 +1134,11 @@ fn run_attempt(
                 )
                 .expect("write config");
                 let out = dir.path().join("child.out");
-                let child = Command::new(env!("CARGO_BIN_EXE_neat-rt"))
+                let mut cmd = Command::new(env!("CARGO_BIN_EXE_neat-rt"));
+                if let Some((k, v)) = setup.child_env {
+                    cmd.env(k, v);
+                }
+                let child = cmd
                     .args(["run", "--config"])
                     .arg(&cfg)
                     .stdout(Stdio::from(std::fs::File::create(&out).expect("child.out")))
@@ -1646,6 +1655,91 @@ fn vcan_sigterm_sends_safe_stop_then_exits_0() {
     assert!(
         o.child_output.contains("ticks"),
         "{name}: no run summary printed:\n{}",
+        o.child_output
+    );
+}
+
+/// A control task that panics while the vehicle drives: the CAN I/O task
+/// seals the safe-stop periods itself (E2E counters continuing the dead
+/// task's), the status frame names `task_failed`, and `neat-rt run` exits 7.
+/// The panic is the HIL fault-injection hook (`NEAT_RT_INJECT_PANIC=control`,
+/// fired by SIGUSR1); the reaction is timed from the `kill -USR1` (start).
+#[test]
+#[ignore = "needs vcan: tests/vm/run.sh"]
+fn vcan_task_panic_control_sends_safe_stop_then_exits_7() {
+    let name = "control task panic";
+    let o = run_scenario(
+        Setup {
+            runtime: RuntimeMode::Child,
+            quiet_until: Some("panic"),
+            child_env: Some(("NEAT_RT_INJECT_PANIC", "control")),
+            ..Setup::new(name, "straight:300", 0)
+        },
+        |c| {
+            c.engage(2.0);
+            c.hold(Duration::from_millis(500));
+            let pid = c.child_pid.load(Ordering::SeqCst);
+            assert!(pid > 0, "no child pid");
+            c.mark("panic");
+            let st = Command::new("kill")
+                .args(["-USR1", &pid.to_string()])
+                .status()
+                .expect("run kill");
+            assert!(st.success(), "kill -USR1 {pid}: {st}");
+        },
+    );
+    let t_panic = o.mark_us("panic");
+    o.assert_sane(t_panic);
+    let status = o.child_exit.expect("child status");
+    let acts = o.log.actuations();
+    let after: Vec<_> = acts.iter().filter(|(t, _)| *t >= t_panic).collect();
+    let first = after
+        .iter()
+        .find(|(_, a)| is_safe_stop(a))
+        .map(|(t, _)| *t)
+        .unwrap_or_else(|| panic!("{name}: no safe-stop frame after the panic"));
+    let from_first: Vec<_> = after.iter().filter(|(t, _)| *t >= first).collect();
+    let raw: Vec<_> = o.log.with_id(ACTUATION.id).collect();
+    let counter_breaks = raw
+        .windows(2)
+        .filter(|w| counter_of(&w[1].frame) != (counter_of(&w[0].frame) + 1) & 0x0F)
+        .count();
+    let task_failed_named = o.log.statuses().iter().any(|(t, s)| {
+        *t >= t_panic && Faults(u32::from(s.fault_bits)).contains(Faults::TASK_FAILED)
+    });
+    report(&format!(
+        "{name}: first safe-stop frame {:.1} ms after starting kill -USR1; {} safe-stop frames after it; E2E counter breaks {counter_breaks}; status names task_failed: {task_failed_named}; exit {status}",
+        (first - t_panic) as f64 / 1e3,
+        from_first.len(),
+    ));
+    assert_eq!(
+        status.code(),
+        Some(7),
+        "{name}: neat-rt run exited with {status}; output:\n{}",
+        o.child_output
+    );
+    assert!(
+        first - t_panic <= CONTRACT_US,
+        "{name}: first safe stop {} us after the signal",
+        first - t_panic
+    );
+    assert!(
+        from_first.len() >= 3,
+        "{name}: {} safe-stop periods (< 3)",
+        from_first.len()
+    );
+    assert!(
+        from_first.iter().all(|(_, a)| is_safe_stop(a)),
+        "{name}: a non-safe-stop actuation frame after the first safe-stop one"
+    );
+    assert_eq!(counter_breaks, 0, "{name}: actuation E2E counter broken");
+    assert!(
+        task_failed_named,
+        "{name}: no status frame names task_failed"
+    );
+    assert!(
+        o.child_output.contains("the control task panicked"),
+        "{name}: the error does not name the task:\n{}",
         o.child_output
     );
 }

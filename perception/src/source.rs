@@ -138,6 +138,31 @@ impl DatasetSource {
         })
     }
 
+    /// The frame numbers a recorded drive holds: from the lowest to the
+    /// highest `measurements/NNNN.json` (half-open; a gap is a bad frame).
+    pub fn recorded_frames(route: &Path) -> Result<std::ops::Range<u64>, PerceptionError> {
+        let dir = route.join("measurements");
+        let entries =
+            std::fs::read_dir(&dir).map_err(|e| dataset_err(&dir, format!("cannot list: {e}")))?;
+        let mut range: Option<(u64, u64)> = None;
+        for entry in entries {
+            let entry = entry.map_err(|e| dataset_err(&dir, format!("cannot list: {e}")))?;
+            let name = entry.file_name();
+            let Some(i) = name
+                .to_str()
+                .and_then(|n| n.strip_suffix(".json"))
+                .and_then(|n| n.parse::<u64>().ok())
+            else {
+                continue;
+            };
+            range = Some(range.map_or((i, i), |(a, b)| (a.min(i), b.max(i))));
+        }
+        match range {
+            Some((first, last)) => Ok(first..last.saturating_add(1)),
+            None => Err(dataset_err(&dir, "holds no NNNN.json measurement")),
+        }
+    }
+
     /// Reads and validates `measurements/NNNN.json` of frame `index`.
     pub fn measurement(&self, index: u64) -> Result<Measurement, PerceptionError> {
         let path = self.meas_dir.join(format!("{index:04}.json"));
@@ -169,6 +194,8 @@ impl FrameSource for DatasetSource {
             return Ok(false);
         }
         let i = self.next;
+        // A bad frame is skipped, not retried: the caller counts the error.
+        self.next += 1;
         let name = format!("{i:04}.png");
         let m = self.measurement(i)?;
         load_rgb_into(&self.front_dir.join(&name), &mut frame.front)?;
@@ -177,7 +204,6 @@ impl FrameSource for DatasetSource {
         frame.index = i;
         frame.speed_mps = m.speed as f32;
         frame.target_point_m = m.target_point_m();
-        self.next += 1;
         Ok(true)
     }
 
@@ -380,6 +406,28 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("rgb_left"), "{e}");
+    }
+
+    #[test]
+    fn a_recording_has_a_real_range_and_skips_a_bad_frame() {
+        let dir = tempfile::tempdir().unwrap();
+        write_route(dir.path(), "rgb", 3);
+        assert_eq!(DatasetSource::recorded_frames(dir.path()).unwrap(), 0..3);
+        std::fs::write(dir.path().join("measurements/0001.json"), "{").unwrap();
+        let mut src = DatasetSource::open(dir.path(), 0..3).unwrap();
+        let mut f = CameraFrame::blank(1, 1);
+        assert!(src.next_frame(&mut f).unwrap());
+        assert!(src.next_frame(&mut f).is_err());
+        // The bad frame is behind us: the next call reads frame 2, then the end.
+        assert!(src.next_frame(&mut f).unwrap());
+        assert_eq!(f.index, 2);
+        assert!(!src.next_frame(&mut f).unwrap());
+        let empty = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(empty.path().join("measurements")).unwrap();
+        let e = DatasetSource::recorded_frames(empty.path())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("measurements") && e.contains("NNNN.json"), "{e}");
     }
 
     #[test]

@@ -69,6 +69,8 @@ fn main() {
         // As cyclictest: shallow idle states only while timing.
         cpu_latency_max_us: Some(0),
         perception_min_period_ns: 0,
+        perception_watchdog_ns: 10_000_000_000,
+        inject_panic: None,
         exit_safe_stop_periods: 3,
         max_ticks: Some(periods),
         telemetry_path: None,

@@ -139,8 +139,16 @@ pub struct PerceptionSection {
     pub source: String,
     /// Intra-op threads of the inference engine (>= 1).
     pub threads: usize,
-    /// Shortest time between two frames, ms (0 = as fast as possible).
+    /// Shortest time between two frames, ms (1..=10000; default 50, the
+    /// control period: a result newer than the last tick's is never used).
+    /// A source that returns at once (a script, a failing recording) runs
+    /// at this rate, not as fast as the CPU allows.
     pub min_period_ms: f64,
+    /// Watchdog, ms: no result published for this long while the perception
+    /// task runs is `task_failed` (a hung thread), on top of the staleness
+    /// that `control.max_perception_age_ms` already catches
+    /// (`max_perception_age_ms..=600000`; default 10000).
+    pub watchdog_ms: f64,
     /// Scripted mode: cruise speed, m/s.
     pub scripted_speed_mps: f32,
     /// Scripted mode: red light from this time, s (after start), if set.
@@ -157,7 +165,8 @@ impl Default for PerceptionSection {
             neat_config: None,
             source: "synthetic".into(),
             threads: 1,
-            min_period_ms: 0.0,
+            min_period_ms: 50.0,
+            watchdog_ms: 10_000.0,
             scripted_speed_mps: 4.0,
             scripted_red_from_s: None,
             scripted_red_to_s: None,
@@ -422,9 +431,16 @@ impl RuntimeConfig {
         in_range(
             "perception.min_period_ms",
             p.min_period_ms,
-            0.0,
+            1.0,
             10_000.0,
-            "must be in [0, 10000] ms",
+            "must be in [1, 10000] ms (0 would let a fast source spin a core and flood the log)",
+        )?;
+        in_range(
+            "perception.watchdog_ms",
+            p.watchdog_ms,
+            self.control.max_perception_age_ms,
+            600_000.0,
+            "must be in [control.max_perception_age_ms, 600000] ms",
         )?;
         if !(p.scripted_speed_mps.is_finite()
             && p.scripted_speed_mps >= 0.0
@@ -473,6 +489,11 @@ impl RuntimeConfig {
             ));
         }
         Ok(())
+    }
+
+    /// The perception watchdog, ns.
+    pub fn perception_watchdog_ns(&self) -> u64 {
+        (self.perception.watchdog_ms * 1e6).round() as u64
     }
 
     /// The CPU wake-up latency bound to hold during a run, us (`None`: no request).
@@ -554,6 +575,14 @@ mod tests {
             ),
             ("[perception]\nmode = \"dream\"\n", "perception.mode"),
             ("[perception]\nthreads = 0\n", "perception.threads"),
+            (
+                "[perception]\nmin_period_ms = 0.0\n",
+                "perception.min_period_ms",
+            ),
+            (
+                "[perception]\nwatchdog_ms = 100.0\n",
+                "perception.watchdog_ms",
+            ),
             (
                 "[realtime.control]\nfifo_priority = 120\n",
                 "realtime.control.fifo_priority",

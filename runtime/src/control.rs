@@ -71,11 +71,16 @@ pub struct TickInput {
     pub overran: bool,
     /// Latest perception result.
     pub perception: PerceptionResult,
+    /// When `perception` was taken from its cell, ns (>= `woke_ns`: a
+    /// result may have been captured after the tick woke, never after this).
+    pub perception_read_ns: u64,
     /// Shutdown requested: safe stop.
     pub shutdown: bool,
     /// The previous tick's frames did not all fit the transmit queue: its
     /// actuation may never have reached the bus.
     pub tx_overflow: bool,
+    /// A runtime task died or the perception watchdog tripped.
+    pub task_failed: bool,
 }
 
 /// Frames produced by one tick (at most an actuation and a status frame).
@@ -172,14 +177,19 @@ impl ControlCore {
         faults.set_if(overrun_tripped, Faults::OVERRUN);
         faults.set_if(input.shutdown, Faults::SHUTDOWN);
         faults.set_if(input.tx_overflow, Faults::TX_OVERFLOW);
+        faults.set_if(input.task_failed, Faults::TASK_FAILED);
         rec.speed_mps = vin.speed_mps;
         rec.yaw_rate_rps = vin.yaw_rate_rps;
         rec.inputs_done_ns = clock();
 
         // 3. Perception.
         let p = &input.perception;
+        // A result captured after the tick woke (fast perception) has age 0;
+        // one stamped after it was read is a clock error, never fresh.
         let age = now.saturating_sub(p.capture_ns);
-        let fresh = p.seq != 0 && p.capture_ns <= now && age <= self.params.max_perception_age_ns;
+        let fresh = p.seq != 0
+            && p.capture_ns <= input.perception_read_ns.max(now)
+            && age <= self.params.max_perception_age_ns;
         rec.perception_seq = p.seq;
         rec.perception_age_ns = if p.seq != 0 { age } else { 0 };
         rec.perception_latency_ns = p.done_ns.saturating_sub(p.capture_ns);
@@ -419,8 +429,10 @@ mod tests {
                         woke_ns: t,
                         overran: false,
                         perception: p,
+                        perception_read_ns: t,
                         shutdown: false,
                         tx_overflow: self.tx_overflow,
+                        task_failed: false,
                     };
                     let mut clock = || t;
                     let (_, rec) = self.core.tick(&input, &mut clock, &mut log);
@@ -482,6 +494,53 @@ mod tests {
             "{}",
             r.faults
         );
+    }
+
+    #[test]
+    fn a_result_captured_after_the_tick_woke_is_fresh_one_stamped_after_its_read_is_not() {
+        let mut core = ControlCore::new(ControlParams::default(), &ControllerConfig::default(), 0);
+        let d = AtomicU64::new(0);
+        let mut log = RtLogger::disabled(&d);
+        let wake = 1000 * MS;
+        let wps = [[0.0, -3.0], [0.0, -6.0]];
+        let input = |tick, capture_ns, read_ns, task_failed| TickInput {
+            tick,
+            deadline_ns: wake,
+            woke_ns: wake,
+            overran: false,
+            perception: PerceptionResult::new(1, capture_ns, capture_ns, &wps, false),
+            perception_read_ns: read_ns,
+            shutdown: false,
+            tx_overflow: false,
+            task_failed,
+        };
+        let mut clock = || wake;
+        // Fast perception: captured 0.3 ms after the wake-up, read at 0.5 ms.
+        let (_, rec) = core.tick(
+            &input(0, wake + 300_000, wake + 500_000, false),
+            &mut clock,
+            &mut log,
+        );
+        assert!(
+            !rec.faults.contains(Faults::PERCEPTION_STALE),
+            "{}",
+            rec.faults
+        );
+        assert_eq!(rec.perception_age_ns, 0);
+        // Stamped after it was read: a clock error, never fresh.
+        let (_, rec) = core.tick(
+            &input(1, wake + 900_000, wake + 500_000, false),
+            &mut clock,
+            &mut log,
+        );
+        assert!(
+            rec.faults.contains(Faults::PERCEPTION_STALE),
+            "{}",
+            rec.faults
+        );
+        // A dead task is a fault of its own.
+        let (_, rec) = core.tick(&input(2, wake, wake, true), &mut clock, &mut log);
+        assert!(rec.faults.contains(Faults::TASK_FAILED), "{}", rec.faults);
     }
 
     #[test]

@@ -40,9 +40,12 @@ impl Faults {
     /// The model's waypoints are finite but farther from the ego than
     /// `control.max_waypoint_range_m`: outside anything it can see.
     pub const PERCEPTION_IMPLAUSIBLE: Faults = Faults(1 << 14);
+    /// A runtime task died (panic or unexpected exit), or the perception
+    /// task published nothing for `perception.watchdog_ms` while alive.
+    pub const TASK_FAILED: Faults = Faults(1 << 15);
 
     /// Names of the bits, index = bit number (for logs and reports).
-    pub const NAMES: [&'static str; 15] = [
+    pub const NAMES: [&'static str; 16] = [
         "speed_timeout",
         "speed_invalid",
         "route_timeout",
@@ -58,6 +61,7 @@ impl Faults {
         "shutdown",
         "tx_overflow",
         "perception_implausible",
+        "task_failed",
     ];
 
     /// True if no fault is set.
@@ -124,13 +128,9 @@ mod tests {
         assert!(f.contains(Faults::OVERRUN) && !f.contains(Faults::SHUTDOWN));
         assert_eq!(f.to_string(), "speed_timeout|overrun");
         assert_eq!(Faults::NONE.to_string(), "none");
-        assert_eq!(
-            Faults::PERCEPTION_IMPLAUSIBLE.0,
-            1 << (Faults::NAMES.len() - 1)
-        );
-        assert_eq!(
-            Faults::PERCEPTION_IMPLAUSIBLE.to_string(),
-            "perception_implausible"
-        );
+        assert_eq!(Faults::TASK_FAILED.0, 1 << (Faults::NAMES.len() - 1));
+        assert_eq!(Faults::TASK_FAILED.to_string(), "task_failed");
+        // Every bit fits the status frame's 16 fault bits.
+        assert!(Faults::NAMES.len() <= 16);
     }
 }

@@ -13,9 +13,12 @@
 //! - [`perception`]: results, sources (scripted), ego-motion compensation.
 //! - [`model`]: the NEAT network (`neat-perception`) as a perception source.
 //! - [`rt`]: SCHED_FIFO/mlockall/pinning, absolute-deadline timer, overruns.
+//! - [`realtime`], [`supervise`]: the real-time task set and its supervision
+//!   (task death, watchdog, safe-stop frames of a dead control task).
 //! - [`lockstep`]: simulated-clock mode.
 //! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
 
+mod can_io;
 pub mod cell;
 pub mod config;
 pub mod control;
@@ -24,9 +27,11 @@ pub mod link;
 pub mod lockstep;
 pub mod model;
 pub mod perception;
+mod perception_task;
 pub mod realtime;
 pub mod rt;
 pub mod rtlog;
+pub mod supervise;
 pub mod supervisor;
 pub mod telemetry;
 
@@ -35,5 +40,6 @@ pub use faults::Faults;
 pub use lockstep::Lockstep;
 pub use model::ModelPerception;
 pub use perception::{EgoState, Perceived, PerceptionResult, PerceptionSource, ScriptedPerception};
+pub use supervise::{PanicInjection, RuntimeError, Task};
 pub use supervisor::{Actuation, State, Supervisor, SupervisorConfig};
 pub use telemetry::TickRecord;

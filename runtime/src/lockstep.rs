@@ -117,9 +117,12 @@ impl<P: PerceptionSource> Lockstep<P> {
             woke_ns: now,
             overran: false,
             perception: self.latest,
+            perception_read_ns: now,
             shutdown: self.shutdown,
             // Lockstep hands the frames back to its caller: no queue to overflow.
             tx_overflow: false,
+            // One thread, no tasks to die.
+            task_failed: false,
         };
         let mut clock = move || now;
         let r = self.core.tick(&input, &mut clock, log);

@@ -62,6 +62,10 @@ impl ModelPerception {
 }
 
 impl PerceptionSource for ModelPerception {
+    fn last_error(&self) -> Option<&str> {
+        self.last_error.as_deref()
+    }
+
     fn perceive(&mut self, ego: &EgoState) -> Perceived {
         match self.source.next_frame(&mut self.frame) {
             Ok(true) => {}

@@ -117,6 +117,11 @@ pub enum Perceived {
 pub trait PerceptionSource: Send {
     /// Runs perception for a frame captured at `ego.now_ns`.
     fn perceive(&mut self, ego: &EgoState) -> Perceived;
+
+    /// Why the last [`Perceived::Failed`] failed, if the source knows.
+    fn last_error(&self) -> Option<&str> {
+        None
+    }
 }
 
 impl PerceptionResult {
@@ -147,6 +152,10 @@ impl PerceptionResult {
 impl<P: PerceptionSource + ?Sized> PerceptionSource for Box<P> {
     fn perceive(&mut self, ego: &EgoState) -> Perceived {
         (**self).perceive(ego)
+    }
+
+    fn last_error(&self) -> Option<&str> {
+        (**self).last_error()
     }
 }
 

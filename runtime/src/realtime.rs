@@ -10,20 +10,32 @@
 //! Tasks share data only through the channels in [`Channels`]; see
 //! ARCHITECTURE.md ("Runtime tasks and channels") for writers, readers and
 //! capacities. The control loop allocates nothing and takes no lock.
+//!
+//! Every task runs supervised ([`crate::supervise`]): a panic or an
+//! unexpected exit sets `task_failed`, the run ends after its safe-stop
+//! periods (sent by the CAN I/O task itself when the control task is the
+//! one that died) and [`run`] returns the [`RuntimeError`].
 
+use crate::can_io::{can_io, IoTask};
 use crate::cell::{latest_cell, Publisher, Spsc, Subscriber};
 use crate::control::{ControlCore, ControlParams, TickInput};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
+use crate::perception_task::perception_task;
 use crate::rt::{
     apply_realtime, monotonic_ns, CpuLatencyRequest, PeriodicTimer, RtGranted, RtPolicy,
 };
 use crate::rtlog::{self, LogRing, LogWriter, RtLogger};
+use crate::supervise::{inject, Fallback, PanicInjection, Supervision, Task, TaskEnd};
 use crate::telemetry::{self, TickRecord};
 use neat_can::{BusErrorFrame, CanError, CanFrame, CanRx, CanTx, RxEvent};
 use neat_models::ControllerConfig;
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+pub use crate::can_io::TxDoorbell;
+pub use crate::perception_task::{MIN_PERCEPTION_PERIOD_NS, PERCEPTION_FAILURE_LOG_NS};
+pub use crate::supervise::RuntimeError;
 
 /// Capacity (slots) of the receive queue CAN I/O -> control.
 pub const RX_SLOTS: usize = 256;
@@ -35,35 +47,6 @@ pub const TELEMETRY_SLOTS: usize = 512;
 /// (a safety net; normally the doorbell sends each tick's frames at once).
 /// Where no eventfd can be had, the task polls every 1 ms instead.
 pub const TX_BACKSTOP: std::time::Duration = std::time::Duration::from_millis(10);
-
-/// Wakes the CAN I/O task as soon as the control task has queued frames,
-/// instead of at its next poll: an eventfd. Ringing is one non-blocking
-/// `write` (no lock, no allocation, never blocks: with the counter saturated
-/// a wake-up is already pending); the I/O task awaits it on its tokio reactor.
-/// Hand-written over `nix`'s eventfd because tokio has no cross-thread wake-up
-/// that a non-async real-time thread can trigger without taking a lock.
-pub struct TxDoorbell(nix::sys::eventfd::EventFd);
-
-impl TxDoorbell {
-    /// A new doorbell; `None` where the kernel refuses an eventfd.
-    pub fn new() -> Option<Self> {
-        use nix::sys::eventfd::{EfdFlags, EventFd};
-        EventFd::from_flags(EfdFlags::EFD_NONBLOCK | EfdFlags::EFD_CLOEXEC)
-            .ok()
-            .map(Self)
-    }
-
-    /// Signals that frames are waiting (real-time safe).
-    pub fn ring(&self) {
-        let _ = self.0.write(1);
-    }
-
-    /// Takes the pending rings (non-blocking; nothing pending is fine).
-    fn clear(&self) {
-        let _ = self.0.read();
-    }
-}
-
 /// A receive-path event as it crosses the queue (Copy, no heap).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RxItem {
@@ -80,7 +63,7 @@ pub enum RxItem {
 }
 
 impl RxItem {
-    fn from_result(r: Result<RxEvent, CanError>) -> Self {
+    pub(crate) fn from_result(r: Result<RxEvent, CanError>) -> Self {
         match r {
             Ok(RxEvent::Frame(f)) => RxItem::Frame(f),
             Ok(RxEvent::Error(e)) => RxItem::Error(e),
@@ -115,8 +98,14 @@ pub struct RunOptions {
     /// CPU wake-up latency bound held for the run, us ([`CpuLatencyRequest`];
     /// `None`: no request).
     pub cpu_latency_max_us: Option<u32>,
-    /// Shortest time between two perception frames, ns (0 = as fast as possible).
+    /// Shortest time between two perception frames, ns (at least
+    /// [`MIN_PERCEPTION_PERIOD_NS`]).
     pub perception_min_period_ns: u64,
+    /// No perception result published for this long while the perception
+    /// task runs is a task failure (`task_failed`), ns.
+    pub perception_watchdog_ns: u64,
+    /// HIL fault injection (`None` in a normal run; [`PanicInjection`]).
+    pub inject_panic: Option<PanicInjection>,
     /// Safe-stop periods sent after a shutdown request before exiting (>= 3).
     pub exit_safe_stop_periods: u32,
     /// Stop after this many control ticks (None = until a signal).
@@ -155,6 +144,11 @@ pub struct RunSummary {
     pub faults_seen: crate::Faults,
     /// Final state.
     pub final_state: Option<crate::State>,
+    /// The faults that had put the vehicle in a safe stop when the run's
+    /// end began (`None`: it was not in a fault safe stop).
+    pub ended_in_fault: Option<crate::Faults>,
+    /// Perception frames that failed (published as errors).
+    pub perception_failures: u64,
     /// Scheduling granted to the control thread.
     pub granted: RtGranted,
     /// The CPU wake-up latency bound held during the run, us (`None`: not
@@ -182,9 +176,18 @@ extern "C" fn on_signal(_sig: libc::c_int) {
     SIGNALLED.store(true, Ordering::SeqCst);
 }
 
-/// Installs SIGINT and SIGTERM handlers that request a safe-stop shutdown.
+/// Installs the shutdown signal handlers: SIGINT, SIGTERM, SIGHUP and
+/// SIGQUIT all request the safe-stop shutdown (a closed terminal or a
+/// Ctrl-\\ must not end the process without its safe-stop frames and
+/// flushed logs). SIGPIPE is ignored: a vehicle process must not die because
+/// whoever read its stdout went away; writes to a closed pipe then fail with
+/// EPIPE, which the caller handles as an error.
 pub fn install_signal_handlers() -> std::io::Result<()> {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
+    // SAFETY: setting a signal's disposition to SIG_IGN.
+    if unsafe { libc::signal(libc::SIGPIPE, libc::SIG_IGN) } == libc::SIG_ERR {
+        return Err(std::io::Error::last_os_error());
+    }
+    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP, libc::SIGQUIT] {
         // SAFETY: the handler only performs an atomic store; sigaction is
         // given a zeroed, then filled, struct.
         let rc = unsafe {
@@ -200,7 +203,7 @@ pub fn install_signal_handlers() -> std::io::Result<()> {
     Ok(())
 }
 
-/// True once SIGINT/SIGTERM arrived (or [`request_stop`] was called).
+/// True once a shutdown signal arrived (or [`request_stop`] was called).
 pub fn stop_requested() -> bool {
     SIGNALLED.load(Ordering::SeqCst)
 }
@@ -210,25 +213,53 @@ pub fn request_stop() {
     SIGNALLED.store(true, Ordering::SeqCst);
 }
 
+/// Counters and the end flag shared by the tasks of one run.
 #[derive(Default)]
-struct Counters {
-    done: AtomicBool,
-    frames_sent: AtomicU64,
-    tx_errors: AtomicU64,
-    tx_dropped: AtomicU64,
-    rx_dropped: AtomicU64,
-    control_log_dropped: AtomicU64,
-    perception_log_dropped: AtomicU64,
+pub(crate) struct Counters {
+    pub(crate) done: AtomicBool,
+    pub(crate) frames_sent: AtomicU64,
+    pub(crate) tx_errors: AtomicU64,
+    pub(crate) tx_dropped: AtomicU64,
+    pub(crate) rx_dropped: AtomicU64,
+    pub(crate) control_log_dropped: AtomicU64,
+    pub(crate) perception_log_dropped: AtomicU64,
+}
+
+/// What the control task hands back.
+#[derive(Debug, Default)]
+struct ControlOut {
+    ticks: u64,
+    rx_events: u64,
+    overruns: u64,
+    granted: RtGranted,
+    elapsed_ns: u64,
+    ended_in_fault: Option<crate::Faults>,
+}
+
+/// Spawns a task's thread in `s`, naming the task in the error.
+fn spawn<'s, T: Send + 's>(
+    s: &'s std::thread::Scope<'s, '_>,
+    name: &str,
+    task: Task,
+    f: impl FnOnce() -> T + Send + 's,
+) -> Result<std::thread::ScopedJoinHandle<'s, T>, RuntimeError> {
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn_scoped(s, f)
+        .map_err(|source| RuntimeError::Spawn { task, source })
 }
 
 /// Runs the task set until `max_ticks` or a shutdown signal, then sends
 /// safe-stop frames for `exit_safe_stop_periods` periods and returns.
 /// `open_bus` is called on the CAN I/O thread inside its tokio runtime.
+/// A task that panics or exits early ends the run the same way (safe-stop
+/// periods, `task_failed` set) and makes it return
+/// [`RuntimeError::TaskPanicked`] / [`RuntimeError::TaskExited`].
 pub fn run<T, R, P, F>(
     opts: &RunOptions,
     open_bus: F,
     perception: P,
-) -> Result<RunSummary, CanError>
+) -> Result<RunSummary, RuntimeError>
 where
     T: CanTx + 'static,
     R: CanRx + 'static,
@@ -243,6 +274,7 @@ where
     let (mut pub_perc, mut sub_perc) = latest_cell(PerceptionResult::NONE);
     let (mut pub_ego, mut sub_ego) = latest_cell(EgoState::default());
     let c = Counters::default();
+    let sup = Supervision::new();
     let (rx_prod, mut rx_cons) = rx_q.split();
     let (mut tx_prod, tx_cons) = tx_q.split();
     let (mut tel_prod, mut tel_cons) = tel_q.split();
@@ -269,33 +301,60 @@ where
     let bell = bell.as_ref();
 
     let result = std::thread::scope(|s| {
-        let c = &c;
+        let (c, sup) = (&c, &sup);
+        let inject_panic = opts.inject_panic;
+        // Ends the tasks already started when a later one cannot start.
+        let abort = |e: RuntimeError| {
+            c.done.store(true, Ordering::SeqCst);
+            if let Some(b) = bell {
+                b.ring();
+            }
+            e
+        };
         // --- CAN I/O: tokio current-thread runtime.
-        let io = std::thread::Builder::new()
-            .name("neat-can-io".into())
-            .spawn_scoped(s, move || {
+        let io_task = IoTask {
+            c,
+            sup,
+            bell,
+            backstop: TX_BACKSTOP,
+            fallback: Fallback::new(opts.params.supervisor, opts.params.status_every),
+            fallback_periods: opts.exit_safe_stop_periods.max(3),
+            period: std::time::Duration::from_nanos(opts.params.period_ns),
+            inject: inject_panic,
+        };
+        let io = spawn(s, "neat-can-io", Task::CanIo, move || {
+            sup.supervise(Task::CanIo, || {
                 let _ = apply_realtime(&can_io_policy(&opts.rt_control), "CAN I/O");
-                can_io(open_bus, rx_prod, tx_cons, c, bus_ok_tx, bell, TX_BACKSTOP)
+                if can_io(open_bus, rx_prod, tx_cons, bus_ok_tx, io_task)
+                    && !c.done.load(Ordering::SeqCst)
+                {
+                    sup.mark(
+                        Task::CanIo,
+                        TaskEnd::Exited,
+                        "returned while the control task still ran",
+                    );
+                }
             })
-            .map_err(|_| CanError::InterfaceDown)?;
+        })?;
         match bus_ok_rx.recv() {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
                 let _ = io.join();
-                return Err(e);
+                return Err(RuntimeError::Bus(e));
             }
             Err(_) => {
                 let _ = io.join();
-                return Err(CanError::InterfaceDown);
+                return Err(sup
+                    .error()
+                    .unwrap_or(RuntimeError::Bus(CanError::InterfaceDown)));
             }
         }
 
         // --- Perception.
         let popts = opts.rt_perception;
         let pmin = opts.perception_min_period_ns;
-        let perc = std::thread::Builder::new()
-            .name("neat-perception".into())
-            .spawn_scoped(s, move || {
+        let perc = spawn(s, "neat-perception", Task::Perception, move || {
+            sup.supervise(Task::Perception, || {
                 perception_task(
                     perception,
                     &popts,
@@ -304,34 +363,52 @@ where
                     &mut pub_perc,
                     plog_prod,
                     c,
+                    sup,
+                    inject_panic,
                 )
             })
-            .map_err(|_| CanError::InterfaceDown)?;
+        })
+        .map_err(abort)?;
 
         // --- Logger (lowest priority).
         let tpath = opts.telemetry_path.clone();
         let lpath = opts.log_path.clone();
-        let logger = std::thread::Builder::new()
-            .name("neat-logger".into())
-            .spawn_scoped(s, move || {
-                logger_task(
+        let logger = spawn(s, "neat-logger", Task::Logger, move || {
+            sup.supervise(Task::Logger, || {
+                if let Some(i) = inject_panic.filter(|i| i.task == Task::Logger) {
+                    // Armed for the logger: it waits for the trigger and
+                    // dies there, with all it had not yet written.
+                    while !c.done.load(Ordering::SeqCst) {
+                        inject(Some(&i), Task::Logger, sup.ticks());
+                        std::thread::sleep(std::time::Duration::from_millis(5));
+                    }
+                }
+                let out = logger_task(
                     tpath,
                     lpath,
                     &mut tel_cons,
                     &mut clog_cons,
                     &mut plog_cons,
                     c,
-                )
+                );
+                if !c.done.load(Ordering::SeqCst) {
+                    sup.mark(
+                        Task::Logger,
+                        TaskEnd::Exited,
+                        "returned while the control task still ran",
+                    );
+                }
+                out
             })
-            .map_err(|_| CanError::InterfaceDown)?;
+        })
+        .map_err(abort)?;
 
         // --- Control (this scope's highest-priority thread).
-        let control = std::thread::Builder::new()
-            .name("neat-control".into())
-            .spawn_scoped(s, move || {
+        let control = spawn(s, "neat-control", Task::Control, move || {
+            let out = sup.supervise(Task::Control, || {
                 let granted = apply_realtime(&opts.rt_control, "control");
                 let mut logger = RtLogger::new(clog_prod, &c.control_log_dropped);
-                let out = control_task(
+                control_task(
                     opts,
                     &mut rx_cons,
                     &mut tx_prod,
@@ -341,37 +418,48 @@ where
                     &mut logger,
                     granted,
                     c,
+                    sup,
                     bell,
-                );
-                c.done.store(true, Ordering::SeqCst);
-                out
-            })
-            .map_err(|_| CanError::InterfaceDown)?;
-        let ctl = control.join();
+                )
+            });
+            // Also after a panic: the CAN I/O task, woken, sends the
+            // safe-stop periods itself ([`Fallback`]) and ends.
+            c.done.store(true, Ordering::SeqCst);
+            if let Some(b) = bell {
+                b.ring();
+            }
+            out
+        })
+        .map_err(abort)?;
+        let ctl = control.join().ok().flatten();
         c.done.store(true, Ordering::SeqCst);
-        // Wake the I/O task (also after a control panic): it sends what is
-        // left and ends.
         if let Some(b) = bell {
             b.ring();
         }
         let _ = io.join();
-        let perception_frames = perc.join().unwrap_or(0);
-        let (wake, faults_seen, final_state) = logger.join().unwrap_or_default();
-        let (ticks, rx_events, overruns, granted, control_ns) = ctl.unwrap_or_default();
+        let (perception_frames, perception_failures) =
+            perc.join().ok().flatten().unwrap_or_default();
+        let (wake, faults_seen, final_state) = logger.join().ok().flatten().unwrap_or_default();
+        if let Some(e) = sup.error() {
+            return Err(e);
+        }
+        let ctl = ctl.unwrap_or_default();
         Ok(RunSummary {
-            ticks,
+            ticks: ctl.ticks,
             frames_sent: c.frames_sent.load(Ordering::SeqCst),
             tx_errors: c.tx_errors.load(Ordering::SeqCst),
             tx_dropped: c.tx_dropped.load(Ordering::SeqCst),
-            rx_events,
+            rx_events: ctl.rx_events,
             rx_dropped: c.rx_dropped.load(Ordering::SeqCst),
             perception_frames,
-            elapsed_ns: control_ns,
-            overruns,
+            elapsed_ns: ctl.elapsed_ns,
+            overruns: ctl.overruns,
             wake_latency_ns: wake,
             faults_seen,
             final_state,
-            granted,
+            ended_in_fault: ctl.ended_in_fault,
+            perception_failures,
+            granted: ctl.granted,
             cpu_latency_held_us: latency.as_ref().map(CpuLatencyRequest::max_us),
             log_dropped: c.control_log_dropped.load(Ordering::SeqCst)
                 + c.perception_log_dropped.load(Ordering::SeqCst),
@@ -409,8 +497,9 @@ fn control_task(
     log: &mut RtLogger<'_>,
     granted: RtGranted,
     c: &Counters,
+    sup: &Supervision,
     bell: Option<&TxDoorbell>,
-) -> (u64, u64, u64, RtGranted, u64) {
+) -> ControlOut {
     let p = opts.params;
     let start = monotonic_ns();
     let mut core = ControlCore::new(p, &opts.controller, start);
@@ -421,20 +510,64 @@ fn control_task(
         &[p.period_ns, granted.fifo as u64, granted.mlocked as u64],
     );
     let mut rx_events = 0u64;
-    let mut shutdown_ticks: Option<u32> = None;
+    // Ticks since the run's end began (a shutdown request, `max_ticks`, a dead task).
+    let mut ending_ticks: Option<u32> = None;
+    let mut shutdown = false;
+    let mut failure_logged = false;
+    let mut watchdog_tripped = false;
+    let mut ended_in_fault = None;
+    let mut safe_stop_cause = crate::Faults::NONE;
     let mut tick = 0u64;
     let mut tx_overflow = false;
     let mut clock = monotonic_ns;
     loop {
         let wake = timer.wait();
+        inject(opts.inject_panic.as_ref(), Task::Control, tick);
         while let Some((item, t)) = rx.dequeue() {
             core.link_mut().on_event(item.into_result(), t);
             rx_events += 1;
         }
-        let stop = stop_requested() || opts.max_ticks.is_some_and(|m| tick >= m);
-        if stop && shutdown_ticks.is_none() {
-            shutdown_ticks = Some(0);
+        let result = perception.latest();
+        let read_ns = monotonic_ns();
+        // Watchdog: a live perception task that publishes nothing (a hung
+        // frame source or inference) is a failed task, not only a stale result.
+        let last_result_ns = if result.seq != 0 {
+            result.done_ns
+        } else {
+            start
+        };
+        let hung = sup.end(Task::Perception) == TaskEnd::Running
+            && read_ns.saturating_sub(last_result_ns) > opts.perception_watchdog_ns;
+        if hung != watchdog_tripped {
+            watchdog_tripped = hung;
+            if hung {
+                log.log(
+                    wake.woke_ns,
+                    rtlog::id::TASK_FAILED,
+                    &[Task::Perception as u64, TASK_FAILED_WATCHDOG],
+                );
+            }
+        }
+        let dead = sup.failed();
+        if dead && !failure_logged {
+            failure_logged = true;
+            if let Some((task, end)) = sup.first_failed() {
+                log.log(
+                    wake.woke_ns,
+                    rtlog::id::TASK_FAILED,
+                    &[task as u64, end as u64],
+                );
+            }
+        }
+        if !shutdown && (stop_requested() || opts.max_ticks.is_some_and(|m| tick >= m)) {
+            shutdown = true;
             log.log(wake.woke_ns, rtlog::id::SHUTDOWN, &[tick]);
+        }
+        if (shutdown || dead) && ending_ticks.is_none() {
+            ending_ticks = Some(0);
+            if core.state() == crate::State::SafeStop {
+                ended_in_fault = Some(safe_stop_cause);
+            }
         }
         let input = TickInput {
             tick,
@@ -442,11 +575,17 @@ fn control_task(
             woke_ns: wake.woke_ns,
             // Late past a whole period (deadlines skipped) is a miss too.
             overran: wake.overran || wake.skipped > 0,
-            perception: perception.latest(),
-            shutdown: shutdown_ticks.is_some(),
+            perception: result,
+            perception_read_ns: read_ns,
+            shutdown,
             tx_overflow,
+            task_failed: dead || hung,
         };
+        let before = core.state();
         let (frames, rec) = core.tick(&input, &mut clock, log);
+        if core.state() == crate::State::SafeStop && before != crate::State::SafeStop {
+            safe_stop_cause = rec.faults;
+        }
         tx_overflow = false;
         for f in &frames {
             if tx.enqueue(*f).is_err() {
@@ -466,58 +605,27 @@ fn control_task(
             target_m: vin.target_m,
         });
         tick += 1;
-        if let Some(n) = shutdown_ticks.as_mut() {
+        sup.set_ticks(tick);
+        if let Some(n) = ending_ticks.as_mut() {
             *n += 1;
             if *n >= opts.exit_safe_stop_periods.max(3) {
                 break;
             }
         }
     }
-    let elapsed = monotonic_ns().saturating_sub(start);
-    (tick, rx_events, core.overruns().count, granted, elapsed)
+    ControlOut {
+        ticks: tick,
+        rx_events,
+        overruns: core.overruns().count,
+        granted,
+        elapsed_ns: monotonic_ns().saturating_sub(start),
+        ended_in_fault,
+    }
 }
 
-fn perception_task<P: PerceptionSource>(
-    mut perception: P,
-    policy: &RtPolicy,
-    min_period_ns: u64,
-    ego: &mut Subscriber<EgoState>,
-    out: &mut Publisher<PerceptionResult>,
-    log_prod: heapless::spsc::Producer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
-    c: &Counters,
-) -> u64 {
-    let _ = apply_realtime(policy, "perception");
-    let mut log = RtLogger::new(log_prod, &c.perception_log_dropped);
-    let mut seq = 0u64;
-    while !c.done.load(Ordering::SeqCst) {
-        let t0 = monotonic_ns();
-        let mut e = ego.latest();
-        e.now_ns = t0;
-        let res = perception.perceive(&e);
-        let done = monotonic_ns();
-        if !matches!(res, crate::Perceived::Exhausted) {
-            seq += 1;
-            let r = PerceptionResult::from_perceived(seq, t0, done, &res);
-            out.publish(r);
-            log.log(
-                done,
-                rtlog::id::PERCEPTION_DONE,
-                &[seq, done - t0, r.red_light as u64],
-            );
-        } else {
-            // Nothing more to see: results go stale and the control task safe-stops.
-            while !c.done.load(Ordering::SeqCst) {
-                std::thread::sleep(std::time::Duration::from_millis(10));
-            }
-            break;
-        }
-        let next = t0 + min_period_ns;
-        while monotonic_ns() < next && !c.done.load(Ordering::SeqCst) {
-            crate::rt::sleep_until_ns(next.min(monotonic_ns() + 10_000_000));
-        }
-    }
-    seq
-}
+/// `TASK_FAILED` log events: the kind of a watchdog trip (next to
+/// [`TaskEnd::Panicked`] and [`TaskEnd::Exited`]).
+pub const TASK_FAILED_WATCHDOG: u64 = 4;
 
 type LoggerOut = (Vec<u64>, crate::Faults, Option<crate::State>);
 
@@ -578,223 +686,4 @@ fn logger_task(
         let _ = w.flush();
     }
     (wake, faults, state)
-}
-
-fn can_io<T, R, F>(
-    open_bus: F,
-    mut rx_q: heapless::spsc::Producer<'_, (RxItem, u64), RX_SLOTS>,
-    mut tx_q: heapless::spsc::Consumer<'_, CanFrame, TX_SLOTS>,
-    c: &Counters,
-    ready: std::sync::mpsc::Sender<Result<(), CanError>>,
-    bell: Option<&TxDoorbell>,
-    backstop: std::time::Duration,
-) where
-    T: CanTx,
-    R: CanRx,
-    F: FnOnce() -> Result<(T, R), CanError>,
-{
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    {
-        Ok(rt) => rt,
-        Err(_) => {
-            let _ = ready.send(Err(CanError::InterfaceDown));
-            return;
-        }
-    };
-    rt.block_on(async move {
-        let (mut tx, mut rx) = match open_bus() {
-            Ok(b) => {
-                let _ = ready.send(Ok(()));
-                b
-            }
-            Err(e) => {
-                let _ = ready.send(Err(e));
-                return;
-            }
-        };
-        let mut push = |item: RxItem| {
-            if rx_q.enqueue((item, monotonic_ns())).is_err() {
-                c.rx_dropped.fetch_add(1, Ordering::Relaxed);
-            }
-        };
-        // The doorbell's fd on this thread's reactor (`None`: poll every 1 ms).
-        let bell_fd = bell.and_then(|b| {
-            use std::os::fd::AsFd;
-            // SAFETY: the fd is borrowed from the doorbell, which outlives this
-            // task (it lives in `run`'s frame, this runtime ends inside it), so
-            // it stays open and the same description while registered.
-            unsafe {
-                tokio::io::unix::AsyncFd::register_with_interest(
-                    b.0.as_fd(),
-                    tokio::io::Interest::READABLE,
-                )
-            }
-            .ok()
-            .map(|fd| (b, fd))
-        });
-        let period = if bell_fd.is_some() {
-            backstop
-        } else {
-            std::time::Duration::from_millis(1)
-        };
-        // First tick one period out: frames go when rung, not on a start-up tick.
-        let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-        // Sends every queued frame; true once control has stopped and all is sent.
-        let mut drain = |tx: &mut T, push: &mut dyn FnMut(RxItem)| -> bool {
-            // Read before draining: control queues its last frames before it
-            // sets `done`, so when it is set they are all in the queue now.
-            let control_done = c.done.load(Ordering::SeqCst);
-            let mut down = false;
-            while let Some(f) = tx_q.dequeue() {
-                match tx.try_send(&f) {
-                    Ok(()) => {
-                        c.frames_sent.fetch_add(1, Ordering::Relaxed);
-                    }
-                    Err(CanError::InterfaceDown) => {
-                        c.tx_errors.fetch_add(1, Ordering::Relaxed);
-                        down = true;
-                    }
-                    Err(_) => {
-                        c.tx_errors.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-            }
-            if down {
-                push(RxItem::Down);
-            }
-            control_done
-        };
-        loop {
-            tokio::select! {
-                biased;
-                _ = rung(bell_fd.as_ref()) => {
-                    if drain(&mut tx, &mut push) {
-                        break;
-                    }
-                }
-                _ = tick.tick() => {
-                    if drain(&mut tx, &mut push) {
-                        break;
-                    }
-                }
-                ev = rx.recv() => {
-                    push(RxItem::from_result(ev));
-                }
-            }
-        }
-    });
-}
-
-/// Resolves when the doorbell has rung (and takes the rings); never without one.
-async fn rung(
-    bell: Option<&(
-        &TxDoorbell,
-        tokio::io::unix::AsyncFd<std::os::fd::BorrowedFd<'_>>,
-    )>,
-) {
-    if let Some((b, fd)) = bell {
-        if let Ok(mut guard) = fd.readable().await {
-            b.clear();
-            guard.clear_ready();
-            return;
-        }
-    }
-    std::future::pending::<()>().await
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use neat_can::{CanId, VirtualBus};
-    use std::time::{Duration, Instant};
-
-    /// Frames seen by `rx` within `wait` (polled every 1 ms).
-    fn frames_within(rx: &mut neat_can::VirtualRx, wait: Duration) -> Vec<CanFrame> {
-        let t0 = Instant::now();
-        let mut got = Vec::new();
-        while t0.elapsed() < wait {
-            while let Some(ev) = rx.try_recv() {
-                if let Ok(RxEvent::Frame(f)) = ev {
-                    got.push(f);
-                }
-            }
-            if !got.is_empty() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        got
-    }
-
-    #[test]
-    fn queued_frames_leave_when_the_doorbell_rings_not_at_the_backstop() {
-        let bus = VirtualBus::new(64);
-        let node = bus.open(&[], false);
-        let (_otx, mut observer) = bus.open(&[], false);
-        let mut tx_q: Spsc<CanFrame, TX_SLOTS> = Spsc::new();
-        let mut rx_q: Spsc<(RxItem, u64), RX_SLOTS> = Spsc::new();
-        let (mut tx_prod, tx_cons) = tx_q.split();
-        let (rx_prod, _rx_cons) = rx_q.split();
-        let c = Counters::default();
-        let bell = TxDoorbell::new().expect("eventfd");
-        let frame = |b: u8| CanFrame::new(CanId::standard(0x101).unwrap(), &[b]).unwrap();
-        std::thread::scope(|s| {
-            let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-            let (c, bell) = (&c, &bell);
-            // A backstop of an hour: only the doorbell can send within this test.
-            let io = s.spawn(move || {
-                can_io(
-                    move || Ok(node),
-                    rx_prod,
-                    tx_cons,
-                    c,
-                    ready_tx,
-                    Some(bell),
-                    Duration::from_secs(3600),
-                )
-            });
-            ready_rx.recv().unwrap().unwrap();
-            // A failed assertion must still end the I/O task, or the scope
-            // would wait for it for the backstop's hour.
-            struct EndIo<'a>(&'a Counters, &'a TxDoorbell);
-            impl Drop for EndIo<'_> {
-                fn drop(&mut self) {
-                    self.0.done.store(true, Ordering::SeqCst);
-                    self.1.ring();
-                }
-            }
-            let _end = EndIo(c, bell);
-            // Queued but not rung: stays queued.
-            tx_prod.enqueue(frame(1)).unwrap();
-            assert!(frames_within(&mut observer, Duration::from_millis(200)).is_empty());
-            assert_eq!(c.frames_sent.load(Ordering::SeqCst), 0);
-            // Rung: sent (the wait is only a liveness bound).
-            bell.ring();
-            let got = frames_within(&mut observer, Duration::from_secs(30));
-            assert_eq!(got.len(), 1);
-            assert_eq!(got[0].payload(), &[1]);
-            // Two rings before the task wakes are one wake-up; both frames go.
-            tx_prod.enqueue(frame(2)).unwrap();
-            tx_prod.enqueue(frame(3)).unwrap();
-            bell.ring();
-            bell.ring();
-            let mut got = frames_within(&mut observer, Duration::from_secs(30));
-            got.extend(frames_within(&mut observer, Duration::from_millis(50)));
-            assert_eq!(
-                got.iter().map(|f| f.payload()[0]).collect::<Vec<_>>(),
-                [2, 3]
-            );
-            // Shutdown: the last frame goes out and the task ends on the ring alone.
-            tx_prod.enqueue(frame(4)).unwrap();
-            c.done.store(true, Ordering::SeqCst);
-            bell.ring();
-            io.join().unwrap();
-            assert_eq!(c.frames_sent.load(Ordering::SeqCst), 4);
-            let got = frames_within(&mut observer, Duration::from_secs(30));
-            assert_eq!(got.iter().map(|f| f.payload()[0]).collect::<Vec<_>>(), [4]);
-        });
-    }
 }

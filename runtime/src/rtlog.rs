@@ -108,6 +108,13 @@ pub mod id {
     pub const SHUTDOWN: u16 = 10;
     /// Finite waypoints beyond the plausible range.
     pub const PERCEPTION_IMPLAUSIBLE: u16 = 11;
+    /// A task failed: task (`neat_runtime::Task` as u8), how (2 panicked,
+    /// 3 exited, 4 watchdog).
+    pub const TASK_FAILED: u16 = 12;
+    /// Perception frames failed (logged at most once per second).
+    pub const PERCEPTION_FAILED: u16 = 13;
+    /// The perception source is exhausted; the perception task ends.
+    pub const PERCEPTION_ENDED: u16 = 14;
 }
 
 /// The callsite table; index = id.
@@ -187,6 +194,25 @@ pub static CALLSITES: &[Callsite] = &[
         level: Level::Warn,
         message: "implausible waypoints",
         fields: &[("seq", Kind::U), ("farthest_cm", Kind::U)],
+    },
+    Callsite {
+        level: Level::Error,
+        message: "task failed",
+        fields: &[("task", Kind::U), ("how", Kind::U)],
+    },
+    Callsite {
+        level: Level::Error,
+        message: "perception frames failed",
+        fields: &[
+            ("seq", Kind::U),
+            ("since_last_report", Kind::U),
+            ("total", Kind::U),
+        ],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "perception source exhausted",
+        fields: &[("results", Kind::U), ("failures", Kind::U)],
     },
 ];
 

@@ -107,8 +107,10 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
                 woke_ns: t,
                 overran: false,
                 perception,
+                perception_read_ns: t,
                 shutdown: false,
                 tx_overflow: false,
+                task_failed: false,
             };
             let mut clock = move || t;
             let (frames, rec) = core.tick(&input, &mut clock, &mut log);

@@ -77,6 +77,8 @@ fn realtime_run_on_virtual_bus() {
         // A test leaves the host's power management alone.
         cpu_latency_max_us: None,
         perception_min_period_ns: 50_000_000,
+        perception_watchdog_ns: 5_000_000_000,
+        inject_panic: None,
         exit_safe_stop_periods: 4,
         max_ticks: Some(150),
         telemetry_path: Some(dir.join("telemetry.bin")),
@@ -95,6 +97,9 @@ fn realtime_run_on_virtual_bus() {
     assert!(summary.rx_events > 100, "{summary:?}");
     assert!(summary.frames_sent >= summary.ticks, "{summary:?}");
     assert_eq!(summary.final_state, Some(State::SafeStop));
+    // Engaged until the shutdown: a clean stop, not a fault safe stop.
+    assert_eq!(summary.ended_in_fault, None, "{summary:?}");
+    assert_eq!(summary.perception_failures, 0);
     let acts = sent.lock().unwrap().clone();
     assert!(
         acts.iter().any(|a| a.state == RuntimeState::Engaged),

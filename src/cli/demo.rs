@@ -153,11 +153,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             warm_latency_ms, cfg.control.max_perception_age_ms
         );
     }
+    // The watchdog is never shorter than the freshness limit it backs up.
+    cfg.perception.watchdog_ms = cfg
+        .perception
+        .watchdog_ms
+        .max(cfg.control.max_perception_age_ms);
     cfg.logging.telemetry = Some(args.out.join("telemetry.bin"));
     cfg.logging.log = Some(args.out.join("rt.log"));
     cfg.validate()?;
     let ticks = (args.seconds * 1e3 / cfg.control.period_ms) as u64;
-    let mut opts = super::run::options_from_config(&cfg, controller, Some(ticks));
+    let mut opts = super::run::options_from_config(&cfg, controller, Some(ticks), None);
     opts.perception_min_period_ns = 50_000_000;
     // Ask for real-time scheduling; refusals are warnings.
     opts.rt_control = RtPolicy {

@@ -2,15 +2,23 @@
 //!
 //! Loads and validates the config, the model (or scripted perception), opens
 //! the CAN interface, then runs the task set (control, CAN I/O, perception,
-//! logger) until SIGINT/SIGTERM or `--ticks`; on a signal it sends safe-stop
-//! frames for at least 3 periods and exits 0. Prints a summary with the
-//! control loop's wake-up latency (min/p50/p99/p99.9/max).
+//! logger) until a shutdown signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) or
+//! `--ticks`; it then sends safe-stop frames for at least 3 periods and
+//! exits 0, or 6 when the vehicle was in a safe stop for a fault ([`crate::exit`]).
+//! A dying task ends the run the same way, with exit 7. Prints a summary
+//! with the control loop's wake-up latency (min/p50/p99/p99.9/max).
+//!
+//! HIL fault injection: with `NEAT_RT_INJECT_PANIC=task[@tick]` in the
+//! environment (task `control`, `can_io`, `perception` or `logger`) that task
+//! panics at control tick `tick`, or on SIGUSR1 (`neat_runtime::PanicInjection`);
+//! unset, nothing is armed.
 
+use crate::exit;
 use anyhow::Context;
 use neat_runtime::config::RuntimeConfig;
 use neat_runtime::perception::{EgoState, Perceived, PerceptionSource, ScriptedPerception};
 use neat_runtime::realtime::{self, RunOptions, RunSummary};
-use neat_runtime::ModelPerception;
+use neat_runtime::{ModelPerception, PanicInjection, RuntimeError};
 use std::path::PathBuf;
 
 /// Arguments of `neat-rt run`.
@@ -105,13 +113,16 @@ pub fn warm_up(engine: &mut neat_perception::Perception) -> anyhow::Result<WarmU
 /// vehicle would never leave the safe stop.
 pub fn check_perception_age(limit_ms: f64, warm: &WarmUp) -> anyhow::Result<()> {
     if warm.fastest_ms > limit_ms {
-        anyhow::bail!(
-            "control.max_perception_age_ms = {limit_ms} ms is shorter than one perception frame on \
-             this machine ({:.0} ms, the fastest of two warm-up frames): every result would arrive \
-             stale and the vehicle would stay in safe stop; raise the limit or give perception \
-             more threads or faster compute",
-            warm.fastest_ms
-        );
+        return Err(exit::coded(
+            exit::CONFIG,
+            format!(
+                "control.max_perception_age_ms = {limit_ms} ms is shorter than one perception frame on \
+                 this machine ({:.0} ms, the fastest of two warm-up frames): every result would arrive \
+                 stale and the vehicle would stay in safe stop; raise the limit or give perception \
+                 more threads or faster compute",
+                warm.fastest_ms
+            ),
+        ));
     }
     Ok(())
 }
@@ -142,13 +153,15 @@ pub fn perception_from_config(
             let source: Box<dyn neat_perception::FrameSource + Send> = if p.source == "synthetic" {
                 Box::new(neat_perception::SyntheticSource::new(400, 300, None))
             } else {
-                Box::new(
-                    neat_perception::DatasetSource::open(
-                        std::path::Path::new(&p.source),
-                        0..u64::MAX,
-                    )
-                    .with_context(|| format!("perception.source {}", p.source))?,
-                )
+                // The frames the recording holds: once they are used up the
+                // perception task ends and the results go stale.
+                let route = std::path::Path::new(&p.source);
+                let source = neat_perception::DatasetSource::recorded_frames(route)
+                    .and_then(|frames| neat_perception::DatasetSource::open(route, frames))
+                    .map_err(|e| {
+                        exit::coded(exit::CONFIG, format!("perception.source {}: {e}", p.source))
+                    })?;
+                Box::new(source)
             };
             Box::new(ModelPerception::new(engine, source))
         }
@@ -161,7 +174,7 @@ pub fn perception_from_config(
     // The control task repairs an invalid configuration rather than fail in
     // the loop; refuse one here, before anything runs, with the field named.
     neat_control::NeatController::try_new(&controller, Default::default())
-        .context("controller configuration")?;
+        .map_err(|e| exit::coded(exit::CONFIG, format!("controller configuration: {e}")))?;
     Ok((src, controller))
 }
 
@@ -170,6 +183,7 @@ pub fn options_from_config(
     cfg: &RuntimeConfig,
     controller: neat_models::ControllerConfig,
     ticks: Option<u64>,
+    inject_panic: Option<PanicInjection>,
 ) -> RunOptions {
     RunOptions {
         params: cfg.control_params(),
@@ -178,6 +192,8 @@ pub fn options_from_config(
         rt_perception: cfg.realtime.perception,
         cpu_latency_max_us: cfg.cpu_latency_max_us(),
         perception_min_period_ns: (cfg.perception.min_period_ms * 1e6) as u64,
+        perception_watchdog_ns: cfg.perception_watchdog_ns(),
+        inject_panic,
         exit_safe_stop_periods: cfg.control.exit_safe_stop_periods,
         max_ticks: ticks,
         telemetry_path: cfg.logging.telemetry.clone(),
@@ -185,31 +201,39 @@ pub fn options_from_config(
     }
 }
 
-/// Prints a run summary.
-pub fn print_summary(s: &RunSummary, period_ns: u64) {
+/// The run summary as printed.
+pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
+    use std::fmt::Write;
     let [min, p50, p99, p999, max] = realtime::percentiles(&s.wake_latency_ns);
     let secs = s.elapsed_ns as f64 * 1e-9;
-    println!(
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
         "ticks              {} in {:.2} s ({:.1} Hz; period {} ms)",
         s.ticks,
         secs,
         s.ticks as f64 / secs.max(1e-9),
         period_ns / 1_000_000
     );
-    println!(
+    let _ = writeln!(
+        o,
         "frames sent        {} (tx errors {}, tx dropped {})",
         s.frames_sent, s.tx_errors, s.tx_dropped
     );
-    println!(
+    let _ = writeln!(
+        o,
         "rx events          {} (dropped {})",
         s.rx_events, s.rx_dropped
     );
-    println!(
-        "perception         {} results ({:.1} Hz)",
+    let _ = writeln!(
+        o,
+        "perception         {} results ({:.1} Hz; {} failed)",
         s.perception_frames,
-        s.perception_frames as f64 / secs.max(1e-9)
+        s.perception_frames as f64 / secs.max(1e-9),
+        s.perception_failures
     );
-    println!(
+    let _ = writeln!(
+        o,
         "wake-up latency us min {:.1} p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}",
         min as f64 / 1e3,
         p50 as f64 / 1e3,
@@ -217,21 +241,42 @@ pub fn print_summary(s: &RunSummary, period_ns: u64) {
         p999 as f64 / 1e3,
         max as f64 / 1e3
     );
-    println!("overruns           {}", s.overruns);
-    println!("faults seen        {}", s.faults_seen);
-    println!(
+    let _ = writeln!(o, "overruns           {}", s.overruns);
+    let _ = writeln!(o, "faults seen        {}", s.faults_seen);
+    let _ = writeln!(
+        o,
         "final state        {}",
         s.final_state.map(|x| x.name()).unwrap_or("none")
     );
-    println!(
+    match s.ended_in_fault {
+        Some(f) => {
+            let _ = writeln!(o, "ended in           safe stop for {f}");
+        }
+        None => {
+            let _ = writeln!(o, "ended in           clean stop");
+        }
+    }
+    let _ = writeln!(
+        o,
         "scheduling         fifo={} mlocked={} pinned={}",
         s.granted.fifo, s.granted.mlocked, s.granted.pinned
     );
-    match s.cpu_latency_held_us {
-        Some(us) => println!("cpu wake-up bound  {us} us (PM QoS request held)"),
-        None => println!("cpu wake-up bound  none held"),
-    }
-    println!("log events dropped {}", s.log_dropped);
+    let _ = match s.cpu_latency_held_us {
+        Some(us) => writeln!(o, "cpu wake-up bound  {us} us (PM QoS request held)"),
+        None => writeln!(o, "cpu wake-up bound  none held"),
+    };
+    let _ = writeln!(o, "log events dropped {}", s.log_dropped);
+    o
+}
+
+/// Prints a run summary. A closed stdout (EPIPE; SIGPIPE is ignored) only
+/// loses the summary: the run's outcome is the exit code.
+pub fn print_summary(s: &RunSummary, period_ns: u64) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = out
+        .write_all(format_summary(s, period_ns).as_bytes())
+        .and_then(|()| out.flush());
 }
 
 /// Runs `neat-rt run`.
@@ -240,13 +285,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         print!("{}", RuntimeConfig::example_toml());
         return Ok(());
     }
+    // First, so that a signal during the model load still ends in the
+    // safe-stop periods (the loop then stops at its first tick).
+    realtime::install_signal_handlers().context("installing the shutdown signal handlers")?;
+    let inject_panic = PanicInjection::from_env().map_err(anyhow::Error::msg)?;
+    if let Some(i) = &inject_panic {
+        neat_runtime::supervise::install_injection_trigger()
+            .context("installing the SIGUSR1 trigger of the fault injection")?;
+        tracing::warn!(
+            task = %i.task,
+            at_tick = ?i.at_tick,
+            "HIL fault injection armed ({}): the task panics at that tick or on SIGUSR1",
+            PanicInjection::ENV
+        );
+    }
     let cfg = match &args.config {
         Some(p) => RuntimeConfig::from_file(p)?,
-        None => anyhow::bail!("`--config FILE` is required (see `neat-rt run --print-config`)"),
+        None => {
+            return Err(exit::coded(
+                exit::USAGE,
+                "`--config FILE` is required (see `neat-rt run --print-config`)",
+            ))
+        }
     };
     let (src, controller) = perception_from_config(&cfg)?;
-    let opts = options_from_config(&cfg, controller, args.ticks);
-    realtime::install_signal_handlers().context("installing SIGINT/SIGTERM handlers")?;
+    let opts = options_from_config(&cfg, controller, args.ticks, inject_panic);
     let summary = match cfg.can.transport.as_str() {
         "virtual" => {
             let bus = neat_can::VirtualBus::new(1024);
@@ -268,8 +331,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         }
     }
-    .with_context(|| format!("can.interface {}", cfg.can.interface))?;
+    .map_err(|e| match e {
+        RuntimeError::Bus(_) => {
+            anyhow::Error::new(e).context(format!("can.interface {}", cfg.can.interface))
+        }
+        e => anyhow::Error::new(e),
+    })?;
     print_summary(&summary, opts.params.period_ns);
+    if let Some(faults) = summary.ended_in_fault {
+        return Err(exit::coded(
+            exit::FAULT_STOP,
+            format!("the run ended in a safe stop for a fault ({faults})"),
+        ));
+    }
     Ok(())
 }
 
