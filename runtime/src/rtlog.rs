@@ -600,10 +600,15 @@ mod tests {
 
     #[test]
     fn table_matches_ids() {
-        assert_eq!(CALLSITES.len(), id::PERCEPTION_IMPLAUSIBLE as usize + 1);
+        assert_eq!(CALLSITES.len(), id::PERCEPTION_ENDED as usize + 1);
         assert_eq!(
             CALLSITES[id::PERCEPTION_IMPLAUSIBLE as usize].message,
             "implausible waypoints"
+        );
+        assert_eq!(CALLSITES[id::TASK_FAILED as usize].message, "task failed");
+        assert_eq!(
+            CALLSITES[id::PERCEPTION_ENDED as usize].message,
+            "perception source exhausted"
         );
         assert_eq!(CALLSITES[id::DROPPED as usize].fields.len(), 2);
         assert!(CALLSITES.iter().all(|c| c.fields.len() <= MAX_ARGS));
