@@ -26,6 +26,9 @@ const EXIT_PERIODS: u32 = 4;
 /// The injection's tick: 1.2 s in, the vehicle engaged at 0.5 s.
 const INJECT_AT: u64 = 60;
 
+/// Actuation frames (with their E2E counters) and status frames, as received.
+type BusFrames = (Vec<(Actuation, u8)>, Vec<RuntimeStatus>);
+
 /// What the vehicle node saw of one run.
 struct Seen {
     result: Result<RunSummary, RuntimeError>,
@@ -143,7 +146,7 @@ where
     v.auto_reengage = false;
     let veh = Arc::new(Mutex::new(v));
     let stop = Arc::new(AtomicBool::new(false));
-    let seen: Arc<Mutex<(Vec<(Actuation, u8)>, Vec<RuntimeStatus>)>> = Arc::default();
+    let seen: Arc<Mutex<BusFrames>> = Arc::default();
     let vthread = {
         let (veh, stop, seen) = (veh.clone(), stop.clone(), seen.clone());
         std::thread::spawn(move || {
