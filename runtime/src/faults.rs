@@ -41,7 +41,10 @@ impl Faults {
     /// `control.max_waypoint_range_m`: outside anything it can see.
     pub const PERCEPTION_IMPLAUSIBLE: Faults = Faults(1 << 14);
     /// A runtime task died (panic or unexpected exit), or the perception
-    /// task published nothing for `perception.watchdog_ms` while alive.
+    /// task published nothing for `perception.watchdog_ms` while alive. The
+    /// watchdog shares the bit: the status frame's 16 fault bits are full,
+    /// and to the vehicle a perception thread that publishes nothing is a
+    /// failed task; the log tells them apart (`task failed`, `how`).
     pub const TASK_FAILED: Faults = Faults(1 << 15);
 
     /// Names of the bits, index = bit number (for logs and reports).

@@ -177,9 +177,9 @@ extern "C" fn on_signal(_sig: libc::c_int) {
 }
 
 /// Installs the shutdown signal handlers: SIGINT, SIGTERM, SIGHUP and
-/// SIGQUIT all request the safe-stop shutdown (a closed terminal or a
-/// Ctrl-\\ must not end the process without its safe-stop frames and
-/// flushed logs). SIGPIPE is ignored: a vehicle process must not die because
+/// SIGQUIT all request the safe-stop shutdown (a closed terminal or the
+/// terminal's quit key must not end the process without its safe-stop
+/// frames and flushed logs). SIGPIPE is ignored: a vehicle process must not die because
 /// whoever read its stdout went away; writes to a closed pipe then fail with
 /// EPIPE, which the caller handles as an error.
 pub fn install_signal_handlers() -> std::io::Result<()> {
