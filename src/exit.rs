@@ -72,7 +72,6 @@ pub fn code_of(e: &anyhow::Error) -> u8 {
 }
 
 fn code_of_cause(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
-    use neat_perception::PerceptionError as P;
     if let Some(c) = cause.downcast_ref::<Coded>() {
         return Some(c.code);
     }
@@ -90,18 +89,10 @@ fn code_of_cause(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
     if cause.is::<neat_models::ManifestError>() {
         return Some(MODEL);
     }
-    if let Some(p) = cause.downcast_ref::<P>() {
-        return match p {
-            P::Manifest(_)
-            | P::Contract { .. }
-            | P::Load { .. }
-            | P::Run { .. }
-            | P::Decode(_)
-            | P::Unsupported { .. } => Some(MODEL),
-            // Camera frames, recorded drives and their values are input;
-            // an unknown variant is left to its sources.
-            _ => None,
-        };
+    if let Some(p) = cause.downcast_ref::<neat_perception::PerceptionError>() {
+        // Camera frames, recorded drives and their values are input; the
+        // rest is told by the error itself.
+        return p.is_model_error().then_some(MODEL);
     }
     if cause.is::<neat_can::CanError>() {
         return Some(BUS);
