@@ -3,6 +3,7 @@
 //! One binary, one subcommand per job; each subcommand lives in `src/cli/`.
 
 mod cli;
+mod logexport;
 
 use clap::{Parser, Subcommand};
 
@@ -34,7 +35,7 @@ enum Command {
     Plant(cli::plant::Args),
     /// Worst-case timing harness.
     Bench(cli::bench::Args),
-    /// Decode binary real-time logs.
+    /// Decode binary real-time logs, or export a run as MCAP, CSV or JSON.
     Log(cli::log::Args),
     /// Draw PNG plots from a telemetry file.
     Report(cli::report::Args),

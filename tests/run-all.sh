@@ -12,6 +12,9 @@ if ((${#need_pkgs[@]})); then
   apt-get update -q >/dev/null && apt-get install -y -q --no-install-recommends "${need_pkgs[@]}" >/dev/null
 fi
 
+# The MCAP export test reads the file back with the `mcap` Python package.
+python3 -c 'import mcap' 2>/dev/null || python3 -m pip install -q mcap || echo "== pip install mcap failed; the MCAP read-back test will fail"
+
 # Style and lint gates first: they fail in minutes, not after the long tests.
 if cargo fmt --version >/dev/null 2>&1; then
   echo "== cargo fmt --check"

@@ -695,7 +695,7 @@ impl Outcome {
     /// Prints the run's timing health (overruns, wake-up latency).
     fn report_timing(&self) {
         if let Some(s) = &self.summary {
-            let [min, p50, p99, _, max] = realtime::percentiles(&s.wake_latency_ns);
+            let [min, p50, p99, _, max] = s.wake_latency.percentiles();
             report(&format!(
                 "{}: ticks {} overruns {} wake-up latency us min {:.0} p50 {:.0} p99 {:.0} max {:.0}; frames sent {} tx errors {} rx dropped {} perception {} results; fifo={}; vehicle accepted {} actuation frames",
                 self.name,
@@ -916,6 +916,7 @@ fn runtime_options(ticks: u64, telemetry: &Path) -> RunOptions {
         max_ticks: Some(ticks),
         telemetry_path: Some(telemetry.to_path_buf()),
         log_path: None,
+        recording: Default::default(),
     }
 }
 

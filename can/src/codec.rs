@@ -78,12 +78,14 @@ pub struct RuntimeStatus {
     pub state: RuntimeState,
     /// Active fault bits (meaning owned by `neat-runtime`'s `Faults`).
     pub fault_bits: u16,
-    /// Deadline misses since start (saturates at 4095 on the wire).
+    /// Deadline misses since start (saturates at 2047 on the wire).
     pub deadline_misses: u32,
     /// Age of the perception result used, ms (saturates at 1023).
     pub perception_age_ms: u32,
     /// Latency of the last perception result, ms (saturates at 1023).
     pub perception_latency_ms: u32,
+    /// The flight recorder has lost records this run (does not stop the vehicle).
+    pub log_degraded: bool,
 }
 
 /// `NEAT_VehicleSpeed`: speed and yaw rate from the vehicle.
@@ -185,17 +187,19 @@ impl Message for RuntimeStatus {
     fn write_signals(&self, w: u64) -> Result<u64, CanError> {
         let w = put(Self::SPEC, 2, w, self.state as u8 as f64)?;
         let w = put(Self::SPEC, 3, w, f64::from(self.fault_bits))?;
-        let w = put(Self::SPEC, 4, w, saturate(self.deadline_misses, 4095))?;
-        let w = put(Self::SPEC, 5, w, saturate(self.perception_age_ms, 1023))?;
-        put(Self::SPEC, 6, w, saturate(self.perception_latency_ms, 1023))
+        let w = put(Self::SPEC, 4, w, saturate(self.deadline_misses, 2047))?;
+        let w = put(Self::SPEC, 5, w, f64::from(u8::from(self.log_degraded)))?;
+        let w = put(Self::SPEC, 6, w, saturate(self.perception_age_ms, 1023))?;
+        put(Self::SPEC, 7, w, saturate(self.perception_latency_ms, 1023))
     }
     fn read_signals(w: u64) -> Result<Self, CanError> {
         Ok(Self {
             state: get_state(Self::SPEC, 2, w)?,
             fault_bits: get(Self::SPEC, 3, w)? as u16,
             deadline_misses: get(Self::SPEC, 4, w)? as u32,
-            perception_age_ms: get(Self::SPEC, 5, w)? as u32,
-            perception_latency_ms: get(Self::SPEC, 6, w)? as u32,
+            log_degraded: get(Self::SPEC, 5, w)? != 0.0,
+            perception_age_ms: get(Self::SPEC, 6, w)? as u32,
+            perception_latency_ms: get(Self::SPEC, 7, w)? as u32,
         })
     }
 }
@@ -462,9 +466,10 @@ mod tests {
         let m = RuntimeStatus {
             state: RuntimeState::Fault,
             fault_bits: 0xBEEF,
-            deadline_misses: 4095,
+            deadline_misses: 2047,
             perception_age_ms: 1023,
             perception_latency_ms: 0,
+            log_degraded: true,
         };
         let (d, _) = decode::<RuntimeStatus>(&encode(&m, 0).unwrap()).unwrap();
         assert_eq!(d, m);
@@ -481,7 +486,7 @@ mod tests {
                 d.perception_age_ms,
                 d.perception_latency_ms
             ),
-            (4095, 1023, 1023)
+            (2047, 1023, 1023)
         );
     }
 

@@ -9,7 +9,7 @@
 //! | 0x0B0 | `NEAT_VehicleSpeed` | VEHICLE | 20 ms | speed m/s, yaw rate rad/s |
 //! | 0x120 | `NEAT_Actuation` | NEAT | 50 ms | steer, throttle, brake, runtime state |
 //! | 0x200 | `NEAT_RouteTarget` | VEHICLE | 100 ms | target point x, y m (NEAT ego frame) |
-//! | 0x310 | `NEAT_RuntimeStatus` | NEAT | 100 ms | state, fault bits, deadline misses, perception age/latency |
+//! | 0x310 | `NEAT_RuntimeStatus` | NEAT | 100 ms | state, fault bits, deadline misses, log degraded, perception age/latency |
 //!
 //! Every message carries an E2E CRC (byte 0) and a 4-bit alive counter
 //! (byte 1, low nibble): [`e2e`]. Encoding, decoding and E2E checks

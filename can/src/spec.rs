@@ -395,7 +395,8 @@ pub const RUNTIME_STATUS: MessageSpec = MessageSpec {
         counter("STS_Counter"),
         state("STS_RuntimeState"),
         data("STS_FaultBits", 16, 16, false, 1.0, 0.0, 65535.0, ""),
-        data("STS_DeadlineMisses", 32, 12, false, 1.0, 0.0, 4095.0, ""),
+        data("STS_DeadlineMisses", 32, 11, false, 1.0, 0.0, 2047.0, ""),
+        flag("STS_LogDegraded", 43),
         data("STS_PerceptionAge", 44, 10, false, 1.0, 0.0, 1023.0, "ms"),
         data(
             "STS_PerceptionLatency",

@@ -54,6 +54,7 @@ fn committed_vectors_match() {
                             deadline_misses: v[2].parse().unwrap(),
                             perception_age_ms: v[3].parse().unwrap(),
                             perception_latency_ms: v[4].parse().unwrap(),
+                            log_degraded: v[5] == "1",
                         },
                         c,
                     ),

@@ -73,14 +73,15 @@ fn main() {
         max_ticks: Some(periods),
         telemetry_path: None,
         log_path: None,
+        recording: Default::default(),
     };
     let bus = neat_can::VirtualBus::new(1024);
     let s =
         realtime::run(&opts, move || Ok(bus.open(&[], true)), BusyPerception).expect("run failed");
-    let [min, p50, p99, p999, max] = realtime::percentiles(&s.wake_latency_ns);
+    let [min, p50, p99, p999, max] = s.wake_latency.percentiles();
     println!(
         "jitter: {} periods of {} ms, fifo={} mlocked={} pinned={}, perception frames {}",
-        s.wake_latency_ns.len(),
+        s.wake_latency.count(),
         period_ms,
         s.granted.fifo,
         s.granted.mlocked,

@@ -199,14 +199,73 @@ impl Default for RealtimeSection {
     }
 }
 
-/// `[logging]`: output files.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+/// `[logging]`: the flight recorder's files and limits
+/// ([`crate::recorder`]). Each path names a symbolic link to the newest
+/// file of its stream; every run writes new files next to it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoggingSection {
-    /// Per-tick telemetry file (for `neat-rt report`).
+    /// Per-tick telemetry (for `neat-rt report`, `neat-rt log export`).
     pub telemetry: Option<PathBuf>,
-    /// Binary real-time log (for `neat-rt log decode`).
+    /// Binary real-time log (for `neat-rt log decode`, `neat-rt log export`).
     pub log: Option<PathBuf>,
+    /// `fdatasync` period of the files, ms (a power cut loses at most this).
+    pub sync_period_ms: u64,
+    /// A file is rotated before it grows past this many bytes.
+    pub max_bytes: u64,
+    /// Files kept per stream; the oldest are removed first.
+    pub keep_files: u32,
+}
+
+impl Default for LoggingSection {
+    fn default() -> Self {
+        let r = crate::recorder::RecordingOptions::default();
+        Self {
+            telemetry: None,
+            log: None,
+            sync_period_ms: r.sync_period_ms,
+            max_bytes: r.max_bytes,
+            keep_files: r.keep_files,
+        }
+    }
+}
+
+impl LoggingSection {
+    /// Checks the limits, and that telemetry and log are different paths
+    /// (the files themselves are checked by [`crate::recorder::preflight`]).
+    pub fn validate(&self) -> Result<(), RuntimeConfigError> {
+        if !(10..=60_000).contains(&self.sync_period_ms) {
+            return Err(invalid(
+                "logging.sync_period_ms",
+                self.sync_period_ms,
+                "must be in [10, 60000] ms",
+            ));
+        }
+        if !(4096..=1 << 40).contains(&self.max_bytes) {
+            return Err(invalid(
+                "logging.max_bytes",
+                self.max_bytes,
+                "must be in [4096, 2^40] bytes",
+            ));
+        }
+        if !(1..=100_000).contains(&self.keep_files) {
+            return Err(invalid(
+                "logging.keep_files",
+                self.keep_files,
+                "must be in 1..=100000",
+            ));
+        }
+        if let (Some(t), Some(l)) = (&self.telemetry, &self.log) {
+            if t == l {
+                return Err(invalid(
+                    "logging.log",
+                    l.display(),
+                    "must differ from logging.telemetry (both files would be undecodable)",
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The whole `neat.toml`.
@@ -472,6 +531,7 @@ impl RuntimeConfig {
                 "must fit the kernel's signed 32-bit request (<= 2147483647)",
             ));
         }
+        self.logging.validate()?;
         Ok(())
     }
 
@@ -563,6 +623,13 @@ mod tests {
                 "realtime.cpu_latency_max_us",
             ),
             ("[control]\nperod_ms = 50.0\n", "perod_ms"),
+            ("[logging]\nkeep_files = 0\n", "logging.keep_files"),
+            ("[logging]\nsync_period_ms = 0\n", "logging.sync_period_ms"),
+            ("[logging]\nmax_bytes = 10\n", "logging.max_bytes"),
+            (
+                "[logging]\ntelemetry = \"a.bin\"\nlog = \"a.bin\"\n",
+                "logging.log",
+            ),
         ];
         for (text, field) in cases {
             let e = RuntimeConfig::from_toml_str(text, "t")

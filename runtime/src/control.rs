@@ -90,6 +90,7 @@ pub struct ControlCore {
     overruns: crate::rt::OverrunMonitor,
     last_faults: Faults,
     waypoints: [[f32; 2]; neat_models::MAX_PRED_LEN],
+    log_degraded: bool,
 }
 
 impl ControlCore {
@@ -103,7 +104,14 @@ impl ControlCore {
             overruns: crate::rt::OverrunMonitor::new(params.overrun_limit),
             last_faults: Faults::NONE,
             waypoints: [[0.0; 2]; neat_models::MAX_PRED_LEN],
+            log_degraded: false,
         }
+    }
+
+    /// Whether the recorder has lost records (`STS_LogDegraded` in the
+    /// next status frames); it does not stop the vehicle.
+    pub fn set_log_degraded(&mut self, degraded: bool) {
+        self.log_degraded = degraded;
     }
 
     /// The vehicle link (feed received frames with `link_mut().on_event`).
@@ -316,6 +324,7 @@ impl ControlCore {
                 self.overruns.count,
                 (rec.perception_age_ns / 1_000_000).min(u32::MAX as u64) as u32,
                 (rec.perception_latency_ns / 1_000_000).min(u32::MAX as u64) as u32,
+                self.log_degraded,
             ) {
                 let _ = frames.push(f);
             }

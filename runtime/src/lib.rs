@@ -15,18 +15,24 @@
 //! - [`rt`]: SCHED_FIFO/mlockall/pinning, absolute-deadline timer, overruns.
 //! - [`lockstep`]: simulated-clock mode.
 //! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
+//! - [`framing`], [`recorder`]: crash-safe framing, run header, and the
+//!   recorder task (files per run, sync, rotation, write-error health).
+//! - [`stats`]: fixed-size latency histograms and the percentile definition.
 
 pub mod cell;
 pub mod config;
 pub mod control;
 pub mod faults;
+pub mod framing;
 pub mod link;
 pub mod lockstep;
 pub mod model;
 pub mod perception;
+pub mod recorder;
 pub mod realtime;
 pub mod rt;
 pub mod rtlog;
+pub mod stats;
 pub mod supervisor;
 pub mod telemetry;
 

@@ -238,6 +238,7 @@ impl VehicleLink {
         deadline_misses: u64,
         perception_age_ms: u32,
         perception_latency_ms: u32,
+        log_degraded: bool,
     ) -> Result<CanFrame, CanError> {
         self.status_tx.protect(&neat_can::codec::RuntimeStatus {
             state: state_to_wire(state),
@@ -245,6 +246,7 @@ impl VehicleLink {
             deadline_misses: deadline_misses.min(u32::MAX as u64) as u32,
             perception_age_ms: perception_age_ms.min(1023),
             perception_latency_ms: perception_latency_ms.min(1023),
+            log_degraded,
         })
     }
 }

@@ -17,11 +17,10 @@ use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
 use crate::rt::{
     apply_realtime, monotonic_ns, CpuLatencyRequest, PeriodicTimer, RtGranted, RtPolicy,
 };
-use crate::rtlog::{self, LogRing, LogWriter, RtLogger};
-use crate::telemetry::{self, TickRecord};
+use crate::rtlog::{self, LogRing, RtLogger};
+use crate::telemetry::TickRecord;
 use neat_can::{BusErrorFrame, CanError, CanFrame, CanRx, CanTx, RxEvent};
 use neat_models::ControllerConfig;
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -125,6 +124,8 @@ pub struct RunOptions {
     pub telemetry_path: Option<PathBuf>,
     /// Binary log output file.
     pub log_path: Option<PathBuf>,
+    /// Recorder limits (sync period, rotation).
+    pub recording: crate::recorder::RecordingOptions,
 }
 
 /// What a run did.
@@ -149,8 +150,8 @@ pub struct RunSummary {
     pub elapsed_ns: u64,
     /// Deadline overruns.
     pub overruns: u64,
-    /// Wake-up latencies of every tick, ns (for statistics).
-    pub wake_latency_ns: Vec<u64>,
+    /// Wake-up latencies of every tick, ns (fixed-size histogram).
+    pub wake_latency: crate::stats::LatencyHistogram,
     /// Fault bits seen at least once.
     pub faults_seen: crate::Faults,
     /// Final state.
@@ -162,18 +163,11 @@ pub struct RunSummary {
     pub cpu_latency_held_us: Option<u32>,
     /// Log events dropped (control, perception rings).
     pub log_dropped: u64,
+    /// What the recorder wrote, and its write errors (`log_degraded`).
+    pub recorder: crate::recorder::RecorderStats,
 }
 
-/// Min, p50, p99, p99.9, max of a sample set (ns); zeros if empty.
-pub fn percentiles(samples: &[u64]) -> [u64; 5] {
-    if samples.is_empty() {
-        return [0; 5];
-    }
-    let mut v = samples.to_vec();
-    v.sort_unstable();
-    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    [v[0], q(0.5), q(0.99), q(0.999), v[v.len() - 1]]
-}
+pub use crate::stats::percentiles;
 
 /// Stop flag set from a signal handler (async-signal-safe: one atomic store).
 static SIGNALLED: AtomicBool = AtomicBool::new(false);
@@ -219,6 +213,7 @@ struct Counters {
     rx_dropped: AtomicU64,
     control_log_dropped: AtomicU64,
     perception_log_dropped: AtomicU64,
+    recorder: crate::recorder::Health,
 }
 
 /// Runs the task set until `max_ticks` or a shutdown signal, then sends
@@ -309,18 +304,22 @@ where
             .map_err(|_| CanError::InterfaceDown)?;
 
         // --- Logger (lowest priority).
-        let tpath = opts.telemetry_path.clone();
-        let lpath = opts.log_path.clone();
         let logger = std::thread::Builder::new()
             .name("neat-logger".into())
             .spawn_scoped(s, move || {
-                logger_task(
-                    tpath,
-                    lpath,
-                    &mut tel_cons,
-                    &mut clog_cons,
-                    &mut plog_cons,
-                    c,
+                crate::recorder::recorder_task(
+                    opts.telemetry_path.as_deref(),
+                    opts.log_path.as_deref(),
+                    &opts.recording,
+                    crate::recorder::Inputs {
+                        tel: &mut tel_cons,
+                        clog: &mut clog_cons,
+                        plog: &mut plog_cons,
+                        done: &c.done,
+                        control_dropped: &c.control_log_dropped,
+                        perception_dropped: &c.perception_log_dropped,
+                        health: &c.recorder,
+                    },
                 )
             })
             .map_err(|_| CanError::InterfaceDown)?;
@@ -356,7 +355,7 @@ where
         }
         let _ = io.join();
         let perception_frames = perc.join().unwrap_or(0);
-        let (wake, faults_seen, final_state) = logger.join().unwrap_or_default();
+        let rec = logger.join().unwrap_or_default();
         let (ticks, rx_events, overruns, granted, control_ns) = ctl.unwrap_or_default();
         Ok(RunSummary {
             ticks,
@@ -368,13 +367,14 @@ where
             perception_frames,
             elapsed_ns: control_ns,
             overruns,
-            wake_latency_ns: wake,
-            faults_seen,
-            final_state,
+            wake_latency: rec.wake,
+            faults_seen: rec.faults,
+            final_state: rec.state,
             granted,
             cpu_latency_held_us: latency.as_ref().map(CpuLatencyRequest::max_us),
             log_dropped: c.control_log_dropped.load(Ordering::SeqCst)
                 + c.perception_log_dropped.load(Ordering::SeqCst),
+            recorder: rec.stats,
         })
     });
     drop(latency);
@@ -446,6 +446,7 @@ fn control_task(
             shutdown: shutdown_ticks.is_some(),
             tx_overflow,
         };
+        core.set_log_degraded(c.recorder.degraded());
         let (frames, rec) = core.tick(&input, &mut clock, log);
         tx_overflow = false;
         for f in &frames {
@@ -517,67 +518,6 @@ fn perception_task<P: PerceptionSource>(
         }
     }
     seq
-}
-
-type LoggerOut = (Vec<u64>, crate::Faults, Option<crate::State>);
-
-fn logger_task(
-    tpath: Option<PathBuf>,
-    lpath: Option<PathBuf>,
-    tel: &mut heapless::spsc::Consumer<'_, TickRecord, TELEMETRY_SLOTS>,
-    clog: &mut heapless::spsc::Consumer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
-    plog: &mut heapless::spsc::Consumer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
-    c: &Counters,
-) -> LoggerOut {
-    // SAFETY: plain syscall; lowers this thread's priority only.
-    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 10) };
-    let open = |p: &Option<PathBuf>| {
-        p.as_ref().and_then(|p| match std::fs::File::create(p) {
-            Ok(f) => Some(std::io::BufWriter::new(f)),
-            Err(e) => {
-                tracing::error!(path = %p.display(), error = %e, "cannot create output file; not recorded");
-                None
-            }
-        })
-    };
-    let mut tfile = open(&tpath);
-    if let Some(f) = tfile.as_mut() {
-        let _ = telemetry::write_header(f);
-    }
-    let mut lw = open(&lpath).and_then(|f| LogWriter::new(f, 2).ok());
-    let mut wake = Vec::with_capacity(1 << 16);
-    let mut faults = crate::Faults::NONE;
-    let mut state = None;
-    loop {
-        let finished = c.done.load(Ordering::SeqCst);
-        while let Some(r) = tel.dequeue() {
-            wake.push(r.wake_latency_ns());
-            faults.insert(r.faults);
-            state = r.state();
-            if let Some(f) = tfile.as_mut() {
-                let _ = telemetry::write_record(f, &r);
-            }
-        }
-        let now = monotonic_ns();
-        if let Some(w) = lw.as_mut() {
-            let _ = w.drain(0, clog, &c.control_log_dropped, now);
-            let _ = w.drain(1, plog, &c.perception_log_dropped, now);
-        } else {
-            while clog.dequeue().is_some() {}
-            while plog.dequeue().is_some() {}
-        }
-        if finished {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    if let Some(mut f) = tfile {
-        let _ = f.flush();
-    }
-    if let Some(mut w) = lw {
-        let _ = w.flush();
-    }
-    (wake, faults, state)
 }
 
 fn can_io<T, R, F>(

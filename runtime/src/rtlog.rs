@@ -4,16 +4,18 @@
 //! timestamp. The real-time side pushes it into a lock-free SPSC ring
 //! ([`RtLogger::log`]): no formatting, no allocation, no blocking; when the
 //! ring is full the event is dropped and counted. The lowest-priority task
-//! drains the ring into a file ([`LogWriter`]); formatting happens only when
+//! drains the ring into a file ([`LogDrain`]); formatting happens only when
 //! the file is decoded (`neat-rt log decode FILE`, [`decode`]).
 //!
-//! The callsite table ([`CALLSITES`]) is written into the file header, so a
-//! file decodes without the binary that wrote it. (Hand-written because
+//! The file is `MAGIC` followed by [`crate::framing`] frames: a
+//! [`RunHeader`], the callsite table ([`CALLSITES`], as text) and one frame
+//! per event, so a file decodes without the binary that wrote it and a cut
+//! or damaged file keeps every good event. (Hand-written because
 //! `defmt` targets `no_std` firmware with a linker-section table, not a hosted
 //! Linux process writing to a file.)
 
 use crate::cell::Spsc;
-use std::io::{Read, Write};
+use crate::framing::{self, Damage, RunHeader, TYPE_RUN_HEADER};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Most field values per event.
@@ -21,7 +23,17 @@ pub const MAX_ARGS: usize = 4;
 /// Ring capacity of one logger (events; one slot stays free).
 pub const RING_SLOTS: usize = 1024;
 /// File magic (includes the format version).
-pub const MAGIC: &[u8; 8] = b"NRTLOG01";
+pub const MAGIC: &[u8; 8] = b"NRTLOG02";
+/// Record type of the callsite table frame.
+pub const TYPE_CALLSITES: u8 = 3;
+/// Record type of an event frame.
+pub const TYPE_EVENT: u8 = 4;
+/// Largest callsite table a reader accepts, bytes.
+pub const MAX_TABLE_BYTES: usize = 16 * 1024;
+/// Largest event payload, bytes (12 + 8 per field).
+pub const MAX_EVENT_BYTES: usize = 12 + 8 * MAX_ARGS;
+/// Largest log file read, bytes.
+pub const MAX_FILE_BYTES: u64 = 1 << 32;
 
 /// How a field's 64 raw bits are shown.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -252,9 +264,9 @@ impl<'a> RtLogger<'a> {
     }
 }
 
-/// Encodes one event record (variable length: 12 + 8 n bytes).
-pub fn encode_event(e: &Event, out: &mut impl Write) -> std::io::Result<()> {
-    let mut b = [0u8; 12 + 8 * MAX_ARGS];
+/// Appends one event frame (payload 12 + 8 n bytes).
+pub fn push_event(out: &mut Vec<u8>, e: &Event) {
+    let mut b = [0u8; MAX_EVENT_BYTES];
     b[..8].copy_from_slice(&e.ts_ns.to_le_bytes());
     b[8..10].copy_from_slice(&e.callsite.to_le_bytes());
     b[10] = e.n.min(MAX_ARGS as u8);
@@ -262,39 +274,44 @@ pub fn encode_event(e: &Event, out: &mut impl Write) -> std::io::Result<()> {
     for i in 0..n {
         b[12 + 8 * i..20 + 8 * i].copy_from_slice(&e.args[i].to_le_bytes());
     }
-    out.write_all(&b[..12 + 8 * n])
+    framing::push_frame(out, TYPE_EVENT, &b[..12 + 8 * n]);
 }
 
-/// Drains rings into a log file (lowest-priority task; may allocate).
-pub struct LogWriter<W: Write> {
-    out: W,
+/// The magic, run header and callsite table that open a log file.
+pub fn file_preamble(header: &RunHeader, out: &mut Vec<u8>) {
+    out.extend_from_slice(MAGIC);
+    framing::push_frame(out, TYPE_RUN_HEADER, &header.encode());
+    framing::push_frame(out, TYPE_CALLSITES, callsite_table_text().as_bytes());
+}
+
+/// Moves events from rings into file bytes and reports ring drops
+/// (lowest-priority task; may allocate).
+pub struct LogDrain {
     reported_drops: Vec<u64>,
 }
 
-impl<W: Write> LogWriter<W> {
-    /// Writes the header (magic + callsite table) and returns the writer.
-    pub fn new(mut out: W, rings: usize) -> std::io::Result<Self> {
-        out.write_all(MAGIC)?;
-        let table = callsite_table_text();
-        out.write_all(&(table.len() as u32).to_le_bytes())?;
-        out.write_all(table.as_bytes())?;
-        Ok(Self {
-            out,
+impl LogDrain {
+    /// A drain for `rings` rings.
+    pub fn new(rings: usize) -> Self {
+        Self {
             reported_drops: vec![0; rings],
-        })
+        }
     }
 
-    /// Moves every pending event of ring `ring` to the file; reports new drops.
+    /// Appends every pending event of ring `ring` to `out`, and a
+    /// [`id::DROPPED`] event when the ring's drop count grew; returns the
+    /// number of events appended.
     pub fn drain(
         &mut self,
         ring: usize,
         rx: &mut heapless::spsc::Consumer<'_, Event, RING_SLOTS>,
         dropped: &AtomicU64,
         now_ns: u64,
-    ) -> std::io::Result<usize> {
+        out: &mut Vec<u8>,
+    ) -> usize {
         let mut n = 0;
         while let Some(e) = rx.dequeue() {
-            encode_event(&e, &mut self.out)?;
+            push_event(out, &e);
             n += 1;
         }
         let d = dropped.load(Ordering::Relaxed);
@@ -307,20 +324,11 @@ impl<W: Write> LogWriter<W> {
                     n: 2,
                     args: [ring as u64, d, 0, 0],
                 };
-                encode_event(&e, &mut self.out)?;
+                push_event(out, &e);
+                n += 1;
             }
         }
-        Ok(n)
-    }
-
-    /// Flushes the underlying writer.
-    pub fn flush(&mut self) -> std::io::Result<()> {
-        self.out.flush()
-    }
-
-    /// Returns the underlying writer.
-    pub fn into_inner(self) -> W {
-        self.out
+        n
     }
 }
 
@@ -364,21 +372,19 @@ pub enum LogDecodeError {
         /// Cause.
         source: std::io::Error,
     },
-    /// Bad magic or header.
+    /// Not a log file, or a format version this build does not read.
+    #[error("log {path}: {source}")]
+    Magic {
+        /// File.
+        path: String,
+        /// What the magic says.
+        source: framing::MagicError,
+    },
+    /// The callsite table passed its checksum but cannot be parsed.
     #[error("log {path}: {reason}")]
     Header {
         /// File.
         path: String,
-        /// What is wrong.
-        reason: &'static str,
-    },
-    /// A record is cut short or names an unknown callsite.
-    #[error("log {path}: bad record at byte {offset}: {reason}")]
-    Record {
-        /// File.
-        path: String,
-        /// Offset of the record.
-        offset: usize,
         /// What is wrong.
         reason: &'static str,
     },
@@ -404,6 +410,20 @@ pub struct DecodedEvent {
     pub text: String,
 }
 
+/// One decoded log file.
+#[derive(Debug, Clone, Default)]
+pub struct DecodedLog {
+    /// The first run header found (`None` if it was damaged).
+    pub header: Option<RunHeader>,
+    /// The callsite table used (the file's, or this build's when the
+    /// file's was damaged).
+    pub callsites: Vec<DecodedCallsite>,
+    /// Every event that passed its checksum, in file order.
+    pub events: Vec<DecodedEvent>,
+    /// Regions skipped (corruption, a cut at the end).
+    pub damage: Vec<Damage>,
+}
+
 fn show(kind: Kind, raw: u64) -> String {
     match kind {
         Kind::U => raw.to_string(),
@@ -416,12 +436,10 @@ fn show(kind: Kind, raw: u64) -> String {
     }
 }
 
-/// Decodes a whole log file.
-pub fn decode_file(path: &std::path::Path) -> Result<Vec<DecodedEvent>, LogDecodeError> {
+/// Reads and decodes a log file (see [`decode`]).
+pub fn open_file(path: &std::path::Path) -> Result<DecodedLog, LogDecodeError> {
     let p = path.display().to_string();
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
+    let bytes = crate::telemetry::read_bounded(path, MAX_FILE_BYTES)
         .map_err(|source| LogDecodeError::Io {
             path: p.clone(),
             source,
@@ -429,20 +447,13 @@ pub fn decode_file(path: &std::path::Path) -> Result<Vec<DecodedEvent>, LogDecod
     decode(&bytes, &p)
 }
 
-/// Decodes log bytes (`origin` names them in errors).
-pub fn decode(bytes: &[u8], origin: &str) -> Result<Vec<DecodedEvent>, LogDecodeError> {
-    let header = |reason| LogDecodeError::Header {
-        path: origin.to_string(),
-        reason,
-    };
-    if bytes.len() < 12 || &bytes[..8] != MAGIC {
-        return Err(header("not a neat-rt log file (bad magic)"));
-    }
-    let tlen = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
-    let table = bytes
-        .get(12..12 + tlen)
-        .and_then(|t| std::str::from_utf8(t).ok())
-        .ok_or_else(|| header("callsite table cut short or not UTF-8"))?;
+/// Decodes a log file's good events (damage skipped; see [`open_file`] for
+/// what was skipped).
+pub fn decode_file(path: &std::path::Path) -> Result<Vec<DecodedEvent>, LogDecodeError> {
+    Ok(open_file(path)?.events)
+}
+
+fn parse_table(table: &str) -> Result<Vec<DecodedCallsite>, &'static str> {
     let mut sites = Vec::new();
     for line in table.lines() {
         let mut parts = line.split('\t');
@@ -455,14 +466,12 @@ pub fn decode(bytes: &[u8], origin: &str) -> Result<Vec<DecodedEvent>, LogDecode
             .split(',')
             .filter(|s| !s.is_empty())
         {
-            let (name, k) = fd
-                .rsplit_once(':')
-                .ok_or_else(|| header("bad field in callsite table"))?;
+            let (name, k) = fd.rsplit_once(':').ok_or("bad field in callsite table")?;
             let kind = k
                 .chars()
                 .next()
                 .and_then(Kind::from_code)
-                .ok_or_else(|| header("unknown field kind in callsite table"))?;
+                .ok_or("unknown field kind in callsite table")?;
             fields.push((name.to_string(), kind));
         }
         sites.push(DecodedCallsite {
@@ -471,57 +480,111 @@ pub fn decode(bytes: &[u8], origin: &str) -> Result<Vec<DecodedEvent>, LogDecode
             fields,
         });
     }
-    let mut out = Vec::new();
-    let mut o = 12 + tlen;
-    while o < bytes.len() {
-        let rec = |reason| LogDecodeError::Record {
-            path: origin.to_string(),
-            offset: o,
-            reason,
-        };
-        let head = bytes
-            .get(o..o + 12)
-            .ok_or_else(|| rec("record header cut short"))?;
-        let ts_ns = u64::from_le_bytes(head[..8].try_into().unwrap_or([0; 8]));
-        let callsite = u16::from_le_bytes([head[8], head[9]]);
-        let n = head[10] as usize;
-        if n > MAX_ARGS {
-            return Err(rec("too many fields"));
-        }
-        let body = bytes
-            .get(o + 12..o + 12 + 8 * n)
-            .ok_or_else(|| rec("record fields cut short"))?;
-        let mut args = [0u64; MAX_ARGS];
-        for (i, a) in args.iter_mut().enumerate().take(n) {
-            *a = u64::from_le_bytes(body[8 * i..8 * i + 8].try_into().unwrap_or([0; 8]));
-        }
-        let site = sites
-            .get(callsite as usize)
-            .ok_or_else(|| rec("unknown callsite id"))?;
-        let mut text = format!(
-            "{:>10}.{:06} {} {}",
-            ts_ns / 1_000_000_000,
-            (ts_ns % 1_000_000_000) / 1000,
-            site.level,
-            site.message
-        );
-        for (i, a) in args.iter().enumerate().take(n) {
-            match site.fields.get(i) {
-                Some((name, kind)) => text.push_str(&format!(" {name}={}", show(*kind, *a))),
-                None => text.push_str(&format!(" arg{i}={a}")),
-            }
-        }
-        out.push(DecodedEvent {
-            event: Event {
-                ts_ns,
-                callsite,
-                n: n as u8,
-                args,
-            },
-            text,
-        });
-        o += 12 + 8 * n;
+    Ok(sites)
+}
+
+fn max_len(t: u8) -> Option<usize> {
+    match t {
+        TYPE_RUN_HEADER => Some(RunHeader::SIZE),
+        TYPE_CALLSITES => Some(MAX_TABLE_BYTES),
+        TYPE_EVENT => Some(MAX_EVENT_BYTES),
+        _ => None,
     }
+}
+
+/// Decodes one event payload (`None` if its length and field count disagree).
+fn event_of(p: &[u8]) -> Option<Event> {
+    let head = p.get(..12)?;
+    let n = usize::from(head[10]);
+    if n > MAX_ARGS || p.len() != 12 + 8 * n {
+        return None;
+    }
+    let mut ts = [0u8; 8];
+    ts.copy_from_slice(&head[..8]);
+    let mut args = [0u64; MAX_ARGS];
+    for (i, a) in args.iter_mut().enumerate().take(n) {
+        let mut v = [0u8; 8];
+        v.copy_from_slice(&p[12 + 8 * i..20 + 8 * i]);
+        *a = u64::from_le_bytes(v);
+    }
+    Some(Event {
+        ts_ns: u64::from_le_bytes(ts),
+        callsite: u16::from_le_bytes([head[8], head[9]]),
+        n: n as u8,
+        args,
+    })
+}
+
+/// Formats one event with a callsite table.
+pub fn format_event(e: &Event, sites: &[DecodedCallsite]) -> String {
+    let mut text = format!(
+        "{:>10}.{:06} ",
+        e.ts_ns / 1_000_000_000,
+        (e.ts_ns % 1_000_000_000) / 1000
+    );
+    let site = sites.get(usize::from(e.callsite));
+    match site {
+        Some(s) => {
+            text.push(s.level);
+            text.push(' ');
+            text.push_str(&s.message);
+        }
+        None => text.push_str(&format!("? unknown callsite {}", e.callsite)),
+    }
+    for (i, a) in e.args.iter().enumerate().take(usize::from(e.n)) {
+        match site.and_then(|s| s.fields.get(i)) {
+            Some((name, kind)) => text.push_str(&format!(" {name}={}", show(*kind, *a))),
+            None => text.push_str(&format!(" arg{i}={a}")),
+        }
+    }
+    text
+}
+
+/// Decodes log bytes (`origin` names them in errors): every event frame
+/// that passes its checksum, the damaged regions listed. Fails only when the
+/// bytes are not a log file of this format or its table is malformed.
+pub fn decode(bytes: &[u8], origin: &str) -> Result<DecodedLog, LogDecodeError> {
+    let scan = framing::read(bytes, MAGIC, "log", &max_len).map_err(|source| {
+        LogDecodeError::Magic {
+            path: origin.to_string(),
+            source,
+        }
+    })?;
+    let mut out = DecodedLog {
+        damage: scan.damage,
+        ..Default::default()
+    };
+    let mut table: Option<Vec<DecodedCallsite>> = None;
+    let mut raw = Vec::with_capacity(scan.frames.len());
+    for f in &scan.frames {
+        match f.record_type {
+            TYPE_RUN_HEADER if out.header.is_none() => out.header = RunHeader::decode(f.payload),
+            TYPE_CALLSITES if table.is_none() => {
+                let text = std::str::from_utf8(f.payload).map_err(|_| LogDecodeError::Header {
+                    path: origin.to_string(),
+                    reason: "callsite table is not UTF-8",
+                })?;
+                table = Some(parse_table(text).map_err(|reason| LogDecodeError::Header {
+                    path: origin.to_string(),
+                    reason,
+                })?);
+            }
+            TYPE_EVENT => raw.extend(event_of(f.payload)),
+            _ => {}
+        }
+    }
+    let sites = match table {
+        Some(t) => t,
+        None => parse_table(&callsite_table_text()).unwrap_or_default(),
+    };
+    out.events = raw
+        .into_iter()
+        .map(|event| DecodedEvent {
+            text: format_event(&event, &sites),
+            event,
+        })
+        .collect();
+    out.callsites = sites;
     Ok(out)
 }
 
@@ -545,10 +608,11 @@ mod tests {
             log.log(3_000_000_000, id::OVERRUN, &[i, 10, 1]);
         }
         assert_eq!(dropped.load(Ordering::Relaxed), 3);
-        let mut w = LogWriter::new(Vec::new(), 1).unwrap();
-        w.drain(0, &mut rx, &dropped, 4_000_000_000).unwrap();
-        let bytes = w.into_inner();
-        let ev = decode(&bytes, "t").unwrap();
+        let mut bytes = Vec::new();
+        file_preamble(&RunHeader::default(), &mut bytes);
+        let mut w = LogDrain::new(1);
+        w.drain(0, &mut rx, &dropped, 4_000_000_000, &mut bytes);
+        let ev = decode(&bytes, "t").unwrap().events;
         assert_eq!(ev.len(), RING_SLOTS - 1 + 1);
         assert!(
             ev[0]
@@ -561,14 +625,13 @@ mod tests {
         let last = ev.last().unwrap();
         assert_eq!(last.event.callsite, id::DROPPED);
         assert!(last.text.contains("dropped_total=3"), "{}", last.text);
-        // Cut files are refused with the offset.
-        assert!(matches!(
-            decode(&bytes[..bytes.len() - 3], "t"),
-            Err(LogDecodeError::Record { .. })
-        ));
+        // A cut file keeps every event before the cut and reports the cut.
+        let cut = decode(&bytes[..bytes.len() - 3], "t").unwrap();
+        assert_eq!(cut.events.len(), ev.len() - 1);
+        assert_eq!(cut.damage[0].kind, framing::DamageKind::Cut);
         assert!(matches!(
             decode(b"garbage-file", "t"),
-            Err(LogDecodeError::Header { .. })
+            Err(LogDecodeError::Magic { .. })
         ));
     }
 

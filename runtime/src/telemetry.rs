@@ -1,15 +1,18 @@
 //! Per-tick telemetry: one fixed-size binary record per control tick (stage
 //! timestamps, latencies, inputs, outputs, state, faults), pushed by the
 //! control task into an SPSC ring and written to a file by the lowest-priority
-//! task. The file is `MAGIC` followed by records of [`TickRecord::SIZE`]
-//! little-endian bytes; `neat-rt report` reads it.
+//! task. The file is `MAGIC` followed by [`crate::framing`] frames: a
+//! [`RunHeader`] and then one frame per record of [`TickRecord::SIZE`]
+//! little-endian bytes; `neat-rt report` and `neat-rt log export` read it.
 
 use crate::faults::Faults;
+use crate::framing::{self, Damage, RunHeader, TYPE_RUN_HEADER};
 use crate::supervisor::State;
-use std::io::{Read, Write};
 
 /// File magic of a telemetry file (8 bytes, includes the format version).
-pub const MAGIC: &[u8; 8] = b"NRTTEL01";
+pub const MAGIC: &[u8; 8] = b"NRTTEL02";
+/// Record type of a [`TickRecord`] frame.
+pub const TYPE_TICK: u8 = 2;
 
 /// One control tick. `Copy`, fixed size, no heap.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -169,62 +172,109 @@ pub enum TelemetryError {
         /// Cause.
         source: std::io::Error,
     },
-    /// Not a telemetry file.
-    #[error("telemetry {path}: not a neat-rt telemetry file (bad magic)")]
+    /// Not a telemetry file, or a format version this build does not read.
+    #[error("telemetry {path}: {source}")]
     BadMagic {
         /// File.
         path: String,
-    },
-    /// The file ends inside a record.
-    #[error("telemetry {path}: truncated record at byte {offset}")]
-    Truncated {
-        /// File.
-        path: String,
-        /// Offset of the partial record.
-        offset: usize,
+        /// What the magic says.
+        source: framing::MagicError,
     },
 }
 
-/// Writes the file header.
-pub fn write_header(w: &mut impl Write) -> std::io::Result<()> {
-    w.write_all(MAGIC)
+/// Largest telemetry file read (bytes); the recorder rotates far below it.
+pub const MAX_FILE_BYTES: u64 = 1 << 32;
+
+/// One decoded telemetry file.
+#[derive(Debug, Clone, Default)]
+pub struct TelemetryFile {
+    /// The first run header found (`None` if it was damaged).
+    pub header: Option<RunHeader>,
+    /// Every record that passed its checksum, in file order.
+    pub records: Vec<TickRecord>,
+    /// Regions skipped (corruption, a cut at the end).
+    pub damage: Vec<Damage>,
 }
 
-/// Appends one record.
-pub fn write_record(w: &mut impl Write, r: &TickRecord) -> std::io::Result<()> {
-    w.write_all(&r.encode())
+fn max_len(t: u8) -> Option<usize> {
+    match t {
+        TYPE_RUN_HEADER => Some(RunHeader::SIZE),
+        TYPE_TICK => Some(TickRecord::SIZE),
+        _ => None,
+    }
 }
 
-/// Reads a whole telemetry file.
-pub fn read_file(path: &std::path::Path) -> Result<Vec<TickRecord>, TelemetryError> {
+/// The magic and run header that open a telemetry file.
+pub fn file_preamble(header: &RunHeader, out: &mut Vec<u8>) {
+    out.extend_from_slice(MAGIC);
+    framing::push_frame(out, TYPE_RUN_HEADER, &header.encode());
+}
+
+/// Appends one record frame.
+pub fn push_record(out: &mut Vec<u8>, r: &TickRecord) {
+    framing::push_frame(out, TYPE_TICK, &r.encode());
+}
+
+/// Reads a file's bytes, refusing one over `limit` bytes before allocating.
+pub(crate) fn read_bounded(path: &std::path::Path, limit: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let f = std::fs::File::open(path)?;
+    let len = f.metadata()?.len();
+    if len > limit {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("{len} bytes is more than the {limit}-byte limit"),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    f.take(limit).read_to_end(&mut bytes)?;
+    Ok(bytes)
+}
+
+/// Reads and decodes a telemetry file (see [`parse`]).
+pub fn open_file(path: &std::path::Path) -> Result<TelemetryFile, TelemetryError> {
     let p = path.display().to_string();
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|source| TelemetryError::Io {
-            path: p.clone(),
-            source,
-        })?;
+    let bytes = read_bounded(path, MAX_FILE_BYTES).map_err(|source| TelemetryError::Io {
+        path: p.clone(),
+        source,
+    })?;
     parse(&bytes, &p)
 }
 
-/// Parses telemetry bytes (`origin` names them in errors).
-pub fn parse(bytes: &[u8], origin: &str) -> Result<Vec<TickRecord>, TelemetryError> {
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(TelemetryError::BadMagic {
+/// Reads a telemetry file's good records (damage skipped; see [`open_file`]
+/// for what was skipped).
+pub fn read_file(path: &std::path::Path) -> Result<Vec<TickRecord>, TelemetryError> {
+    Ok(open_file(path)?.records)
+}
+
+/// Decodes telemetry bytes (`origin` names them in errors): every frame
+/// that passes its checksum, the damaged regions listed. Fails only when the
+/// bytes are not a telemetry file of this format.
+pub fn parse(bytes: &[u8], origin: &str) -> Result<TelemetryFile, TelemetryError> {
+    let scan = framing::read(bytes, MAGIC, "telemetry", &max_len).map_err(|source| {
+        TelemetryError::BadMagic {
             path: origin.to_string(),
-        });
-    }
-    let body = &bytes[MAGIC.len()..];
-    let mut out = Vec::with_capacity(body.len() / TickRecord::SIZE);
-    for (i, chunk) in body.chunks(TickRecord::SIZE).enumerate() {
-        let Ok(arr) = <&[u8; TickRecord::SIZE]>::try_from(chunk) else {
-            return Err(TelemetryError::Truncated {
-                path: origin.to_string(),
-                offset: MAGIC.len() + i * TickRecord::SIZE,
-            });
-        };
-        out.push(TickRecord::decode(arr));
+            source,
+        }
+    })?;
+    let mut out = TelemetryFile {
+        records: Vec::with_capacity(scan.frames.len()),
+        damage: scan.damage,
+        ..Default::default()
+    };
+    for f in scan.frames {
+        match f.record_type {
+            TYPE_TICK => {
+                if let Ok(arr) = <&[u8; TickRecord::SIZE]>::try_from(f.payload) {
+                    out.records.push(TickRecord::decode(arr));
+                }
+            }
+            _ => {
+                if out.header.is_none() {
+                    out.header = RunHeader::decode(f.payload);
+                }
+            }
+        }
     }
     Ok(out)
 }
@@ -263,18 +313,24 @@ mod tests {
         );
         assert_eq!(d.wake_latency_ns(), 50);
         assert_eq!(d.state(), Some(State::SafeStop));
+        let h = RunHeader {
+            segment: 1,
+            ..Default::default()
+        };
         let mut buf = Vec::new();
-        write_header(&mut buf).unwrap();
-        write_record(&mut buf, &r).unwrap();
-        write_record(&mut buf, &r).unwrap();
-        assert_eq!(parse(&buf, "t").unwrap().len(), 2);
-        assert!(matches!(
-            parse(&buf[..buf.len() - 1], "t"),
-            Err(TelemetryError::Truncated { .. })
-        ));
+        file_preamble(&h, &mut buf);
+        push_record(&mut buf, &r);
+        push_record(&mut buf, &r);
+        let f = parse(&buf, "t").unwrap();
+        assert_eq!((f.records.len(), f.header, f.damage.len()), (2, Some(h), 0));
+        let f = parse(&buf[..buf.len() - 1], "t").unwrap();
+        assert_eq!(f.records.len(), 1);
+        assert_eq!(f.damage[0].kind, framing::DamageKind::Cut);
         assert!(matches!(
             parse(b"nope", "t"),
             Err(TelemetryError::BadMagic { .. })
         ));
+        let e = parse(b"NRTTEL01rest", "t").unwrap_err().to_string();
+        assert!(e.contains("format version 01"), "{e}");
     }
 }

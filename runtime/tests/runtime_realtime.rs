@@ -81,6 +81,7 @@ fn realtime_run_on_virtual_bus() {
         max_ticks: Some(150),
         telemetry_path: Some(dir.join("telemetry.bin")),
         log_path: Some(dir.join("rt.log")),
+        recording: Default::default(),
     };
     let b2 = bus.clone();
     let summary = realtime::run(&opts, move || Ok(b2.open(&[], true)), perception).unwrap();
@@ -89,7 +90,7 @@ fn realtime_run_on_virtual_bus() {
     vthread.join().unwrap();
 
     assert_eq!(summary.ticks, 150 + 4);
-    assert_eq!(summary.wake_latency_ns.len() as u64, summary.ticks);
+    assert_eq!(summary.wake_latency.count(), summary.ticks);
     assert_eq!(summary.cpu_latency_held_us, None);
     assert!(summary.perception_frames > 5, "{summary:?}");
     assert!(summary.rx_events > 100, "{summary:?}");

@@ -164,7 +164,8 @@ pub struct Stats {
 }
 
 impl Stats {
-    /// Nearest-rank percentiles of `v` (sorted in place); zeros when empty.
+    /// Nearest-rank percentiles of `v` (sorted in place; the definition of
+    /// `neat_runtime::stats`); zeros when empty.
     fn of(v: &mut [f64]) -> Stats {
         if v.is_empty() {
             return Stats {
@@ -177,8 +178,7 @@ impl Stats {
         }
         v.sort_by(f64::total_cmp);
         let q = |p: f64| {
-            let n = v.len();
-            let rank = ((p * n as f64).ceil() as usize).clamp(1, n);
+            let rank = neat_runtime::stats::nearest_rank(v.len(), p);
             v[rank - 1]
         };
         Stats {
@@ -1197,6 +1197,11 @@ mod tests {
             (1.0, 50.0, 99.0, 100.0, 100.0)
         );
         assert_eq!(Stats::of(&mut []).max, 0.0);
+        // Even count: the lower middle sample, as `neat-rt run` reports it.
+        let s = Stats::of(&mut [4.0, 1.0, 3.0, 2.0]);
+        assert_eq!((s.min, s.p50, s.p99, s.max), (1.0, 2.0, 4.0, 4.0));
+        let run = neat_runtime::stats::percentiles(&[4, 1, 3, 2]);
+        assert_eq!(run[1] as f64, s.p50);
     }
 
     #[test]

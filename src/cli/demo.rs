@@ -156,6 +156,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.logging.telemetry = Some(args.out.join("telemetry.bin"));
     cfg.logging.log = Some(args.out.join("rt.log"));
     cfg.validate()?;
+    neat_runtime::recorder::preflight(&cfg.logging)?;
     let ticks = (args.seconds * 1e3 / cfg.control.period_ms) as u64;
     let mut opts = super::run::options_from_config(&cfg, controller, Some(ticks));
     opts.perception_min_period_ns = 50_000_000;

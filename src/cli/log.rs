@@ -1,5 +1,8 @@
 //! `neat-rt log decode FILE`: prints a binary real-time log as text.
+//! `neat-rt log export --format mcap|csv|json`: a run's telemetry and log for
+//! Foxglove (MCAP), PlotJuggler (CSV) or scripts (JSON Lines).
 
+use crate::logexport;
 use std::path::PathBuf;
 
 /// Arguments of `neat-rt log`.
@@ -9,26 +12,105 @@ pub struct Args {
     command: LogCommand,
 }
 
+/// Output format of `neat-rt log export`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// MCAP with JSON-schema channels (Foxglove, `mcap` tools).
+    Mcap,
+    /// CSV, one row per tick (and `<out>.events.csv` for log events).
+    Csv,
+    /// JSON Lines, one message per line with its topic.
+    Json,
+}
+
 #[derive(clap::Subcommand)]
 enum LogCommand {
     /// Decode a binary log written by `neat-rt run` (`[logging] log = ...`).
     Decode {
-        /// The log file.
+        /// The log file (or the configured path linking to the newest).
         file: PathBuf,
     },
+    /// Export a run's telemetry and log: topics /neat/telemetry,
+    /// /neat/actuation, /neat/perception, /neat/state, /neat/events.
+    Export {
+        /// Output format.
+        #[arg(long, value_enum)]
+        format: Format,
+        /// Telemetry file (`[logging] telemetry`); every file of its run is read.
+        #[arg(long)]
+        telemetry: Option<PathBuf>,
+        /// Log file (`[logging] log`); every file of its run is read.
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn warn_damage(warnings: &[String]) {
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
 }
 
 /// Runs `neat-rt log`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
         LogCommand::Decode { file } => {
-            let events = neat_runtime::rtlog::decode_file(&file)?;
+            let log = neat_runtime::rtlog::open_file(&file)?;
+            let warnings: Vec<String> = log
+                .damage
+                .iter()
+                .map(|d| format!("log {}: {d}", file.display()))
+                .collect();
             use std::io::Write;
             let mut out = std::io::BufWriter::new(std::io::stdout().lock());
-            for e in &events {
+            for e in &log.events {
                 writeln!(out, "{}", e.text)?;
             }
             out.flush()?;
+            warn_damage(&warnings);
+            Ok(())
+        }
+        LogCommand::Export {
+            format,
+            telemetry,
+            log,
+            out,
+        } => {
+            if telemetry.is_none() && log.is_none() {
+                anyhow::bail!("log export needs --telemetry FILE, --log FILE or both");
+            }
+            let mut rec = logexport::Recording::default();
+            if let Some(t) = &telemetry {
+                logexport::load_telemetry(t, &mut rec)?;
+            }
+            if let Some(l) = &log {
+                logexport::load_log(l, &mut rec)?;
+            }
+            warn_damage(&rec.warnings);
+            match format {
+                Format::Mcap => {
+                    let n = logexport::write_mcap(&rec, &out)?;
+                    println!("wrote {} ({n} messages)", out.display());
+                }
+                Format::Json => {
+                    let n = logexport::write_json(&rec, &out)?;
+                    println!("wrote {} ({n} messages)", out.display());
+                }
+                Format::Csv => {
+                    for f in logexport::write_csv(&rec, &out)? {
+                        println!("wrote {}", f.display());
+                    }
+                }
+            }
+            println!(
+                "{} ticks, {} log events from {} files",
+                rec.ticks.len(),
+                rec.events.len(),
+                rec.files.len()
+            );
             Ok(())
         }
     }

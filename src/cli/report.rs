@@ -6,14 +6,15 @@
 //! without labels and a warning says so.
 
 use anyhow::Context;
-use neat_runtime::telemetry::{self, TickRecord};
+use neat_runtime::telemetry::TickRecord;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `neat-rt report`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Telemetry file written by `neat-rt run` (`[logging] telemetry = ...`).
+    /// Telemetry file written by `neat-rt run` (`[logging] telemetry = ...`;
+    /// every file of its run is read).
     pub file: PathBuf,
     /// Output directory for the PNGs.
     #[arg(long)]
@@ -182,8 +183,8 @@ fn traces(
 pub fn summary(recs: &[TickRecord]) -> String {
     let lat: Vec<u64> = recs.iter().map(|r| r.wake_latency_ns()).collect();
     let comp: Vec<u64> = recs.iter().map(|r| r.compute_ns()).collect();
-    let [a, b, c, d, e] = neat_runtime::realtime::percentiles(&lat);
-    let [f, g, h, i, j] = neat_runtime::realtime::percentiles(&comp);
+    let [a, b, c, d, e] = neat_runtime::stats::percentiles(&lat);
+    let [f, g, h, i, j] = neat_runtime::stats::percentiles(&comp);
     let mut faults = neat_runtime::Faults::NONE;
     for r in recs {
         faults.insert(r.faults);
@@ -259,7 +260,12 @@ pub fn write_report(recs: &[TickRecord], out: &Path) -> anyhow::Result<Vec<PathB
 
 /// Runs `neat-rt report`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let recs = telemetry::read_file(&args.file)?;
+    let mut rec = crate::logexport::Recording::default();
+    crate::logexport::load_telemetry(&args.file, &mut rec)?;
+    for w in &rec.warnings {
+        eprintln!("warning: {w}");
+    }
+    let recs: Vec<TickRecord> = rec.ticks.into_iter().map(|t| t.rec).collect();
     let files = write_report(&recs, &args.out)?;
     print!("{}", summary(&recs));
     for f in files {

@@ -182,12 +182,13 @@ pub fn options_from_config(
         max_ticks: ticks,
         telemetry_path: cfg.logging.telemetry.clone(),
         log_path: cfg.logging.log.clone(),
+        recording: neat_runtime::recorder::RecordingOptions::from_config(&cfg.logging),
     }
 }
 
 /// Prints a run summary.
 pub fn print_summary(s: &RunSummary, period_ns: u64) {
-    let [min, p50, p99, p999, max] = realtime::percentiles(&s.wake_latency_ns);
+    let [min, p50, p99, p999, max] = s.wake_latency.percentiles();
     let secs = s.elapsed_ns as f64 * 1e-9;
     println!(
         "ticks              {} in {:.2} s ({:.1} Hz; period {} ms)",
@@ -232,6 +233,24 @@ pub fn print_summary(s: &RunSummary, period_ns: u64) {
         None => println!("cpu wake-up bound  none held"),
     }
     println!("log events dropped {}", s.log_dropped);
+    print_recorder(&s.recorder);
+}
+
+/// Prints what the flight recorder wrote.
+pub fn print_recorder(r: &neat_runtime::recorder::RecorderStats) {
+    let show = |p: &Option<PathBuf>| p.as_ref().map_or("none".into(), |p| p.display().to_string());
+    println!("telemetry file     {}", show(&r.telemetry_file));
+    println!("log file           {}", show(&r.log_file));
+    println!(
+        "recorded           {} bytes in {} files ({} old removed, {} syncs)",
+        r.bytes_written, r.files_opened, r.files_removed, r.syncs
+    );
+    println!(
+        "log degraded       {} (write errors {}, records lost {})",
+        if r.log_degraded { "yes" } else { "no" },
+        r.write_errors,
+        r.records_lost
+    );
 }
 
 /// Runs `neat-rt run`.
@@ -244,6 +263,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => RuntimeConfig::from_file(p)?,
         None => anyhow::bail!("`--config FILE` is required (see `neat-rt run --print-config`)"),
     };
+    neat_runtime::recorder::preflight(&cfg.logging)?;
     let (src, controller) = perception_from_config(&cfg)?;
     let opts = options_from_config(&cfg, controller, args.ticks);
     realtime::install_signal_handlers().context("installing SIGINT/SIGTERM handlers")?;
