@@ -54,7 +54,8 @@ pub fn load_telemetry(file: &Path, into: &mut Recording) -> anyhow::Result<()> {
         into.ticks
             .extend(f.records.into_iter().map(|rec| Tick { rec, anchor }));
         for d in f.damage {
-            into.warnings.push(format!("telemetry {}: {d}", p.display()));
+            into.warnings
+                .push(format!("telemetry {}: {d}", p.display()));
         }
         into.files.push(p);
     }
@@ -317,7 +318,8 @@ pub fn messages(r: &Recording) -> Vec<Message> {
             }),
         ));
         let st = |i: usize| state_name(args.get(i).copied().unwrap_or(255) as u8);
-        let ft = |i: usize| neat_runtime::Faults(args.get(i).copied().unwrap_or(0) as u32).to_string();
+        let ft =
+            |i: usize| neat_runtime::Faults(args.get(i).copied().unwrap_or(0) as u32).to_string();
         let change = match ev.callsite {
             rtlog::id::STATE => Some(json!({
                 "change": "state", "from": st(0), "to": st(1), "faults": ft(2), "previous_faults": "",
@@ -471,7 +473,9 @@ pub fn write_csv(r: &Recording, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
         writeln!(w, "t_utc_s,t_mono_s,level,callsite,text")?;
         for e in &r.events {
             let t = e.ev.event.ts_ns;
-            let utc = e.anchor.map_or(String::new(), |a| secs(a.to_realtime_ns(t)));
+            let utc = e
+                .anchor
+                .map_or(String::new(), |a| secs(a.to_realtime_ns(t)));
             let level = e.site.as_ref().map_or('?', |s| s.level);
             writeln!(
                 w,

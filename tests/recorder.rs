@@ -124,7 +124,10 @@ fn kill_9_at_a_random_moment_loses_at_most_two_periods() {
         lost.push((behind_ns / period_ns, behind_ns as f64 / 1e6));
         // The log decodes too (its tail may be cut).
         let log = neat_runtime::rtlog::open_file(&dir.path().join("rt.log")).unwrap();
-        assert!(log.events.iter().any(|e| e.text.contains("runtime started")));
+        assert!(log
+            .events
+            .iter()
+            .any(|e| e.text.contains("runtime started")));
     }
     println!("kill -9: (ticks lost, ms from the last tick on disk to the kill) {lost:?}");
 }
@@ -158,7 +161,13 @@ fn a_full_disk_degrades_the_log_but_not_the_run() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     let ticks: u64 = stdout
         .lines()
-        .find_map(|l| l.strip_prefix("ticks")?.split_whitespace().next()?.parse().ok())
+        .find_map(|l| {
+            l.strip_prefix("ticks")?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
         .unwrap_or(0);
     assert!(ticks >= 150, "the run went on: {stdout}");
     assert!(stdout.contains("log degraded       yes"), "{stdout}");
@@ -178,7 +187,11 @@ fn every_run_writes_new_files_and_the_path_links_the_newest() {
     let cfg = config(dir.path(), 20, "");
     for _ in 0..2 {
         let out = run_ticks(&cfg, 5);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         // Distinct stamps: runs start at least a second apart.
         std::thread::sleep(Duration::from_millis(1100));
     }
@@ -250,7 +263,11 @@ fn mcap_export_reads_back_in_the_python_mcap_package() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config(dir.path(), 20, "");
     let out = run_ticks(&cfg, 60);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let (tel, log) = (dir.path().join("telemetry.bin"), dir.path().join("rt.log"));
     let mcap = dir.path().join("run.mcap");
     let exp = neat_rt()
@@ -262,7 +279,11 @@ fn mcap_export_reads_back_in_the_python_mcap_package() {
         .arg(&mcap)
         .output()
         .unwrap();
-    assert!(exp.status.success(), "{}", String::from_utf8_lossy(&exp.stderr));
+    assert!(
+        exp.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exp.stderr)
+    );
     let py = Command::new("python3")
         .args(["-c", READ_MCAP])
         .arg(&mcap)
@@ -278,9 +299,19 @@ fn mcap_export_reads_back_in_the_python_mcap_package() {
     let events = neat_runtime::rtlog::decode_file(&log).unwrap();
     let changes = events
         .iter()
-        .filter(|e| [neat_runtime::rtlog::id::STATE, neat_runtime::rtlog::id::FAULTS].contains(&e.event.callsite))
+        .filter(|e| {
+            [
+                neat_runtime::rtlog::id::STATE,
+                neat_runtime::rtlog::id::FAULTS,
+            ]
+            .contains(&e.event.callsite)
+        })
         .count();
-    let mut seqs: Vec<u64> = recs.iter().map(|r| r.perception_seq).filter(|s| *s != 0).collect();
+    let mut seqs: Vec<u64> = recs
+        .iter()
+        .map(|r| r.perception_seq)
+        .filter(|s| *s != 0)
+        .collect();
     seqs.dedup();
     let c = &got["counts"];
     assert_eq!(c["/neat/telemetry"], recs.len(), "{got}");
@@ -311,7 +342,11 @@ fn mcap_export_reads_back_in_the_python_mcap_package() {
         .arg(&csv)
         .output()
         .unwrap();
-    assert!(exp.status.success(), "{}", String::from_utf8_lossy(&exp.stderr));
+    assert!(
+        exp.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exp.stderr)
+    );
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -330,7 +365,11 @@ fn mcap_export_reads_back_in_the_python_mcap_package() {
         .arg(&json)
         .output()
         .unwrap();
-    assert!(exp.status.success(), "{}", String::from_utf8_lossy(&exp.stderr));
+    assert!(
+        exp.status.success(),
+        "{}",
+        String::from_utf8_lossy(&exp.stderr)
+    );
     let n = std::fs::read_to_string(&json).unwrap().lines().count();
     assert_eq!(n, 2 * recs.len() + seqs.len());
 }
@@ -381,6 +420,9 @@ fn rss_stays_flat_over_a_long_run() {
         steady.iter().min().copied().unwrap_or(0),
         steady.iter().max().copied().unwrap_or(0),
     );
-    assert!(hi - lo <= 1024, "RSS grew from {lo} to {hi} kB: {samples:?}");
+    assert!(
+        hi - lo <= 1024,
+        "RSS grew from {lo} to {hi} kB: {samples:?}"
+    );
     assert!(stream_files(&dir.path().join("telemetry.bin")).len() <= 3);
 }

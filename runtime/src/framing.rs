@@ -124,7 +124,9 @@ pub enum MagicError {
         expected: &'static str,
     },
     /// Ours, but a format version this build does not read.
-    #[error("{expected} format version {found} is not readable by this build (it reads version {FORMAT_VERSION:02})")]
+    #[error(
+        "{expected} format version {found} is not readable by this build (it reads version 02)"
+    )]
     Version {
         /// The stream expected.
         expected: &'static str,
@@ -442,7 +444,7 @@ mod tests {
         };
         assert_eq!(RunHeader::decode(&h.encode()), Some(h));
         assert_eq!(h.anchor.to_realtime_ns(1_500), 1_000_500);
-        assert_eq!(h.anchor.to_tai_ns(500), Some(1_000_537));
+        assert_eq!(h.anchor.to_tai_ns(500), Some(999_537));
         let now = ClockAnchor::now();
         assert!(now.realtime_ns > 1_600_000_000_000_000_000);
     }

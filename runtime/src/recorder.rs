@@ -125,19 +125,19 @@ pub struct RecorderStats {
 /// log at the same file, a directory, or a directory that cannot be
 /// created or written. The error names the `[logging]` key.
 pub fn preflight(l: &LoggingSection) -> Result<(), RuntimeConfigError> {
-    let bad = |key: &str, path: &Path, why: String, reason: &'static str| {
-        RuntimeConfigError::Invalid {
+    let bad =
+        |key: &str, path: &Path, why: String, reason: &'static str| RuntimeConfigError::Invalid {
             field: key.to_string(),
             value: format!("{} ({why})", path.display()),
             reason,
-        }
-    };
+        };
     let resolve = |p: &Path| {
         let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-        match (abs.parent(), abs.file_name()) {
-            (Some(d), Some(n)) => d.canonicalize().map(|d| d.join(n)).unwrap_or(abs.clone()),
-            _ => abs,
-        }
+        let real = match (abs.parent(), abs.file_name()) {
+            (Some(d), Some(n)) => d.canonicalize().ok().map(|d| d.join(n)),
+            _ => None,
+        };
+        real.unwrap_or(abs)
     };
     if let (Some(t), Some(g)) = (&l.telemetry, &l.log) {
         if resolve(t) == resolve(g) {
@@ -155,9 +155,8 @@ pub fn preflight(l: &LoggingSection) -> Result<(), RuntimeConfigError> {
             return Err(bad(key, p, "a directory".into(), "must name a file"));
         }
         let dir = parent_dir(p);
-        std::fs::create_dir_all(&dir).map_err(|e| {
-            bad(key, p, e.to_string(), "its directory cannot be created")
-        })?;
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| bad(key, p, e.to_string(), "its directory cannot be created"))?;
         let probe = dir.join(format!(".neat-rt-probe-{}", std::process::id()));
         match std::fs::OpenOptions::new()
             .write(true)
@@ -214,9 +213,13 @@ pub fn parse_segment_name(name: &str, stem: &str, ext: &str) -> Option<(String, 
     let mut parts = rest.split('-');
     let (stamp, pid, seg) = (parts.next()?, parts.next()?, parts.next()?);
     let stamp_ok = stamp.len() == 16
+        && stamp.is_ascii()
         && stamp.as_bytes()[8] == b'T'
         && stamp.ends_with('Z')
-        && stamp[..8].bytes().chain(stamp[9..15].bytes()).all(|b| b.is_ascii_digit());
+        && stamp[..8]
+            .bytes()
+            .chain(stamp[9..15].bytes())
+            .all(|b| b.is_ascii_digit());
     if parts.next().is_some() || !stamp_ok || seg.len() != 4 {
         return None;
     }
@@ -335,7 +338,9 @@ impl Sink {
             .map_or(0, |d| d.as_nanos() as u64);
         let stamp = utc_stamp(mtime_ns);
         for n in 0..10_000u32 {
-            let p = self.dir.join(segment_name(&self.stem, &self.ext, &stamp, 0, n));
+            let p = self
+                .dir
+                .join(segment_name(&self.stem, &self.ext, &stamp, 0, n));
             if !p.exists() {
                 return std::fs::rename(&self.configured, p);
             }
@@ -346,27 +351,7 @@ impl Sink {
     fn open_segment(&mut self, opts: &RecordingOptions, st: &mut RecorderStats, h: &Health) {
         let name = segment_name(&self.stem, &self.ext, &self.stamp, self.pid, self.segment);
         let path = self.dir.join(&name);
-        let opened = (|| -> std::io::Result<std::fs::File> {
-            if self.segment == 0 {
-                self.keep_existing()?;
-            }
-            let mut f = std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(&path)?;
-            self.scratch.clear();
-            let header = RunHeader {
-                format_version: FORMAT_VERSION,
-                segment: self.segment,
-                pid: self.pid,
-                run_started_realtime_ns: self.run_started_realtime_ns,
-                anchor: ClockAnchor::now(),
-            };
-            (self.write_preamble)(&header, &mut self.scratch);
-            f.write_all(&self.scratch)?;
-            Ok(f)
-        })();
-        match opened {
+        match self.create(&path) {
             Ok(f) => {
                 self.bytes = self.scratch.len() as u64;
                 self.preamble_len = self.bytes;
@@ -394,11 +379,32 @@ impl Sink {
         }
     }
 
+    /// Creates a segment file (never an existing one) and writes its preamble.
+    fn create(&mut self, path: &Path) -> std::io::Result<std::fs::File> {
+        if self.segment == 0 {
+            self.keep_existing()?;
+        }
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)?;
+        self.scratch.clear();
+        let header = RunHeader {
+            format_version: FORMAT_VERSION,
+            segment: self.segment,
+            pid: self.pid,
+            run_started_realtime_ns: self.run_started_realtime_ns,
+            anchor: ClockAnchor::now(),
+        };
+        (self.write_preamble)(&header, &mut self.scratch);
+        f.write_all(&self.scratch)?;
+        Ok(f)
+    }
+
     fn link_to(&self, name: &str) -> std::io::Result<()> {
-        let tmp = self.dir.join(format!(
-            ".{}{}.link-{}",
-            self.stem, self.ext, self.pid
-        ));
+        let tmp = self
+            .dir
+            .join(format!(".{}{}.link-{}", self.stem, self.ext, self.pid));
         let _ = std::fs::remove_file(&tmp);
         std::os::unix::fs::symlink(name, &tmp)?;
         std::fs::rename(&tmp, &self.configured)
@@ -517,16 +523,16 @@ pub(crate) struct RecorderOut {
 /// The recorder task: drains every [`DRAIN_PERIOD_MS`] until the control
 /// task is done, then once more, syncs and returns the run statistics.
 pub(crate) fn recorder_task(
-    telemetry: Option<&Path>,
-    log: Option<&Path>,
+    telemetry_path: Option<&Path>,
+    log_path: Option<&Path>,
     opts: &RecordingOptions,
     io: Inputs<'_, '_>,
 ) -> RecorderOut {
     // SAFETY: plain syscall; lowers this thread's priority only.
     unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 10) };
     let started = ClockAnchor::now().realtime_ns;
-    let mut tsink = telemetry.map(|p| Sink::new(p, started, telemetry::file_preamble));
-    let mut lsink = log.map(|p| Sink::new(p, started, rtlog::file_preamble));
+    let mut tsink = telemetry_path.map(|p| Sink::new(p, started, telemetry::file_preamble));
+    let mut lsink = log_path.map(|p| Sink::new(p, started, rtlog::file_preamble));
     let mut out = RecorderOut::default();
     let mut drain = LogDrain::new(2);
     let mut tbuf: Vec<u8> = Vec::with_capacity(TELEMETRY_SLOTS * 160);
@@ -592,7 +598,10 @@ mod tests {
         );
         // Another stream's or a foreign file never matches.
         assert_eq!(parse_segment_name(&n, "tele", ".bin"), None);
-        assert_eq!(parse_segment_name("telemetry-x-1-0001.bin", "telemetry", ".bin"), None);
+        assert_eq!(
+            parse_segment_name("telemetry-x-1-0001.bin", "telemetry", ".bin"),
+            None
+        );
         assert_eq!(parse_segment_name(&n, "telemetry", ".log"), None);
     }
 
@@ -612,7 +621,13 @@ mod tests {
         let mut sink = Sink::new(&link, now, telemetry::file_preamble);
         for i in 0..40u64 {
             let mut b = Vec::new();
-            telemetry::push_record(&mut b, &TickRecord { tick: i, ..Default::default() });
+            telemetry::push_record(
+                &mut b,
+                &TickRecord {
+                    tick: i,
+                    ..Default::default()
+                },
+            );
             sink.write(&b, 1, &opts, &mut st, &h);
         }
         sink.sync(&mut st, &h);
@@ -646,7 +661,10 @@ mod tests {
             ..Default::default()
         };
         let e = preflight(&same).unwrap_err().to_string();
-        assert!(e.contains("logging.log") && e.contains("different files"), "{e}");
+        assert!(
+            e.contains("logging.log") && e.contains("different files"),
+            "{e}"
+        );
         let file = dir.path().join("plain");
         std::fs::write(&file, b"").unwrap();
         let under_file = LoggingSection {

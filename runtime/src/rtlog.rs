@@ -439,11 +439,12 @@ fn show(kind: Kind, raw: u64) -> String {
 /// Reads and decodes a log file (see [`decode`]).
 pub fn open_file(path: &std::path::Path) -> Result<DecodedLog, LogDecodeError> {
     let p = path.display().to_string();
-    let bytes = crate::telemetry::read_bounded(path, MAX_FILE_BYTES)
-        .map_err(|source| LogDecodeError::Io {
+    let bytes = crate::telemetry::read_bounded(path, MAX_FILE_BYTES).map_err(|source| {
+        LogDecodeError::Io {
             path: p.clone(),
             source,
-        })?;
+        }
+    })?;
     decode(&bytes, &p)
 }
 
@@ -544,12 +545,11 @@ pub fn format_event(e: &Event, sites: &[DecodedCallsite]) -> String {
 /// that passes its checksum, the damaged regions listed. Fails only when the
 /// bytes are not a log file of this format or its table is malformed.
 pub fn decode(bytes: &[u8], origin: &str) -> Result<DecodedLog, LogDecodeError> {
-    let scan = framing::read(bytes, MAGIC, "log", &max_len).map_err(|source| {
-        LogDecodeError::Magic {
+    let scan =
+        framing::read(bytes, MAGIC, "log", &max_len).map_err(|source| LogDecodeError::Magic {
             path: origin.to_string(),
             source,
-        }
-    })?;
+        })?;
     let mut out = DecodedLog {
         damage: scan.damage,
         ..Default::default()

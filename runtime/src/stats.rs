@@ -45,8 +45,9 @@ impl Default for LatencyHistogram {
 impl LatencyHistogram {
     /// An empty histogram (allocates its fixed table).
     pub fn new() -> Self {
+        // Constant, valid bounds: 1 <= low, 2 * low <= high, 3 significant digits.
         let h = hdrhistogram::Histogram::new_with_bounds(1, HISTOGRAM_MAX_NS, 3)
-            .unwrap_or_else(|_| hdrhistogram::Histogram::new(3).unwrap_or_default());
+            .expect("constant histogram bounds are valid");
         Self {
             h,
             min: u64::MAX,
@@ -139,7 +140,10 @@ mod tests {
         let exact = percentiles(&v);
         let got = h.percentiles();
         for (a, b) in exact.iter().zip(got) {
-            assert!((*a as f64 - b as f64).abs() <= *a as f64 * 1e-3, "{exact:?} {got:?}");
+            assert!(
+                (*a as f64 - b as f64).abs() <= *a as f64 * 1e-3,
+                "{exact:?} {got:?}"
+            );
         }
         assert_eq!((got[0], got[4]), (exact[0], exact[4]));
         // Fixed memory: more samples do not grow it.

@@ -104,8 +104,8 @@ fn telemetry_cut_at_1000_offsets_keeps_every_complete_record() {
     let mut cuts: Vec<usize> = (0..1000).map(|_| rng.below(bytes.len() + 1)).collect();
     cuts.extend([0, 1, 7, 8, 9, preamble, bytes.len()]);
     for cut in cuts {
-        let f = telemetry::parse(&bytes[..cut], "cut")
-            .unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+        let f =
+            telemetry::parse(&bytes[..cut], "cut").unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
         let complete = ends.iter().filter(|&&e| e <= cut).count();
         assert_eq!(f.records.len(), complete, "cut at {cut}");
         assert_eq!(&f.records[..], &recs[..complete], "cut at {cut}");
@@ -137,7 +137,12 @@ fn log_cut_at_1000_offsets_keeps_every_complete_event() {
         let got: Vec<Event> = d.events.iter().map(|e| e.event).collect();
         assert_eq!(got, evs[..complete], "cut at {cut}");
         let on_boundary = [0, 8, header_end, pre.len()].contains(&cut) || ends.contains(&cut);
-        assert_eq!(d.damage.is_empty(), on_boundary, "cut at {cut}: {:?}", d.damage);
+        assert_eq!(
+            d.damage.is_empty(),
+            on_boundary,
+            "cut at {cut}: {:?}",
+            d.damage
+        );
         if !on_boundary {
             assert_eq!(d.damage[0].kind, DamageKind::Cut, "cut at {cut}");
         }
@@ -161,7 +166,10 @@ fn flipped_bits_are_detected_and_never_decoded() {
         // Every record returned is one that was written, in order.
         let mut last = None;
         for r in &f.records {
-            assert_eq!(*r, recs[r.tick as usize], "trial {trial}: a damaged record decoded");
+            assert_eq!(
+                *r, recs[r.tick as usize],
+                "trial {trial}: a damaged record decoded"
+            );
             assert!(last.is_none_or(|l| r.tick > l), "trial {trial}: order");
             last = Some(r.tick);
         }
@@ -182,7 +190,11 @@ fn flipped_bits_are_detected_and_never_decoded() {
         let d = rtlog::decode(&b, "flip").unwrap();
         assert!(!d.damage.is_empty());
         for e in &d.events {
-            assert!(evs.contains(&e.event), "a damaged event decoded: {:?}", e.event);
+            assert!(
+                evs.contains(&e.event),
+                "a damaged event decoded: {:?}",
+                e.event
+            );
         }
         assert!(d.events.len() >= evs.len() - 1);
     }

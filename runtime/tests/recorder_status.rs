@@ -48,7 +48,10 @@ fn log_degraded_reaches_the_status_frame_and_nothing_else() {
     assert!(clean.iter().all(|s| !s.log_degraded));
     let (deg, deg_act) = run(Some(4), 10);
     let bits: Vec<bool> = deg.iter().map(|s| s.log_degraded).collect();
-    assert_eq!(bits, [false, false, false, false, true, true, true, true, true, true]);
+    assert_eq!(
+        bits,
+        [false, false, false, false, true, true, true, true, true, true]
+    );
     // Same state, faults and actuation either way.
     for (a, b) in clean.iter().zip(&deg) {
         assert_eq!((a.state, a.fault_bits), (b.state, b.fault_bits));

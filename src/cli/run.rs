@@ -238,7 +238,10 @@ pub fn print_summary(s: &RunSummary, period_ns: u64) {
 
 /// Prints what the flight recorder wrote.
 pub fn print_recorder(r: &neat_runtime::recorder::RecorderStats) {
-    let show = |p: &Option<PathBuf>| p.as_ref().map_or("none".into(), |p| p.display().to_string());
+    let show = |p: &Option<PathBuf>| {
+        p.as_ref()
+            .map_or("none".into(), |p| p.display().to_string())
+    };
     println!("telemetry file     {}", show(&r.telemetry_file));
     println!("log file           {}", show(&r.log_file));
     println!(
