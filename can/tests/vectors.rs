@@ -98,5 +98,5 @@ fn committed_vectors_match() {
             _ => panic!("bad vector line {line}"),
         }
     }
-    assert_eq!((crcs, frames), (11, 6));
+    assert_eq!((crcs, frames), (11, 7));
 }

@@ -42,13 +42,13 @@ fn tick(i: u64) -> TickRecord {
         speed_mps: i as f32 * 0.1,
         ctrl_steer: -0.01 * i as f32,
         brake: 0.5,
-        faults: if i % 7 == 0 {
+        faults: if i.is_multiple_of(7) {
             Faults::OVERRUN
         } else {
             Faults::NONE
         },
         state: State::Engaged as u8,
-        red_light: i % 2 == 0,
+        red_light: i.is_multiple_of(2),
         ..Default::default()
     }
 }
@@ -153,10 +153,14 @@ fn log_cut_at_1000_offsets_keeps_every_complete_event() {
 fn flipped_bits_are_detected_and_never_decoded() {
     let (bytes, _, recs) = telemetry_file(200);
     let mut rng = Rng(0x1234_5678_9ABC_DEF1);
-    for trial in 0..1000 {
+    for trial in 0..1000u32 {
         let mut b = bytes.clone();
         // One bit, or a burst of up to 8, anywhere after the magic.
-        let flips = if trial % 2 == 0 { 1 } else { 1 + rng.below(8) };
+        let flips = if trial.is_multiple_of(2) {
+            1
+        } else {
+            1 + rng.below(8)
+        };
         for _ in 0..flips {
             let at = 8 + rng.below(b.len() - 8);
             b[at] ^= 1 << rng.below(8);
