@@ -4,6 +4,7 @@
 
 mod cli;
 mod exit;
+mod logexport;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -36,7 +37,7 @@ enum Command {
     Plant(cli::plant::Args),
     /// Worst-case timing harness.
     Bench(cli::bench::Args),
-    /// Decode binary real-time logs.
+    /// Decode binary real-time logs, or export a run as MCAP, CSV or JSON.
     Log(cli::log::Args),
     /// Draw PNG plots from a telemetry file.
     Report(cli::report::Args),

@@ -17,21 +17,27 @@
 //!   (task death, watchdog, safe-stop frames of a dead control task).
 //! - [`lockstep`]: simulated-clock mode.
 //! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
+//! - [`framing`], [`recorder`]: crash-safe framing, run header, and the
+//!   recorder task (files per run, sync, rotation, write-error health).
+//! - [`stats`]: fixed-size latency histograms and the percentile definition.
 
 mod can_io;
 pub mod cell;
 pub mod config;
 pub mod control;
 pub mod faults;
+pub mod framing;
 pub mod link;
 pub mod lockstep;
 pub mod model;
 pub mod perception;
 mod perception_task;
 pub mod realtime;
+pub mod recorder;
 pub mod rt;
 pub mod rtlog;
 pub mod supervise;
+pub mod stats;
 pub mod supervisor;
 pub mod telemetry;
 

@@ -24,12 +24,11 @@ use crate::perception_task::perception_task;
 use crate::rt::{
     apply_realtime, monotonic_ns, CpuLatencyRequest, PeriodicTimer, RtGranted, RtPolicy,
 };
-use crate::rtlog::{self, LogRing, LogWriter, RtLogger};
+use crate::rtlog::{self, LogRing, RtLogger};
 use crate::supervise::{inject, Fallback, PanicInjection, Supervision, Task, TaskEnd};
-use crate::telemetry::{self, TickRecord};
+use crate::telemetry::TickRecord;
 use neat_can::{BusErrorFrame, CanError, CanFrame, CanRx, CanTx, RxEvent};
 use neat_models::ControllerConfig;
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
@@ -114,6 +113,8 @@ pub struct RunOptions {
     pub telemetry_path: Option<PathBuf>,
     /// Binary log output file.
     pub log_path: Option<PathBuf>,
+    /// Recorder limits (sync period, rotation).
+    pub recording: crate::recorder::RecordingOptions,
 }
 
 /// What a run did.
@@ -138,8 +139,8 @@ pub struct RunSummary {
     pub elapsed_ns: u64,
     /// Deadline overruns.
     pub overruns: u64,
-    /// Wake-up latencies of every tick, ns (for statistics).
-    pub wake_latency_ns: Vec<u64>,
+    /// Wake-up latencies of every tick, ns (fixed-size histogram).
+    pub wake_latency: crate::stats::LatencyHistogram,
     /// Fault bits seen at least once.
     pub faults_seen: crate::Faults,
     /// Final state.
@@ -156,18 +157,11 @@ pub struct RunSummary {
     pub cpu_latency_held_us: Option<u32>,
     /// Log events dropped (control, perception rings).
     pub log_dropped: u64,
+    /// What the recorder wrote, and its write errors (`log_degraded`).
+    pub recorder: crate::recorder::RecorderStats,
 }
 
-/// Min, p50, p99, p99.9, max of a sample set (ns); zeros if empty.
-pub fn percentiles(samples: &[u64]) -> [u64; 5] {
-    if samples.is_empty() {
-        return [0; 5];
-    }
-    let mut v = samples.to_vec();
-    v.sort_unstable();
-    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    [v[0], q(0.5), q(0.99), q(0.999), v[v.len() - 1]]
-}
+pub use crate::stats::percentiles;
 
 /// Stop flag set from a signal handler (async-signal-safe: one atomic store).
 static SIGNALLED: AtomicBool = AtomicBool::new(false);
@@ -223,6 +217,7 @@ pub(crate) struct Counters {
     pub(crate) rx_dropped: AtomicU64,
     pub(crate) control_log_dropped: AtomicU64,
     pub(crate) perception_log_dropped: AtomicU64,
+    pub(crate) recorder: crate::recorder::Health,
 }
 
 /// What the control task hands back.
@@ -371,8 +366,6 @@ where
         .map_err(abort)?;
 
         // --- Logger (lowest priority).
-        let tpath = opts.telemetry_path.clone();
-        let lpath = opts.log_path.clone();
         let logger = spawn(s, "neat-logger", Task::Logger, move || {
             sup.supervise(Task::Logger, || {
                 if let Some(i) = inject_panic.filter(|i| i.task == Task::Logger) {
@@ -383,13 +376,19 @@ where
                         std::thread::sleep(std::time::Duration::from_millis(5));
                     }
                 }
-                let out = logger_task(
-                    tpath,
-                    lpath,
-                    &mut tel_cons,
-                    &mut clog_cons,
-                    &mut plog_cons,
-                    c,
+                let out = crate::recorder::recorder_task(
+                    opts.telemetry_path.as_deref(),
+                    opts.log_path.as_deref(),
+                    &opts.recording,
+                    crate::recorder::Inputs {
+                        tel: &mut tel_cons,
+                        clog: &mut clog_cons,
+                        plog: &mut plog_cons,
+                        done: &c.done,
+                        control_dropped: &c.control_log_dropped,
+                        perception_dropped: &c.perception_log_dropped,
+                        health: &c.recorder,
+                    },
                 );
                 if !c.done.load(Ordering::SeqCst) {
                     sup.mark(
@@ -439,7 +438,7 @@ where
         let _ = io.join();
         let (perception_frames, perception_failures) =
             perc.join().ok().flatten().unwrap_or_default();
-        let (wake, faults_seen, final_state) = logger.join().ok().flatten().unwrap_or_default();
+        let rec = logger.join().ok().flatten().unwrap_or_default();
         if let Some(e) = sup.error() {
             return Err(e);
         }
@@ -454,15 +453,16 @@ where
             perception_frames,
             elapsed_ns: ctl.elapsed_ns,
             overruns: ctl.overruns,
-            wake_latency_ns: wake,
-            faults_seen,
-            final_state,
+            wake_latency: rec.wake,
+            faults_seen: rec.faults,
+            final_state: rec.state,
             ended_in_fault: ctl.ended_in_fault,
             perception_failures,
             granted: ctl.granted,
             cpu_latency_held_us: latency.as_ref().map(CpuLatencyRequest::max_us),
             log_dropped: c.control_log_dropped.load(Ordering::SeqCst)
                 + c.perception_log_dropped.load(Ordering::SeqCst),
+            recorder: rec.stats,
         })
     });
     drop(latency);
@@ -582,6 +582,7 @@ fn control_task(
             task_failed: dead || hung,
         };
         let before = core.state();
+        core.set_log_degraded(c.recorder.degraded());
         let (frames, rec) = core.tick(&input, &mut clock, log);
         if core.state() == crate::State::SafeStop && before != crate::State::SafeStop {
             safe_stop_cause = rec.faults;
@@ -627,63 +628,4 @@ fn control_task(
 /// [`TaskEnd::Panicked`] and [`TaskEnd::Exited`]).
 pub const TASK_FAILED_WATCHDOG: u64 = 4;
 
-type LoggerOut = (Vec<u64>, crate::Faults, Option<crate::State>);
-
-fn logger_task(
-    tpath: Option<PathBuf>,
-    lpath: Option<PathBuf>,
-    tel: &mut heapless::spsc::Consumer<'_, TickRecord, TELEMETRY_SLOTS>,
-    clog: &mut heapless::spsc::Consumer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
-    plog: &mut heapless::spsc::Consumer<'_, rtlog::Event, { rtlog::RING_SLOTS }>,
-    c: &Counters,
-) -> LoggerOut {
-    // SAFETY: plain syscall; lowers this thread's priority only.
-    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 10) };
-    let open = |p: &Option<PathBuf>| {
-        p.as_ref().and_then(|p| match std::fs::File::create(p) {
-            Ok(f) => Some(std::io::BufWriter::new(f)),
-            Err(e) => {
-                tracing::error!(path = %p.display(), error = %e, "cannot create output file; not recorded");
-                None
-            }
-        })
-    };
-    let mut tfile = open(&tpath);
-    if let Some(f) = tfile.as_mut() {
-        let _ = telemetry::write_header(f);
-    }
-    let mut lw = open(&lpath).and_then(|f| LogWriter::new(f, 2).ok());
-    let mut wake = Vec::with_capacity(1 << 16);
-    let mut faults = crate::Faults::NONE;
-    let mut state = None;
-    loop {
-        let finished = c.done.load(Ordering::SeqCst);
-        while let Some(r) = tel.dequeue() {
-            wake.push(r.wake_latency_ns());
-            faults.insert(r.faults);
-            state = r.state();
-            if let Some(f) = tfile.as_mut() {
-                let _ = telemetry::write_record(f, &r);
-            }
-        }
-        let now = monotonic_ns();
-        if let Some(w) = lw.as_mut() {
-            let _ = w.drain(0, clog, &c.control_log_dropped, now);
-            let _ = w.drain(1, plog, &c.perception_log_dropped, now);
-        } else {
-            while clog.dequeue().is_some() {}
-            while plog.dequeue().is_some() {}
-        }
-        if finished {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    if let Some(mut f) = tfile {
-        let _ = f.flush();
-    }
-    if let Some(mut w) = lw {
-        let _ = w.flush();
-    }
-    (wake, faults, state)
 }

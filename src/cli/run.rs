@@ -198,13 +198,14 @@ pub fn options_from_config(
         max_ticks: ticks,
         telemetry_path: cfg.logging.telemetry.clone(),
         log_path: cfg.logging.log.clone(),
+        recording: neat_runtime::recorder::RecordingOptions::from_config(&cfg.logging),
     }
 }
 
 /// The run summary as printed.
 pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
     use std::fmt::Write;
-    let [min, p50, p99, p999, max] = realtime::percentiles(&s.wake_latency_ns);
+    let [min, p50, p99, p999, max] = s.wake_latency.percentiles();
     let secs = s.elapsed_ns as f64 * 1e-9;
     let mut o = String::new();
     let _ = writeln!(
@@ -266,7 +267,31 @@ pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
         None => writeln!(o, "cpu wake-up bound  none held"),
     };
     let _ = writeln!(o, "log events dropped {}", s.log_dropped);
+    write_recorder(&mut o, &s.recorder);
     o
+}
+
+/// Appends what the flight recorder wrote to a summary.
+pub fn write_recorder(o: &mut String, r: &neat_runtime::recorder::RecorderStats) {
+    use std::fmt::Write;
+    let show = |p: &Option<PathBuf>| {
+        p.as_ref()
+            .map_or("none".into(), |p| p.display().to_string())
+    };
+    let _ = writeln!(o, "telemetry file     {}", show(&r.telemetry_file));
+    let _ = writeln!(o, "log file           {}", show(&r.log_file));
+    let _ = writeln!(
+        o,
+        "recorded           {} bytes in {} files ({} old removed, {} syncs)",
+        r.bytes_written, r.files_opened, r.files_removed, r.syncs
+    );
+    let _ = writeln!(
+        o,
+        "log degraded       {} (write errors {}, records lost {})",
+        if r.log_degraded { "yes" } else { "no" },
+        r.write_errors,
+        r.records_lost
+    );
 }
 
 /// Prints a run summary. A closed stdout (EPIPE; SIGPIPE is ignored) only
@@ -308,6 +333,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ))
         }
     };
+    neat_runtime::recorder::preflight(&cfg.logging)?;
     let (src, controller) = perception_from_config(&cfg)?;
     let opts = options_from_config(&cfg, controller, args.ticks, inject_panic);
     let summary = match cfg.can.transport.as_str() {
