@@ -56,10 +56,16 @@ pub struct Args {
     pub max_perception_age_ms: Option<f64>,
 }
 
-/// The seeded model for the demo: `dir` if it holds a manifest, else exported there.
+/// The seeded model for the demo: `dir` if it holds a manifest of this
+/// format, else exported there (an export of an older format is replaced).
 fn ensure_seeded_model(dir: &std::path::Path) -> anyhow::Result<()> {
     if dir.join("manifest.json").is_file() {
-        return Ok(());
+        match neat_models::Manifest::load(dir) {
+            Err(e @ neat_models::ManifestError::Format { .. }) => {
+                println!("{e}: exporting it again");
+            }
+            _ => return Ok(()),
+        }
     }
     println!(
         "exporting the seeded NEAT model (seed 1) to {}",
