@@ -1,0 +1,218 @@
+#!/usr/bin/env bash
+# aarch64 (Arm vehicle computers): cross-builds the workspace and its tests for
+# aarch64-unknown-linux-gnu, runs them under qemu-user, and compares the two
+# architectures (lockstep CAN log hash, control law output, network outputs).
+# Installs what it needs on a fresh Debian machine. Output and timings:
+# $ARM_OUT (default target/arm/report).
+#
+#   tests/arm/run.sh          the CI subset (fits ~50 min on 2 cores)
+#   tests/arm/run.sh --all    also the parts named under "by hand" below
+#
+# CI subset, under qemu-user (TCG; -cpu and tract's kernel choice set per part):
+#   control, can, models, plant, runtime: every test of those crates
+#   export/tests/golden.rs golden_factored on two kernel families (a53, generic NEON)
+#   export/tests/golden.rs golden_naive on the generic NEON family
+#   `neat-rt export` and `neat-rt infer` as processes; outputs against x86_64
+#   the lockstep CAN log and `neat-rt control` output: byte-identical to x86_64
+# By hand (--all):
+#   golden_naive on a53; golden_factored on the A55 kernels and on SVE2
+#   perception, export (other than golden), root tests that run no child
+#   process (infer_engine, vcan_lockstep_model on the virtual bus)
+# Not under qemu-user: the root tests that start `neat-rt` as a child process
+# (bench_cli, can_cli, infer_cli, infer_errors, infer_golden, run_cli, deploy):
+# qemu-user does not follow execve into a foreign binary without binfmt_misc,
+# which a container cannot register; their subjects are covered here by
+# running `neat-rt export`/`infer`/`control` under qemu directly.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+ALL=0
+for a in "$@"; do
+  case "$a" in
+    --all) ALL=1 ;;
+    *) echo "usage: tests/arm/run.sh [--all]" >&2; exit 2 ;;
+  esac
+done
+
+TRIPLE=aarch64-unknown-linux-gnu
+SYSROOT=/usr/aarch64-linux-gnu
+ARM_TARGET_DIR=${ARM_TARGET_DIR:-target/arm}
+ARM_OUT=${ARM_OUT:-$ARM_TARGET_DIR/report}
+mkdir -p "$ARM_OUT"
+ARM_OUT=$(cd "$ARM_OUT" && pwd)
+TIMINGS=$ARM_OUT/timings.txt
+: >"$TIMINGS"
+
+# --- timing of each part
+step_name=""
+step_t0=0
+begin() {
+  step_name=$1
+  step_t0=$(date +%s)
+  echo "== arm: $step_name"
+}
+end() {
+  local s=$(($(date +%s) - step_t0))
+  printf '%-52s %5d s\n' "$step_name" "$s" | tee -a "$TIMINGS"
+}
+
+# --- tools
+begin "install cross toolchain and qemu-user"
+need_pkgs=()
+for p in gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user; do
+  dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p")
+done
+if ((${#need_pkgs[@]})); then
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q >/dev/null
+  apt-get install -y -q --no-install-recommends "${need_pkgs[@]}" >/dev/null
+fi
+if ! rustup target list --installed | grep -qx "$TRIPLE"; then
+  rustup target add "$TRIPLE"
+fi
+end
+
+# The linker, runner and C compiler come from .cargo/config.toml.
+xcargo() { cargo "$@" --locked --target "$TRIPLE" --target-dir "$ARM_TARGET_DIR"; }
+QEMU=(qemu-aarch64 -L "$SYSROOT")
+
+# tract-linalg picks its matrix kernels from the CPU kind (/proc/cpuinfo,
+# which under qemu-user is the x86 host's: "Generic") and the HWCAPs qemu
+# reports for its -cpu model (qemu's default "max" has SVE2, so tract would
+# take its SVE kernels, not NEON). Each family pins both:
+#   a53      QEMU_CPU=cortex-a53, TRACT_CPU_AARCH64_KIND=a53: the in-order
+#            Cortex-A53 kernels (NXP S32G, R-Car H3's little cores, Pi 3),
+#            chosen per product shape by tract's A53 cost model
+#   generic  QEMU_CPU=cortex-a72, TRACT_CPU_AARCH64_KIND=a72: the generic NEON
+#            kernels (8x8/16x4/64x1 "gen"; A72, A76, Neoverse, Orin's A78AE)
+#   a55      QEMU_CPU=cortex-a76 (FP16, dot product), KIND=a55: the A55 kernels
+#   sve      QEMU_CPU=max, TRACT_SVE_DISABLE unset: tract's SVE2 tier
+family_env() {
+  case "$1" in
+    a53) echo "QEMU_CPU=cortex-a53 TRACT_CPU_AARCH64_KIND=a53 TRACT_SVE_DISABLE=1 TRACT_SME_DISABLE=1" ;;
+    generic) echo "QEMU_CPU=cortex-a72 TRACT_CPU_AARCH64_KIND=a72 TRACT_SVE_DISABLE=1 TRACT_SME_DISABLE=1" ;;
+    a55) echo "QEMU_CPU=cortex-a76 TRACT_CPU_AARCH64_KIND=a55 TRACT_SVE_DISABLE=1 TRACT_SME_DISABLE=1" ;;
+    sve) echo "QEMU_CPU=max TRACT_CPU_AARCH64_KIND=generic TRACT_SME_DISABLE=1" ;;
+  esac
+}
+in_family() {
+  local fam=$1
+  shift
+  # shellcheck disable=SC2046
+  env $(family_env "$fam") "$@"
+}
+
+# --- builds
+begin "cross build: workspace + tests for $TRIPLE"
+xcargo test --workspace --no-run 2>&1 | grep -v '^ *Compiling' || true
+xcargo build --bin neat-rt 2>&1 | grep -v '^ *Compiling' || true
+end
+ARM_BIN=$ARM_TARGET_DIR/$TRIPLE/debug/neat-rt
+file "$ARM_BIN" 2>/dev/null | grep -q 'ARM aarch64' || { echo "not an aarch64 binary: $ARM_BIN" >&2; exit 1; }
+
+begin "host build: neat-rt (x86_64, for the comparisons)"
+cargo build --locked --bin neat-rt 2>&1 | grep -v '^ *Compiling' || true
+end
+X86_BIN=target/debug/neat-rt
+
+# --- tests under qemu-user
+begin "qemu: control, can, models, plant tests"
+in_family generic xcargo test -p neat-control -p neat-can -p neat-models -p neat-plant
+end
+
+begin "qemu: runtime tests (unit, lockstep, faults, realtime, alloc)"
+in_family generic xcargo test -p neat-runtime
+end
+
+golden() {
+  local fam=$1 test=$2
+  begin "qemu: golden $test on the $fam kernels"
+  in_family "$fam" xcargo test -p neat-export --test golden "$test" -- --exact --nocapture \
+    2>&1 | tee "$ARM_OUT/golden-$test-$fam.txt" | grep -E '^golden|test result|panicked|FAILED'
+  grep -q 'test result: ok. 1 passed' "$ARM_OUT/golden-$test-$fam.txt"
+  end
+}
+golden a53 golden_factored
+golden generic golden_factored
+golden generic golden_naive
+if ((ALL)); then
+  golden a53 golden_naive
+  golden a55 golden_factored
+  golden sve golden_factored
+  begin "qemu: perception and export tests (all)"
+  in_family generic xcargo test -p neat-perception -p neat-export
+  end
+  begin "qemu: root tests without child processes"
+  in_family generic xcargo test --test infer_engine --test vcan_lockstep_model
+  end
+fi
+
+# --- neat-rt as a process, and the comparison with x86_64
+begin "qemu: neat-rt export + infer as processes; x86_64 the same"
+CMP=$ARM_OUT/compare
+rm -rf "$CMP" && mkdir -p "$CMP"
+inputs=tests/fixtures/inputs.json
+img() { python3 -c "import json,sys; print(json.load(open('$inputs'))[sys.argv[1]])" "$1"; }
+front=$(img front 2>/dev/null || true)
+if [[ -z "$front" ]]; then
+  front=tests/fixtures/images/front.png
+  left=tests/fixtures/images/left.png
+  right=tests/fixtures/images/right.png
+  speed=4.2
+  target=1.5,-12.0
+else
+  left=$(img left)
+  right=$(img right)
+  speed=$(img speed)
+  target=$(img target)
+fi
+infer_args=(--front "$front" --left "$left" --right "$right" --speed "$speed" --target "$target" --json --raw)
+"${QEMU[@]}" "$ARM_BIN" export --seed 1 --out "$CMP/model-aarch64" >"$CMP/export-aarch64.txt" 2>&1
+"$X86_BIN" export --seed 1 --out "$CMP/model-x86_64" >"$CMP/export-x86_64.txt" 2>&1
+for fam in a53 generic; do
+  in_family "$fam" env RUST_LOG=tract_linalg=info "${QEMU[@]}" "$ARM_BIN" infer \
+    --model "$CMP/model-aarch64" "${infer_args[@]}" >"$CMP/infer-aarch64-$fam.json" 2>"$CMP/infer-aarch64-$fam.log"
+  grep -h 'CPU optimisation' "$CMP/infer-aarch64-$fam.log" | sed "s/^/  $fam: /" | tail -1 || true
+done
+"$X86_BIN" infer --model "$CMP/model-x86_64" "${infer_args[@]}" >"$CMP/infer-x86_64.json"
+end
+
+begin "compare: network outputs, lockstep CAN log, control law"
+# Both exports are the same bytes (the exporter is deterministic across hosts).
+(cd "$CMP/model-x86_64" && sha256sum -- *.onnx) >"$CMP/model-x86_64.sha256"
+(cd "$CMP/model-aarch64" && sha256sum -- *.onnx) >"$CMP/model-aarch64.sha256"
+if cmp -s "$CMP/model-x86_64.sha256" "$CMP/model-aarch64.sha256"; then
+  echo "exported ONNX files: identical on both architectures"
+else
+  echo "exported ONNX files differ between x86_64 and aarch64:" >&2
+  diff "$CMP/model-x86_64.sha256" "$CMP/model-aarch64.sha256" >&2 || true
+  exit 1
+fi
+NEAT_CROSS_DIR=$CMP cargo test --locked --test cross_arch -- --ignored --nocapture 2>&1 |
+  tee "$CMP/report.txt" | grep -vE '^ *(Compiling|Finished|Running)'
+grep -q 'test result: ok. 1 passed' "$CMP/report.txt"
+
+# The lockstep stack: scripted drive, every frame on the bus, both arches.
+NEAT_LOCKSTEP_LOG=$CMP/lockstep-x86_64.log cargo test --locked -p neat-runtime --test lockstep_log -q >/dev/null
+NEAT_LOCKSTEP_LOG=$CMP/lockstep-aarch64.log in_family generic xcargo test -p neat-runtime --test lockstep_log -q >/dev/null
+# The fixed-point control law over the bit-exactness vectors.
+vectors=control/tests/data/control_vectors.jsonl
+"$X86_BIN" control --input "$vectors" --raw >"$CMP/control-x86_64.jsonl"
+in_family generic "${QEMU[@]}" "$ARM_BIN" control --input "$vectors" --raw >"$CMP/control-aarch64.jsonl"
+status=0
+for what in lockstep:log control:jsonl; do
+  name=${what%%:*} ext=${what#*:}
+  a=$(sha256sum <"$CMP/$name-x86_64.$ext" | cut -d' ' -f1)
+  b=$(sha256sum <"$CMP/$name-aarch64.$ext" | cut -d' ' -f1)
+  printf '%s-x86_64.%s  %s\n%s-aarch64.%s %s\n' "$name" "$ext" "$a" "$name" "$ext" "$b" | tee -a "$CMP/hashes.txt"
+  if [[ "$a" != "$b" ]]; then
+    echo "$name: x86_64 and aarch64 differ" >&2
+    diff <(head -c 200000 "$CMP/$name-x86_64.$ext") <(head -c 200000 "$CMP/$name-aarch64.$ext") | head -5 >&2 || true
+    status=1
+  fi
+done
+((status == 0)) && echo "lockstep CAN log ($(wc -l <"$CMP/lockstep-x86_64.log") lines) and control law output: byte-identical on x86_64 and aarch64"
+end
+echo "== arm: timings"
+cat "$TIMINGS"
+exit $status
