@@ -39,7 +39,8 @@ struct Golden {
 }
 
 fn golden() -> Golden {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/golden/seed1_iters2.safetensors");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/golden/seed1_iters2.safetensors");
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let f32s = |name: &str| -> Vec<f32> {
@@ -108,7 +109,8 @@ fn network_outputs_agree_across_architectures() {
     let dir = PathBuf::from(std::env::var_os("NEAT_CROSS_DIR").expect("NEAT_CROSS_DIR"));
     let outs = outputs(&dir);
     assert!(
-        outs.iter().any(|(l, _)| l == "x86_64") && outs.iter().any(|(l, _)| l.starts_with("aarch64")),
+        outs.iter().any(|(l, _)| l == "x86_64")
+            && outs.iter().any(|(l, _)| l.starts_with("aarch64")),
         "need infer-x86_64.json and infer-aarch64-*.json in {}",
         dir.display()
     );

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Runs every test of neat-rt: the cargo workspace tests here, then the vcan
-# hardware-in-the-loop tests (inside a QEMU guest when this kernel has no vcan).
+# hardware-in-the-loop tests (inside a QEMU guest when this kernel has no vcan),
+# the aarch64 suite under qemu-user (tests/arm/run.sh) and the Debian package
+# test (deploy/test-deb.sh).
 # Installs what it needs (Debian packages) on a fresh machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,3 +35,9 @@ if [[ -x tests/vm/run.sh ]]; then
   echo "== vcan tests"
   tests/vm/run.sh
 fi
+
+echo "== aarch64: cross build, tests under qemu-user, cross-architecture comparison"
+tests/arm/run.sh
+
+echo "== Debian package: systemd-analyze verify, dpkg -i in a clean root, ExecStart"
+deploy/test-deb.sh

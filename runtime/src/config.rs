@@ -142,6 +142,7 @@ pub struct PerceptionSection {
     /// Shortest time between two frames, ms (0 = as fast as possible).
     pub min_period_ms: f64,
     /// Scripted mode: cruise speed, m/s.
+    #[serde(serialize_with = "f32_shortest")]
     pub scripted_speed_mps: f32,
     /// Scripted mode: red light from this time, s (after start), if set.
     pub scripted_red_from_s: Option<f64>,
@@ -178,6 +179,9 @@ pub struct RealtimeSection {
     pub cpu_latency_request: bool,
     /// The bound of that request, us (0: the shallowest idle state only).
     pub cpu_latency_max_us: u32,
+    /// Refuse to start when any of the above is not granted (SCHED_FIFO,
+    /// mlockall, pinning, the latency request) instead of running degraded.
+    pub require: bool,
 }
 
 impl Default for RealtimeSection {
@@ -195,6 +199,7 @@ impl Default for RealtimeSection {
             },
             cpu_latency_request: true,
             cpu_latency_max_us: 0,
+            require: false,
         }
     }
 }
@@ -227,6 +232,14 @@ pub struct RuntimeConfig {
     pub realtime: RealtimeSection,
     /// Outputs.
     pub logging: LoggingSection,
+}
+
+/// Serializes an `f32` as the `f64` nearest its shortest decimal form, so
+/// that a TOML or JSON writer (which widens `f32` to `f64`) prints `0.1`, not
+/// `0.10000000149011612`; reading it back gives the same `f32`.
+pub(crate) fn f32_shortest<S: serde::Serializer>(v: &f32, s: S) -> Result<S::Ok, S::Error> {
+    let widened = f64::from(*v);
+    s.serialize_f64(v.to_string().parse().unwrap_or(widened))
 }
 
 fn invalid(field: &str, value: impl ToString, reason: &'static str) -> RuntimeConfigError {
@@ -481,6 +494,22 @@ impl RuntimeConfig {
         r.cpu_latency_request.then_some(r.cpu_latency_max_us)
     }
 
+    /// With `realtime.require = true`, checks that this process is granted
+    /// every request of the `[realtime]` table (see [`crate::rt::require_realtime`]);
+    /// without it, always `Ok` (refusals are warnings during the run).
+    pub fn check_realtime_required(&self) -> Result<(), crate::rt::RealtimeRefused> {
+        let r = &self.realtime;
+        if !r.require {
+            return Ok(());
+        }
+        crate::rt::require_realtime(
+            &r.control,
+            &r.perception,
+            self.cpu_latency_max_us(),
+            std::path::Path::new(crate::rt::CPU_DMA_LATENCY),
+        )
+    }
+
     /// The control task parameters this config describes.
     pub fn control_params(&self) -> ControlParams {
         let c = &self.control;
@@ -503,9 +532,15 @@ impl RuntimeConfig {
         }
     }
 
-    /// The documented example `neat.toml` (every field at its default).
+    /// This configuration as TOML (numbers in shortest decimal form).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// The example `neat.toml`: every field at its default, without comments
+    /// (the commented file is `deploy/neat.toml`).
     pub fn example_toml() -> String {
-        toml::to_string_pretty(&Self::default()).unwrap_or_default()
+        Self::default().to_toml()
     }
 }
 
@@ -522,6 +557,23 @@ mod tests {
         let p = d.control_params();
         assert_eq!(p.period_ns, 50_000_000);
         assert_eq!(p.status_every, 2);
+    }
+
+    #[test]
+    fn f32_values_print_in_shortest_form() {
+        let t = RuntimeConfig::example_toml();
+        assert!(t.contains("max_steer_delta_per_tick = 0.1\n"), "{t}");
+        assert!(t.contains("safe_stop_steer_delta_per_tick = 0.05\n"), "{t}");
+        assert!(!t.contains("0000000"), "an f32 printed widened:\n{t}");
+        let mut c = RuntimeConfig::default();
+        c.supervisor.max_throttle = 0.3;
+        c.perception.scripted_speed_mps = 8.3;
+        let t = c.to_toml();
+        assert!(
+            t.contains("max_throttle = 0.3\n") && t.contains("scripted_speed_mps = 8.3\n"),
+            "{t}"
+        );
+        assert_eq!(RuntimeConfig::from_toml_str(&t, "t").unwrap(), c);
     }
 
     #[test]

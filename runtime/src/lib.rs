@@ -14,6 +14,7 @@
 //! - [`model`]: the NEAT network (`neat-perception`) as a perception source.
 //! - [`rt`]: SCHED_FIFO/mlockall/pinning, absolute-deadline timer, overruns.
 //! - [`lockstep`]: simulated-clock mode.
+//! - [`notify`]: systemd readiness and watchdog keep-alives from the control task's progress.
 //! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
 
 pub mod cell;
@@ -23,6 +24,7 @@ pub mod faults;
 pub mod link;
 pub mod lockstep;
 pub mod model;
+pub mod notify;
 pub mod perception;
 pub mod realtime;
 pub mod rt;

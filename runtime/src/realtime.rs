@@ -466,6 +466,7 @@ fn control_task(
             target_m: vin.target_m,
         });
         tick += 1;
+        crate::notify::control_tick_done();
         if let Some(n) = shutdown_ticks.as_mut() {
             *n += 1;
             if *n >= opts.exit_safe_stop_periods.max(3) {

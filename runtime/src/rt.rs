@@ -2,7 +2,8 @@
 //!
 //! [`apply_realtime`] asks for SCHED_FIFO, mlockall and core pinning and
 //! reports what was granted; anything refused is logged as a clear warning and
-//! the task runs with normal scheduling. [`PeriodicTimer`] sleeps to absolute
+//! the task runs with normal scheduling. With `realtime.require = true`,
+//! [`require_realtime`] refuses the run up front instead, naming each refusal. [`PeriodicTimer`] sleeps to absolute
 //! deadlines with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`, so the
 //! period does not drift with the work done in each tick, measures wake-up
 //! latency and detects overruns ([`OverrunMonitor`]).
@@ -75,38 +76,46 @@ pub struct RtGranted {
     pub pinned: bool,
 }
 
-/// Applies `policy` to the calling thread. Never fails: what is not permitted
-/// is logged with `tracing::warn!` and left at the default.
-pub fn apply_realtime(policy: &RtPolicy, task: &str) -> RtGranted {
+/// What [`try_realtime`] asked for and the kernel refused, with its reason.
+#[derive(Debug, Default)]
+pub struct RtRefusals {
+    /// `mlockall` refused.
+    pub mlockall: Option<std::io::Error>,
+    /// Pinning to the core refused (or the core does not exist).
+    pub pin: Option<std::io::Error>,
+    /// SCHED_FIFO refused.
+    pub fifo: Option<std::io::Error>,
+}
+
+/// Applies `policy` to the calling thread and reports what was granted and
+/// why anything else was refused. Logs nothing.
+pub fn try_realtime(policy: &RtPolicy) -> (RtGranted, RtRefusals) {
     let mut g = RtGranted::default();
+    let mut r = RtRefusals::default();
     if policy.mlockall {
         // SAFETY: plain syscall with constant flags.
         let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
         if rc == 0 {
             g.mlocked = true;
         } else {
-            tracing::warn!(
-                task,
-                error = %std::io::Error::last_os_error(),
-                "mlockall refused; pages may be swapped (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)"
-            );
+            r.mlockall = Some(std::io::Error::last_os_error());
         }
     }
     if let Some(cpu) = policy.cpu {
-        // SAFETY: cpu_set_t is plain data; CPU_SET bounds-checks against its size.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            if cpu < libc::CPU_SETSIZE as usize {
+        if cpu >= libc::CPU_SETSIZE as usize {
+            r.pin = Some(std::io::Error::from_raw_os_error(libc::EINVAL));
+        } else {
+            // SAFETY: cpu_set_t is plain data; `cpu` is below its size.
+            let rc = unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
                 libc::CPU_SET(cpu, &mut set);
                 libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+            };
+            if rc == 0 {
+                g.pinned = true;
             } else {
-                -1
+                r.pin = Some(std::io::Error::last_os_error());
             }
-        };
-        if rc == 0 {
-            g.pinned = true;
-        } else {
-            tracing::warn!(task, cpu, error = %std::io::Error::last_os_error(), "core pinning refused; thread unpinned");
         }
     }
     if policy.fifo_priority > 0 {
@@ -119,15 +128,126 @@ pub fn apply_realtime(policy: &RtPolicy, task: &str) -> RtGranted {
         if rc == 0 {
             g.fifo = true;
         } else {
-            tracing::warn!(
-                task,
-                priority = policy.fifo_priority,
-                error = %std::io::Error::from_raw_os_error(rc),
-                "SCHED_FIFO refused (needs CAP_SYS_NICE or RLIMIT_RTPRIO); running with normal scheduling"
-            );
+            r.fifo = Some(std::io::Error::from_raw_os_error(rc));
         }
     }
+    (g, r)
+}
+
+/// Applies `policy` to the calling thread. Never fails: what is not permitted
+/// is logged with `tracing::warn!` and left at the default.
+pub fn apply_realtime(policy: &RtPolicy, task: &str) -> RtGranted {
+    let (g, r) = try_realtime(policy);
+    if let Some(error) = r.mlockall {
+        tracing::warn!(
+            task,
+            error = %error,
+            "mlockall refused; pages may be swapped (needs CAP_IPC_LOCK or a higher RLIMIT_MEMLOCK)"
+        );
+    }
+    if let (Some(error), Some(cpu)) = (r.pin, policy.cpu) {
+        tracing::warn!(task, cpu, error = %error, "core pinning refused; thread unpinned");
+    }
+    if let Some(error) = r.fifo {
+        tracing::warn!(
+            task,
+            priority = policy.fifo_priority,
+            error = %error,
+            "SCHED_FIFO refused (needs CAP_SYS_NICE or RLIMIT_RTPRIO); running with normal scheduling"
+        );
+    }
     g
+}
+
+/// One real-time request refused under `realtime.require = true`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Refusal {
+    /// What was asked for, with the config key that asks for it.
+    pub what: String,
+    /// What the kernel said, and what would grant it.
+    pub why: String,
+}
+
+/// `realtime.require = true` and the process may not have everything the
+/// `[realtime]` table asks for: the run is refused before it starts.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "real-time set-up refused (realtime.require = true): {}",
+    .refused.iter().map(|r| format!("{}: {}", r.what, r.why)).collect::<Vec<_>>().join("; ")
+)]
+pub struct RealtimeRefused {
+    /// Every refusal, control task first.
+    pub refused: Vec<Refusal>,
+}
+
+/// Checks, before a run, that this process is granted every real-time
+/// request of the control and perception policies and the CPU wake-up latency
+/// request (`cpu_latency_max_us`, held at `latency_path`). Each scheduling
+/// request is tried on a short-lived probe thread (same credentials and
+/// limits as the task threads); `mlockall` is undone again (the control task
+/// locks the pages itself once the model is loaded), the latency request is
+/// released.
+pub fn require_realtime(
+    control: &RtPolicy,
+    perception: &RtPolicy,
+    cpu_latency_max_us: Option<u32>,
+    latency_path: &std::path::Path,
+) -> Result<(), RealtimeRefused> {
+    let mut refused = Vec::new();
+    for (task, key, policy) in [
+        ("control", "realtime.control", control),
+        ("perception", "realtime.perception", perception),
+    ] {
+        let policy = *policy;
+        let (_, r) = std::thread::scope(|s| {
+            s.spawn(move || {
+                let out = try_realtime(&policy);
+                if out.0.mlocked {
+                    // SAFETY: plain syscall; undoes the probe's own mlockall.
+                    unsafe { libc::munlockall() };
+                }
+                out
+            })
+            .join()
+            .unwrap_or_default()
+        });
+        if let Some(e) = r.mlockall {
+            refused.push(Refusal {
+                what: format!("mlockall for the {task} task ({key}.mlockall)"),
+                why: format!("{e} (needs CAP_IPC_LOCK or LimitMEMLOCK=infinity)"),
+            });
+        }
+        if let (Some(e), Some(cpu)) = (r.pin, policy.cpu) {
+            refused.push(Refusal {
+                what: format!("pinning the {task} task to CPU {cpu} ({key}.cpu)"),
+                why: format!("{e} (the CPU must exist and be in this process's allowed set)"),
+            });
+        }
+        if let Some(e) = r.fifo {
+            refused.push(Refusal {
+                what: format!(
+                    "SCHED_FIFO priority {} for the {task} task ({key}.fifo_priority)",
+                    policy.fifo_priority
+                ),
+                why: format!("{e} (needs CAP_SYS_NICE or LimitRTPRIO)"),
+            });
+        }
+    }
+    if let Some(us) = cpu_latency_max_us {
+        if let Err(e) = CpuLatencyRequest::hold_at(latency_path, us) {
+            refused.push(Refusal {
+                what: format!(
+                    "the CPU wake-up latency request of {us} us (realtime.cpu_latency_max_us)"
+                ),
+                why: e.to_string(),
+            });
+        }
+    }
+    if refused.is_empty() {
+        Ok(())
+    } else {
+        Err(RealtimeRefused { refused })
+    }
 }
 
 /// Runs `f` on a short-lived thread pinned to `cpu` (`None`: not pinned) and
@@ -372,6 +492,50 @@ mod tests {
 
         let e = CpuLatencyRequest::hold_at(&path, u32::MAX).unwrap_err();
         assert!(matches!(e, CpuLatencyError::TooLarge { .. }), "{e}");
+    }
+
+    #[test]
+    fn require_realtime_names_each_refusal() {
+        let dir = tempfile::tempdir().unwrap();
+        let latency = dir.path().join("cpu_dma_latency");
+        std::fs::write(&latency, b"").unwrap();
+        let none = RtPolicy {
+            fifo_priority: 0,
+            cpu: None,
+            mlockall: false,
+        };
+        // Nothing asked for: nothing refused; a writable request file is held and released.
+        require_realtime(&none, &none, Some(0), &latency).unwrap();
+        // A CPU no machine here has, and no latency request file.
+        let far = RtPolicy {
+            cpu: Some(1023),
+            ..none
+        };
+        let e = require_realtime(&none, &far, Some(5), &dir.path().join("absent")).unwrap_err();
+        assert_eq!(e.refused.len(), 2, "{e}");
+        let text = e.to_string();
+        for part in [
+            "realtime.require = true",
+            "pinning the perception task to CPU 1023 (realtime.perception.cpu)",
+            "latency request of 5 us (realtime.cpu_latency_max_us)",
+            "absent",
+        ] {
+            assert!(text.contains(part), "{part:?} not in: {text}");
+        }
+        // SCHED_FIFO: refused or granted depends on this machine's
+        // privileges; a refusal is named with the key that asked for it.
+        let fifo = RtPolicy {
+            fifo_priority: 10,
+            ..none
+        };
+        if let Err(e) = require_realtime(&fifo, &none, None, &latency) {
+            assert!(
+                e.to_string().contains(
+                    "SCHED_FIFO priority 10 for the control task (realtime.control.fifo_priority)"
+                ),
+                "{e}"
+            );
+        }
     }
 
     #[test]

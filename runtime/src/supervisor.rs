@@ -73,18 +73,25 @@ pub struct Actuation {
 #[serde(default, deny_unknown_fields)]
 pub struct SupervisorConfig {
     /// Absolute steer limit, |steer| <= this (normalised, (0, 1]).
+    #[serde(serialize_with = "crate::config::f32_shortest")]
     pub max_steer: f32,
     /// Largest steer change per control tick while engaged (normalised, > 0).
+    #[serde(serialize_with = "crate::config::f32_shortest")]
     pub max_steer_delta_per_tick: f32,
     /// Absolute throttle limit ((0, 1]).
+    #[serde(serialize_with = "crate::config::f32_shortest")]
     pub max_throttle: f32,
     /// Absolute brake limit while engaged ((0, 1]).
+    #[serde(serialize_with = "crate::config::f32_shortest")]
     pub max_brake: f32,
     /// Brake level a safe stop ramps to ((0, 1]).
+    #[serde(serialize_with = "crate::config::f32_shortest")]
     pub safe_stop_brake: f32,
     /// Brake increase per tick during a safe stop (> 0).
+    #[serde(serialize_with = "crate::config::f32_shortest")]
     pub safe_stop_brake_ramp_per_tick: f32,
     /// Steer change per tick towards 0 during a safe stop (> 0).
+    #[serde(serialize_with = "crate::config::f32_shortest")]
     pub safe_stop_steer_delta_per_tick: f32,
 }
 

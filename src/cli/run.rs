@@ -22,7 +22,8 @@ pub struct Args {
     /// Stop after this many control ticks (then safe stop and exit).
     #[arg(long)]
     pub ticks: Option<u64>,
-    /// Print the example configuration with every default and exit.
+    /// Print the configuration in force as TOML and exit: the `--config`
+    /// file's values (validated), or every built-in default.
     #[arg(long)]
     pub print_config: bool,
 }
@@ -236,17 +237,21 @@ pub fn print_summary(s: &RunSummary, period_ns: u64) {
 
 /// Runs `neat-rt run`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.print_config {
-        print!("{}", RuntimeConfig::example_toml());
-        return Ok(());
-    }
     let cfg = match &args.config {
         Some(p) => RuntimeConfig::from_file(p)?,
+        None if args.print_config => RuntimeConfig::default(),
         None => anyhow::bail!("`--config FILE` is required (see `neat-rt run --print-config`)"),
     };
+    if args.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
+    cfg.check_realtime_required()?;
     let (src, controller) = perception_from_config(&cfg)?;
     let opts = options_from_config(&cfg, controller, args.ticks);
     realtime::install_signal_handlers().context("installing SIGINT/SIGTERM handlers")?;
+    // READY=1 and watchdog keep-alives while the control task ticks (under systemd).
+    let _service = neat_runtime::notify::ServiceNotify::start_from_env()?;
     let summary = match cfg.can.transport.as_str() {
         "virtual" => {
             let bus = neat_can::VirtualBus::new(1024);

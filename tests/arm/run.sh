@@ -59,7 +59,7 @@ end() {
 # --- tools
 begin "install cross toolchain and qemu-user"
 need_pkgs=()
-for p in gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user; do
+for p in gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user python3 file; do
   dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p")
 done
 if ((${#need_pkgs[@]})); then
@@ -103,32 +103,73 @@ in_family() {
 }
 
 # --- builds
+# One build of every test target; the test executables are then run under
+# qemu-user directly (from their package's directory, as cargo does), so that
+# no part below rebuilds with another feature set.
 begin "cross build: workspace + tests for $TRIPLE"
-xcargo test --workspace --no-run 2>&1 | grep -v '^ *Compiling' || true
-xcargo build --bin neat-rt 2>&1 | grep -v '^ *Compiling' || true
+xcargo test --workspace --no-run --message-format=json-render-diagnostics >"$ARM_OUT/build.jsonl"
+xcargo build --workspace --bins >/dev/null
 end
 ARM_BIN=$ARM_TARGET_DIR/$TRIPLE/debug/neat-rt
-file "$ARM_BIN" 2>/dev/null | grep -q 'ARM aarch64' || { echo "not an aarch64 binary: $ARM_BIN" >&2; exit 1; }
+file "$ARM_BIN" | grep -q 'ARM aarch64' || { echo "not an aarch64 binary: $ARM_BIN" >&2; exit 1; }
+# "package:target:kind<TAB>directory<TAB>executable" of every test executable.
+python3 - "$ARM_OUT/build.jsonl" >"$ARM_OUT/tests.tsv" <<'PY'
+import json, os, sys
+for line in open(sys.argv[1]):
+    try:
+        m = json.loads(line)
+    except ValueError:
+        continue
+    if m.get("reason") != "compiler-artifact" or not m.get("executable") or not m["profile"]["test"]:
+        continue
+    url, _, frag = m["package_id"].rpartition("#")
+    pkg = frag.split("@")[0] if "@" in frag else url.rstrip("/").rsplit("/", 1)[-1]
+    t = m["target"]
+    print(f"{pkg}:{t['name']}:{t['kind'][0]}\t{os.path.dirname(m['manifest_path'])}\t{m['executable']}")
+PY
 
-begin "host build: neat-rt (x86_64, for the comparisons)"
-cargo build --locked --bin neat-rt 2>&1 | grep -v '^ *Compiling' || true
+# qemu_test FAMILY PACKAGE:TARGET:KIND [test args]: one test executable under qemu-user.
+qemu_test() {
+  local fam=$1 key=$2
+  shift 2
+  local row dir exe
+  row=$(grep -P "^\Q$key\E\t" "$ARM_OUT/tests.tsv" | head -1) || { echo "no test executable $key" >&2; return 1; }
+  dir=$(cut -f2 <<<"$row")
+  exe=$(cut -f3 <<<"$row")
+  (cd "$dir" && in_family "$fam" "${QEMU[@]}" "$exe" "$@")
+}
+# Every test executable of the packages given (lib unit tests and tests/*.rs).
+qemu_packages() {
+  local fam=$1 pkg key
+  shift
+  for pkg in "$@"; do
+    while read -r key; do
+      echo "-- $key"
+      qemu_test "$fam" "$key" -q
+    done < <(grep -oP "^$pkg:[^\t]+" "$ARM_OUT/tests.tsv")
+  done
+}
+
+begin "host build: neat-rt and the comparison tests (x86_64)"
+cargo build --workspace --locked --bins >/dev/null
+cargo test --workspace --locked --no-run --test cross_arch --test lockstep_log 2>/dev/null
 end
 X86_BIN=target/debug/neat-rt
 
 # --- tests under qemu-user
 begin "qemu: control, can, models, plant tests"
-in_family generic xcargo test -p neat-control -p neat-can -p neat-models -p neat-plant
+qemu_packages generic neat-control neat-can neat-models neat-plant
 end
 
 begin "qemu: runtime tests (unit, lockstep, faults, realtime, alloc)"
-in_family generic xcargo test -p neat-runtime
+qemu_packages generic neat-runtime
 end
 
 golden() {
   local fam=$1 test=$2
   begin "qemu: golden $test on the $fam kernels"
-  in_family "$fam" xcargo test -p neat-export --test golden "$test" -- --exact --nocapture \
-    2>&1 | tee "$ARM_OUT/golden-$test-$fam.txt" | grep -E '^golden|test result|panicked|FAILED'
+  qemu_test "$fam" neat-export:golden:test "$test" --exact --nocapture 2>&1 |
+    tee "$ARM_OUT/golden-$test-$fam.txt" | grep -E '^golden|test result|panicked|FAILED'
   grep -q 'test result: ok. 1 passed' "$ARM_OUT/golden-$test-$fam.txt"
   end
 }
@@ -140,10 +181,11 @@ if ((ALL)); then
   golden a55 golden_factored
   golden sve golden_factored
   begin "qemu: perception and export tests (all)"
-  in_family generic xcargo test -p neat-perception -p neat-export
+  qemu_packages generic neat-perception neat-export
   end
   begin "qemu: root tests without child processes"
-  in_family generic xcargo test --test infer_engine --test vcan_lockstep_model
+  qemu_test generic neat-rt:infer_engine:test
+  qemu_test generic neat-rt:vcan_lockstep_model:test
   end
 fi
 
@@ -151,23 +193,20 @@ fi
 begin "qemu: neat-rt export + infer as processes; x86_64 the same"
 CMP=$ARM_OUT/compare
 rm -rf "$CMP" && mkdir -p "$CMP"
-inputs=tests/fixtures/inputs.json
-img() { python3 -c "import json,sys; print(json.load(open('$inputs'))[sys.argv[1]])" "$1"; }
-front=$(img front 2>/dev/null || true)
-if [[ -z "$front" ]]; then
-  front=tests/fixtures/images/front.png
-  left=tests/fixtures/images/left.png
-  right=tests/fixtures/images/right.png
-  speed=4.2
-  target=1.5,-12.0
-else
-  left=$(img left)
-  right=$(img right)
-  speed=$(img speed)
-  target=$(img target)
-fi
+# The golden fixture's inputs (tests/fixtures/inputs.json).
+mapfile -t fixture < <(python3 - <<'PY'
+import json
+fx = "tests/fixtures/"
+v = json.load(open(fx + "inputs.json"))
+for i in v["images"]:
+    print(fx + i)
+print(v["velocity_mps"])
+print(",".join(str(x) for x in v["target_point_m"]))
+PY
+)
+front=${fixture[0]} left=${fixture[1]} right=${fixture[2]} speed=${fixture[3]} target=${fixture[4]}
 infer_args=(--front "$front" --left "$left" --right "$right" --speed "$speed" --target "$target" --json --raw)
-"${QEMU[@]}" "$ARM_BIN" export --seed 1 --out "$CMP/model-aarch64" >"$CMP/export-aarch64.txt" 2>&1
+in_family generic "${QEMU[@]}" "$ARM_BIN" export --seed 1 --out "$CMP/model-aarch64" >"$CMP/export-aarch64.txt" 2>&1
 "$X86_BIN" export --seed 1 --out "$CMP/model-x86_64" >"$CMP/export-x86_64.txt" 2>&1
 for fam in a53 generic; do
   in_family "$fam" env RUST_LOG=tract_linalg=info "${QEMU[@]}" "$ARM_BIN" infer \
@@ -188,13 +227,13 @@ else
   diff "$CMP/model-x86_64.sha256" "$CMP/model-aarch64.sha256" >&2 || true
   exit 1
 fi
-NEAT_CROSS_DIR=$CMP cargo test --locked --test cross_arch -- --ignored --nocapture 2>&1 |
+NEAT_CROSS_DIR=$CMP cargo test --workspace --locked --test cross_arch -- --ignored --nocapture 2>&1 |
   tee "$CMP/report.txt" | grep -vE '^ *(Compiling|Finished|Running)'
 grep -q 'test result: ok. 1 passed' "$CMP/report.txt"
 
 # The lockstep stack: scripted drive, every frame on the bus, both arches.
-NEAT_LOCKSTEP_LOG=$CMP/lockstep-x86_64.log cargo test --locked -p neat-runtime --test lockstep_log -q >/dev/null
-NEAT_LOCKSTEP_LOG=$CMP/lockstep-aarch64.log in_family generic xcargo test -p neat-runtime --test lockstep_log -q >/dev/null
+NEAT_LOCKSTEP_LOG=$CMP/lockstep-x86_64.log cargo test --workspace --locked --test lockstep_log -q >/dev/null
+NEAT_LOCKSTEP_LOG=$CMP/lockstep-aarch64.log qemu_test generic neat-runtime:lockstep_log:test -q >/dev/null
 # The fixed-point control law over the bit-exactness vectors.
 vectors=control/tests/data/control_vectors.jsonl
 "$X86_BIN" control --input "$vectors" --raw >"$CMP/control-x86_64.jsonl"
