@@ -51,17 +51,27 @@ if ((${#need_pkgs[@]})); then
   apt-get install -y -q --no-install-recommends "${need_pkgs[@]}" >/dev/null
 fi
 
+# The binary, for the host or a cross target. The dev binary is the one the
+# workspace tests build (same features, so nothing is rebuilt after them).
+build_bin() {
+  if [[ $profile == dev ]]; then
+    cargo test --workspace --locked --no-run "$@" >/dev/null 2>&1 ||
+      cargo test --workspace --locked --no-run "$@"
+  else
+    cargo build --locked --release --bin neat-rt "$@"
+  fi
+}
+
 for arch in "${arches[@]}"; do
   case "$arch" in
     amd64)
-      cargo build --locked --profile "$profile" --bin neat-rt
+      build_bin
       bin=target/$profile_dir/neat-rt
       objdump=objdump ;;
     arm64)
       rustup target list --installed | grep -qx aarch64-unknown-linux-gnu ||
         rustup target add aarch64-unknown-linux-gnu
-      cargo build --locked --profile "$profile" --bin neat-rt \
-        --target aarch64-unknown-linux-gnu --target-dir target/arm
+      build_bin --target aarch64-unknown-linux-gnu --target-dir target/arm
       bin=target/arm/aarch64-unknown-linux-gnu/$profile_dir/neat-rt
       objdump=aarch64-linux-gnu-objdump ;;
   esac
