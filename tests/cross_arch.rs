@@ -171,7 +171,7 @@ fn network_outputs_agree_across_architectures() {
 
     let over: Vec<String> = worst
         .iter()
-        .filter(|(_, d)| !(*d <= TOL))
+        .filter(|(_, d)| d.is_nan() || *d > TOL)
         .map(|(n, d)| format!("{n} {d:.3e}"))
         .collect();
     assert!(over.is_empty(), "beyond {TOL:e}: {}", over.join("; "));
