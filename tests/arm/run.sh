@@ -234,10 +234,16 @@ grep -q 'test result: ok. 1 passed' "$CMP/report.txt"
 # The lockstep stack: scripted drive, every frame on the bus, both arches.
 NEAT_LOCKSTEP_LOG=$CMP/lockstep-x86_64.log cargo test --workspace --locked --test lockstep_log -q >/dev/null
 NEAT_LOCKSTEP_LOG=$CMP/lockstep-aarch64.log qemu_test generic neat-runtime:lockstep_log:test -q >/dev/null
-# The fixed-point control law over the bit-exactness vectors.
-vectors=control/tests/data/control_vectors.jsonl
-"$X86_BIN" control --input "$vectors" --raw >"$CMP/control-x86_64.jsonl"
-in_family generic "${QEMU[@]}" "$ARM_BIN" control --input "$vectors" --raw >"$CMP/control-aarch64.jsonl"
+# The fixed-point control law over the inputs of its bit-exactness vectors,
+# one controller state for the whole file.
+python3 - control/tests/data/control_vectors.jsonl >"$CMP/control-steps.jsonl" <<'PY'
+import json, sys
+for line in open(sys.argv[1]):
+    v = json.loads(line)
+    print(json.dumps({k: v[k] for k in ("waypoints", "speed", "target", "red_light")}))
+PY
+"$X86_BIN" control --input "$CMP/control-steps.jsonl" --raw >"$CMP/control-x86_64.jsonl"
+in_family generic "${QEMU[@]}" "$ARM_BIN" control --input "$CMP/control-steps.jsonl" --raw >"$CMP/control-aarch64.jsonl"
 status=0
 for what in lockstep:log control:jsonl; do
   name=${what%%:*} ext=${what#*:}
