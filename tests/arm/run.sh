@@ -156,39 +156,6 @@ cargo test --workspace --locked --no-run --test cross_arch --test lockstep_log 2
 end
 X86_BIN=target/debug/neat-rt
 
-# --- tests under qemu-user
-begin "qemu: control, can, models, plant tests"
-qemu_packages generic neat-control neat-can neat-models neat-plant
-end
-
-begin "qemu: runtime tests (unit, lockstep, faults, realtime, alloc)"
-qemu_packages generic neat-runtime
-end
-
-golden() {
-  local fam=$1 test=$2
-  begin "qemu: golden $test on the $fam kernels"
-  qemu_test "$fam" neat-export:golden:test "$test" --exact --nocapture 2>&1 |
-    tee "$ARM_OUT/golden-$test-$fam.txt" | grep -E '^golden|test result|panicked|FAILED'
-  grep -q 'test result: ok. 1 passed' "$ARM_OUT/golden-$test-$fam.txt"
-  end
-}
-golden a53 golden_factored
-golden generic golden_factored
-golden generic golden_naive
-if ((ALL)); then
-  golden a53 golden_naive
-  golden a55 golden_factored
-  golden sve golden_factored
-  begin "qemu: perception and export tests (all)"
-  qemu_packages generic neat-perception neat-export
-  end
-  begin "qemu: root tests without child processes"
-  qemu_test generic neat-rt:infer_engine:test
-  qemu_test generic neat-rt:vcan_lockstep_model:test
-  end
-fi
-
 # --- neat-rt as a process, and the comparison with x86_64
 begin "qemu: neat-rt export + infer as processes; x86_64 the same"
 CMP=$ARM_OUT/compare
@@ -206,11 +173,15 @@ PY
 )
 front=${fixture[0]} left=${fixture[1]} right=${fixture[2]} speed=${fixture[3]} target=${fixture[4]}
 infer_args=(--front "$front" --left "$left" --right "$right" --speed "$speed" --target "$target" --json --raw)
-in_family generic "${QEMU[@]}" "$ARM_BIN" export --seed 1 --out "$CMP/model-aarch64" >"$CMP/export-aarch64.txt" 2>&1
-"$X86_BIN" export --seed 1 --out "$CMP/model-x86_64" >"$CMP/export-x86_64.txt" 2>&1
+shown() { tail -20 "$1" >&2; echo "failed: see $1" >&2; exit 1; }
+in_family generic "${QEMU[@]}" "$ARM_BIN" export --seed 1 --out "$CMP/model-aarch64" \
+  >"$CMP/export-aarch64.txt" 2>&1 || shown "$CMP/export-aarch64.txt"
+"$X86_BIN" export --seed 1 --out "$CMP/model-x86_64" >"$CMP/export-x86_64.txt" 2>&1 ||
+  shown "$CMP/export-x86_64.txt"
 for fam in a53 generic; do
   in_family "$fam" env RUST_LOG=tract_linalg=info "${QEMU[@]}" "$ARM_BIN" infer \
-    --model "$CMP/model-aarch64" "${infer_args[@]}" >"$CMP/infer-aarch64-$fam.json" 2>"$CMP/infer-aarch64-$fam.log"
+    --model "$CMP/model-aarch64" "${infer_args[@]}" >"$CMP/infer-aarch64-$fam.json" \
+    2>"$CMP/infer-aarch64-$fam.log" || shown "$CMP/infer-aarch64-$fam.log"
   grep -h 'CPU optimisation' "$CMP/infer-aarch64-$fam.log" | sed "s/^/  $fam: /" | tail -1 || true
 done
 "$X86_BIN" infer --model "$CMP/model-x86_64" "${infer_args[@]}" >"$CMP/infer-x86_64.json"
@@ -258,6 +229,39 @@ for what in lockstep:log control:jsonl; do
 done
 ((status == 0)) && echo "lockstep CAN log ($(wc -l <"$CMP/lockstep-x86_64.log") lines) and control law output: byte-identical on x86_64 and aarch64"
 end
+# --- tests under qemu-user
+begin "qemu: control, can, models, plant tests"
+qemu_packages generic neat-control neat-can neat-models neat-plant
+end
+
+begin "qemu: runtime tests (unit, lockstep, faults, realtime, alloc)"
+qemu_packages generic neat-runtime
+end
+
+golden() {
+  local fam=$1 test=$2
+  begin "qemu: golden $test on the $fam kernels"
+  qemu_test "$fam" neat-export:golden:test "$test" --exact --nocapture 2>&1 |
+    tee "$ARM_OUT/golden-$test-$fam.txt" | grep -E '^golden|test result|panicked|FAILED'
+  grep -q 'test result: ok. 1 passed' "$ARM_OUT/golden-$test-$fam.txt"
+  end
+}
+golden a53 golden_factored
+golden generic golden_factored
+golden generic golden_naive
+if ((ALL)); then
+  golden a53 golden_naive
+  golden a55 golden_factored
+  golden sve golden_factored
+  begin "qemu: perception and export tests (all)"
+  qemu_packages generic neat-perception neat-export
+  end
+  begin "qemu: root tests without child processes"
+  qemu_test generic neat-rt:infer_engine:test
+  qemu_test generic neat-rt:vcan_lockstep_model:test
+  end
+fi
+
 echo "== arm: timings"
 cat "$TIMINGS"
 exit $status
