@@ -83,6 +83,9 @@ fn code_of_cause(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
             RuntimeError::Spawn { .. } => INPUT,
         });
     }
+    if cause.is::<neat_runtime::rt::RealtimeRefused>() {
+        return Some(REALTIME_REFUSED);
+    }
     if cause.is::<RuntimeConfigError>() || cause.is::<neat_models::ConfigError>() {
         return Some(CONFIG);
     }

@@ -16,6 +16,7 @@
 //! - [`realtime`], [`supervise`]: the real-time task set and its supervision
 //!   (task death, watchdog, safe-stop frames of a dead control task).
 //! - [`lockstep`]: simulated-clock mode.
+//! - [`notify`]: systemd readiness and watchdog keep-alives from the control task's progress.
 //! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
 //! - [`framing`], [`recorder`]: crash-safe framing, run header, and the
 //!   recorder task (files per run, sync, rotation, write-error health).
@@ -30,6 +31,7 @@ pub mod framing;
 pub mod link;
 pub mod lockstep;
 pub mod model;
+pub mod notify;
 pub mod perception;
 mod perception_task;
 pub mod realtime;

@@ -607,6 +607,7 @@ fn control_task(
         });
         tick += 1;
         sup.set_ticks(tick);
+        crate::notify::control_tick_done();
         if let Some(n) = ending_ticks.as_mut() {
             *n += 1;
             if *n >= opts.exit_safe_stop_periods.max(3) {

@@ -30,7 +30,8 @@ pub struct Args {
     /// Stop after this many control ticks (then safe stop and exit).
     #[arg(long)]
     pub ticks: Option<u64>,
-    /// Print the example configuration with every default and exit.
+    /// Print the configuration in force as TOML and exit: the `--config`
+    /// file's values (validated), or every built-in default.
     #[arg(long)]
     pub print_config: bool,
 }
@@ -306,11 +307,21 @@ pub fn print_summary(s: &RunSummary, period_ns: u64) {
 
 /// Runs `neat-rt run`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = match &args.config {
+        Some(p) => RuntimeConfig::from_file(p)?,
+        None if args.print_config => RuntimeConfig::default(),
+        None => {
+            return Err(exit::coded(
+                exit::USAGE,
+                "`--config FILE` is required (see `neat-rt run --print-config`)",
+            ))
+        }
+    };
     if args.print_config {
-        print!("{}", RuntimeConfig::example_toml());
+        print!("{}", cfg.to_toml());
         return Ok(());
     }
-    // First, so that a signal during the model load still ends in the
+    // Before the model load, so that a signal during it still ends in the
     // safe-stop periods (the loop then stops at its first tick).
     realtime::install_signal_handlers().context("installing the shutdown signal handlers")?;
     let inject_panic = PanicInjection::from_env().map_err(anyhow::Error::msg)?;
@@ -324,18 +335,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             PanicInjection::ENV
         );
     }
-    let cfg = match &args.config {
-        Some(p) => RuntimeConfig::from_file(p)?,
-        None => {
-            return Err(exit::coded(
-                exit::USAGE,
-                "`--config FILE` is required (see `neat-rt run --print-config`)",
-            ))
-        }
-    };
+    cfg.check_realtime_required()?;
     neat_runtime::recorder::preflight(&cfg.logging)?;
     let (src, controller) = perception_from_config(&cfg)?;
     let opts = options_from_config(&cfg, controller, args.ticks, inject_panic);
+    // READY=1 and watchdog keep-alives while the control task ticks (under systemd).
+    let _service = neat_runtime::notify::ServiceNotify::start_from_env()?;
     let summary = match cfg.can.transport.as_str() {
         "virtual" => {
             let bus = neat_can::VirtualBus::new(1024);
