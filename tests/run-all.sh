@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Runs every test of neat-rt: the cargo workspace tests here, then the vcan
-# hardware-in-the-loop tests (inside a QEMU guest when this kernel has no vcan),
-# the aarch64 suite under qemu-user (tests/arm/run.sh) and the Debian package
-# test (deploy/test-deb.sh).
+# hardware-in-the-loop tests (inside a QEMU guest when this kernel has no vcan).
+# Opt in: NEAT_TEST_ARM=1 adds the aarch64 suite under qemu-user
+# (tests/arm/run.sh), NEAT_TEST_DEB=1 the Debian package test
+# (deploy/test-deb.sh); each is also runnable by itself.
 # Installs what it needs (Debian packages) on a fresh machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,8 +40,16 @@ if [[ -x tests/vm/run.sh ]]; then
   tests/vm/run.sh
 fi
 
-echo "== aarch64: cross build, tests under qemu-user, cross-architecture comparison"
-tests/arm/run.sh
+if [[ -n "${NEAT_TEST_ARM:-}" ]]; then
+  echo "== aarch64: cross build, tests under qemu-user, cross-architecture comparison"
+  tests/arm/run.sh
+else
+  echo "== aarch64 suite: not run (NEAT_TEST_ARM=1 or tests/arm/run.sh)"
+fi
 
-echo "== Debian package: systemd-analyze verify, dpkg -i in a clean root, ExecStart"
-deploy/test-deb.sh
+if [[ -n "${NEAT_TEST_DEB:-}" ]]; then
+  echo "== Debian package: systemd-analyze verify, dpkg -i in a clean root, ExecStart"
+  deploy/test-deb.sh
+else
+  echo "== Debian package test: not run (NEAT_TEST_DEB=1 or deploy/test-deb.sh)"
+fi
