@@ -628,5 +628,3 @@ fn control_task(
 /// `TASK_FAILED` log events: the kind of a watchdog trip (next to
 /// [`TaskEnd::Panicked`] and [`TaskEnd::Exited`]).
 pub const TASK_FAILED_WATCHDOG: u64 = 4;
-
-}

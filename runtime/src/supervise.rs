@@ -482,6 +482,7 @@ impl Fallback {
                         deadline_misses: 0,
                         perception_age_ms: 0,
                         perception_latency_ms: 0,
+                        log_degraded: false,
                     },
                     0,
                 ),
@@ -565,6 +566,7 @@ mod tests {
             deadline_misses: 9,
             perception_age_ms: 40,
             perception_latency_ms: 30,
+            log_degraded: false,
         };
         fb.sent(&neat_can::encode(&st, 3).unwrap());
         let mut brake = 0.0;

@@ -36,6 +36,8 @@ fn recorder_kill_child() {
         rt_perception: no_rt,
         cpu_latency_max_us: None,
         perception_min_period_ns: 50_000_000,
+        perception_watchdog_ns: 5_000_000_000,
+        inject_panic: None,
         exit_safe_stop_periods: 3,
         max_ticks: None,
         telemetry_path: Some(dir.join("telemetry.bin")),

@@ -26,8 +26,10 @@ fn run(degraded_from: Option<u64>, n: u64) -> (Vec<RuntimeStatus>, Vec<Vec<u8>>)
             woke_ns: t,
             overran: false,
             perception: PerceptionResult::NONE,
+            perception_read_ns: t,
             shutdown: false,
             tx_overflow: false,
+            task_failed: false,
         };
         let mut clock = || t;
         let (frames, _) = core.tick(&input, &mut clock, &mut log);

@@ -128,6 +128,7 @@ fn options(inject_panic: Option<PanicInjection>, dir: &std::path::Path) -> RunOp
         max_ticks: Some(400),
         telemetry_path: Some(dir.join("telemetry.bin")),
         log_path: Some(dir.join("rt.log")),
+        recording: Default::default(),
     }
 }
 
