@@ -195,7 +195,11 @@ fn realtime_require_refuses_the_run_naming_what_was_refused() {
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(8), "exit code of a refused run: {stderr}");
+    assert_eq!(
+        out.status.code(),
+        Some(8),
+        "exit code of a refused run: {stderr}"
+    );
     assert!(
         stderr.contains("realtime.require = true")
             && stderr.contains("pinning the perception task to CPU 1023 (realtime.perception.cpu)"),

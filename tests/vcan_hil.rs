@@ -1699,6 +1699,16 @@ fn vcan_task_panic_control_sends_safe_stop_then_exits_7() {
         .find(|(_, a)| is_safe_stop(a))
         .map(|(t, _)| *t)
         .unwrap_or_else(|| panic!("{name}: no safe-stop frame after the panic"));
+    // The injection fires at the control task's first tick after the signal,
+    // so the fault happens one period after its last actuation frame: the
+    // reaction is timed from there (and never from before the signal).
+    let last_normal = acts
+        .iter()
+        .filter(|(t, a)| *t < first && !is_safe_stop(a))
+        .map(|(t, _)| *t)
+        .next_back()
+        .unwrap_or(t_panic);
+    let t_fault = (last_normal + PERIOD_US).max(t_panic);
     let from_first: Vec<_> = after.iter().filter(|(t, _)| *t >= first).collect();
     let raw: Vec<_> = o.log.with_id(ACTUATION.id).collect();
     let counter_breaks = raw
@@ -1709,7 +1719,8 @@ fn vcan_task_panic_control_sends_safe_stop_then_exits_7() {
         *t >= t_panic && Faults(u32::from(s.fault_bits)).contains(Faults::TASK_FAILED)
     });
     report(&format!(
-        "{name}: first safe-stop frame {:.1} ms after starting kill -USR1; {} safe-stop frames after it; E2E counter breaks {counter_breaks}; status names task_failed: {task_failed_named}; exit {status}",
+        "{name}: first safe-stop frame {:.1} ms after the panicking tick ({:.1} ms after starting kill -USR1); {} safe-stop frames after it; E2E counter breaks {counter_breaks}; status names task_failed: {task_failed_named}; exit {status}",
+        (first - t_fault) as f64 / 1e3,
         (first - t_panic) as f64 / 1e3,
         from_first.len(),
     ));
@@ -1720,9 +1731,9 @@ fn vcan_task_panic_control_sends_safe_stop_then_exits_7() {
         o.child_output
     );
     assert!(
-        first - t_panic <= CONTRACT_US,
-        "{name}: first safe stop {} us after the signal",
-        first - t_panic
+        first - t_fault <= CONTRACT_US,
+        "{name}: first safe stop {} us after the panicking tick",
+        first - t_fault
     );
     assert!(
         from_first.len() >= 3,

@@ -38,8 +38,8 @@ pub mod realtime;
 pub mod recorder;
 pub mod rt;
 pub mod rtlog;
-pub mod supervise;
 pub mod stats;
+pub mod supervise;
 pub mod supervisor;
 pub mod telemetry;
 
