@@ -46,6 +46,28 @@ pub enum ConfigError {
     },
 }
 
+/// Longest configuration file read, bytes (`NEAT`, runtime and controller
+/// configs are a few kB): a larger file, or a device such as `/dev/zero`,
+/// is refused before it is read into memory.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// Reads a text file of at most `max_bytes`, refusing a longer one (with
+/// `InvalidData`, naming the limit) without reading past the limit.
+pub fn read_text_bounded(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let mut text = String::new();
+    std::fs::File::open(path)?
+        .take(max_bytes + 1)
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > max_bytes {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("longer than {max_bytes} bytes (MAX_CONFIG_BYTES)"),
+        ));
+    }
+    Ok(text)
+}
+
 /// Largest `crop_px` accepted (official 256): bounds the encoder input and token count.
 pub const MAX_CROP_PX: u32 = 512;
 /// Largest image downscale factor accepted.
@@ -278,7 +300,7 @@ impl NeatConfig {
 
     /// Reads and validates a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = read_text_bounded(path, MAX_CONFIG_BYTES).map_err(|source| ConfigError::Io {
             path: path.display().to_string(),
             source,
         })?;
@@ -496,4 +518,21 @@ mod tests {
         };
         big.validate().unwrap();
     }
+
+    #[test]
+    fn a_config_file_past_the_size_bound_is_refused_before_it_is_read() {
+        let dir = std::env::temp_dir().join(format!("neat-cfg-bound-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let big = dir.join("big.toml");
+        std::fs::write(&big, vec![b'#'; MAX_CONFIG_BYTES as usize + 1]).unwrap();
+        let e = NeatConfig::from_file(&big).unwrap_err().to_string();
+        assert!(e.contains("MAX_CONFIG_BYTES"), "{e}");
+        let ok = dir.join("ok.toml");
+        std::fs::write(&ok, "").unwrap();
+        assert!(NeatConfig::from_file(&ok).is_ok());
+        let zero = read_text_bounded(Path::new("/dev/zero"), 1024).unwrap_err();
+        assert_eq!(zero.kind(), std::io::ErrorKind::InvalidData);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
 }

@@ -346,7 +346,11 @@ impl RuntimeConfig {
 
     /// Reads and validates a file.
     pub fn from_file(path: &Path) -> Result<Self, RuntimeConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| RuntimeConfigError::Io {
+        let text = neat_models::config::read_text_bounded(
+            path,
+            neat_models::config::MAX_CONFIG_BYTES,
+        )
+        .map_err(|source| RuntimeConfigError::Io {
             path: path.display().to_string(),
             source,
         })?;
