@@ -534,5 +534,4 @@ mod tests {
         assert_eq!(zero.kind(), std::io::ErrorKind::InvalidData);
         std::fs::remove_dir_all(&dir).unwrap();
     }
-
 }

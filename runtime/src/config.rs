@@ -346,14 +346,12 @@ impl RuntimeConfig {
 
     /// Reads and validates a file.
     pub fn from_file(path: &Path) -> Result<Self, RuntimeConfigError> {
-        let text = neat_models::config::read_text_bounded(
-            path,
-            neat_models::config::MAX_CONFIG_BYTES,
-        )
-        .map_err(|source| RuntimeConfigError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text =
+            neat_models::config::read_text_bounded(path, neat_models::config::MAX_CONFIG_BYTES)
+                .map_err(|source| RuntimeConfigError::Io {
+                    path: path.display().to_string(),
+                    source,
+                })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
