@@ -723,13 +723,15 @@ impl Outcome {
         // Input punctuality on the bus: the vehicle's 20 ms messages.
         let gap = |id: u16| {
             let t: Vec<u64> = self.log.with_id(id).map(|f| f.t_us).collect();
-            t.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0)
+            // Saturating: the capture clock (CLOCK_REALTIME in candump) may
+            // step back in the guest; a report must not panic on it.
+            t.windows(2).map(|w| w[1].saturating_sub(w[0])).max().unwrap_or(0)
         };
         let (a, b) = self.log.span_us();
         report(&format!(
             "{}: bus log {:.1} s, {} frames; largest gap speed {:.1} ms, heartbeat {:.1} ms, actuation {:.1} ms (includes injected silences); status changes: {}",
             self.name,
-            (b - a) as f64 * 1e-6,
+            b.saturating_sub(a) as f64 * 1e-6,
             self.log.frames.len(),
             gap(VEHICLE_SPEED.id) as f64 / 1e3,
             gap(DRIVER_HEARTBEAT.id) as f64 / 1e3,
@@ -794,7 +796,7 @@ impl Outcome {
             .map(|f| f.t_us)
             .filter(|t| *t >= from_us && *t <= until_us)
             .collect();
-        t.windows(2).map(|w| (w[1] - w[0], w[1])).max()
+        t.windows(2).map(|w| (w[1].saturating_sub(w[0]), w[1])).max()
     }
 
     /// The first `n` changes of state or fault set in the status frames, relative
