@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One measurement run for issue 8 / issue 6: everything the results JSON holds,
+# One measurement run: everything the results JSON holds,
 # in one go on one machine, so that every ratio compares numbers taken minutes apart.
 #
 #   benches/perf_run.sh OUT.json [BEFORE_BIN]

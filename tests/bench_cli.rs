@@ -1,4 +1,4 @@
-//! `neat-rt bench` end to end on the seeded model: the JSON interface of issue 8,
+//! `neat-rt bench` end to end on the seeded model: the JSON interface,
 //! the control phases (allocation counts, periods), the interleaved baseline, the PNG
 //! and bad arguments. No timing is asserted, only structure and counts.
 

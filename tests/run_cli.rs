@@ -1,5 +1,5 @@
 //! `neat-rt run` and `neat-rt demo` end to end with the seeded NEAT model as
-//! the perception stage (issue 6): the real task set in real time, the network
+//! the perception stage: the real task set in real time, the network
 //! on its own thread, results reaching the control loop, SIGTERM ending in
 //! safe-stop frames and exit status 0; the demo against the simulated vehicle.
 //!

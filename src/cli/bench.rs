@@ -1,4 +1,4 @@
-//! `neat-rt bench`: worst-case timing harness (issue 8 item 1, issue 6's jitter figure).
+//! `neat-rt bench`: worst-case timing harness: frame stages, control steps, control-loop jitter.
 //!
 //! Phases, in order, each reported in the one JSON object:
 //! 1. **frames**: `--frames` synthetic frames through perception (preprocess,

@@ -256,6 +256,26 @@ for p in "${extra[@]}"; do
   mkdir -p "$R$(dirname "$ROOT/$p")"; cp -a "$ROOT/$p" "$R$ROOT/$p"
 done
 
+# Host halves: a guest test that replays what the host computed (the full
+# network, minutes to tens of minutes per frame under TCG depending on the
+# host CPU) reads it from target/tmp/vm-inputs, written by the named host
+# test of the same binary, run here first.
+: >"$VM_WORK/host-halves.txt"
+while read -r exe dir pkg name; do
+  case "$name" in
+    vcan_lockstep_model) echo "$exe $dir lockstep_full_seeded_model_is_deterministic_on_the_virtual_bus" >>"$VM_WORK/host-halves.txt" ;;
+  esac
+done <"$VM_WORK/bins.txt"
+while read -r exe dir test; do
+  T0=$(t)
+  say "host half: $test"
+  (cd "$dir" && "$exe" --exact "$test" --test-threads 1 -q) || die "host half $test failed"
+  say "TIME host half $test: $(el "$T0") s"
+done <"$VM_WORK/host-halves.txt"
+if [[ -d "$TARGET_DIR/tmp/vm-inputs" ]]; then
+  cp -a "$TARGET_DIR/tmp/vm-inputs" "$R$TARGET_DIR/tmp/"
+fi
+
 # Test binaries and the packages' own binaries (CARGO_BIN_EXE_* paths) at
 # their absolute paths, stripped of debug info (panic locations are kept:
 # they are data, not debug info).
