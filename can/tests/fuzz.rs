@@ -1,5 +1,8 @@
-//! Bad-input fuzzing of the decoder and the E2E checker with proptest:
-//! 1,000,000 generated cases in total over four properties.
+//! Bad-input fuzzing of the decoder and the E2E checker with proptest over
+//! four properties. Every `cargo test` runs a smoke share (1/100) of the
+//! cases; the long run, 1,000,000 cases in total, is opt-in:
+//! `NEAT_FUZZ_FULL=1 cargo test --workspace --test fuzz`. Failing cases are
+//! kept in `proptest-regressions/` next to this file and replayed first.
 //!
 //! Never a panic, every fault typed, and the properties that must hold:
 //! valid frames round-trip, and any corruption of a protected frame is
@@ -10,6 +13,15 @@ use neat_can::e2e::{E2eConfig, E2eReceiver, Inbox};
 use neat_can::spec::{MESSAGES, VEHICLE_SPEED};
 use neat_can::*;
 use proptest::prelude::*;
+
+/// Cases for one property: `full` in the opt-in long run, 1/100 otherwise.
+fn cases(full: u32) -> u32 {
+    if std::env::var_os("NEAT_FUZZ_FULL").is_some_and(|v| v != "0") {
+        full
+    } else {
+        full / 100
+    }
+}
 
 fn arb_id() -> impl Strategy<Value = CanId> {
     prop_oneof![
@@ -76,7 +88,7 @@ fn speed_frame(counter: u8) -> CanFrame {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 400_000, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(400_000), ..ProptestConfig::default() })]
 
     /// Arbitrary frames: decode_any and the inbox never panic; an accepted
     /// frame re-encodes to the same bits in every signal (reserved bits are
@@ -103,7 +115,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 250_000, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(250_000), ..ProptestConfig::default() })]
 
     /// Valid frames always decode, and flipping any one bit of the payload
     /// (CRC byte included) or changing the DLC is always rejected.
@@ -127,7 +139,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 100_000, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(100_000), ..ProptestConfig::default() })]
 
     /// Random event sequences through one E2E receiver: never a panic,
     /// counts add up, and acceptance follows the counter rules exactly.
@@ -198,7 +210,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 250_000, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(250_000), ..ProptestConfig::default() })]
 
     /// Out-of-range and non-finite physical values are refused on encode
     /// with the signal named; in-range values round-trip within half a step.
