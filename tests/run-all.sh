@@ -19,18 +19,17 @@ fi
 python3 -c 'import mcap' 2>/dev/null || python3 -m pip install -q mcap || echo "== pip install mcap failed; the MCAP read-back test will fail"
 
 # Style and lint gates first: they fail in minutes, not after the long tests.
-if cargo fmt --version >/dev/null 2>&1; then
-  echo "== cargo fmt --check"
-  cargo fmt --all --check
-else
-  echo "== cargo fmt: rustfmt not installed, skipped"
-fi
-if cargo clippy --version >/dev/null 2>&1; then
-  echo "== cargo clippy (warnings are errors)"
-  cargo clippy --workspace --all-targets --locked -- -D warnings 2>&1
-else
-  echo "== cargo clippy: not installed, skipped"
-fi
+# A missing rustfmt or clippy is installed, never skipped.
+for c in rustfmt clippy; do
+  if ! cargo "${c/rustfmt/fmt}" --version >/dev/null 2>&1; then
+    echo "== installing $c (rustup component add $c)"
+    rustup component add "$c"
+  fi
+done
+echo "== cargo fmt --check"
+cargo fmt --all --check
+echo "== cargo clippy (warnings are errors)"
+cargo clippy --workspace --all-targets --locked -- -D warnings 2>&1
 
 echo "== cargo test --workspace"
 cargo test --workspace --locked 2>&1
