@@ -17,6 +17,8 @@
 //! tick. Transports: [`bus::VirtualBus`] (in-process), [`socketcan_bus`]
 //! (Linux SocketCAN on tokio), and candump logs ([`candump`]).
 
+#![warn(missing_docs)]
+
 pub mod bus;
 pub mod candump;
 pub mod codec;

@@ -15,20 +15,24 @@ thread_local! {
     static COUNT: Cell<u64> = const { Cell::new(0) };
 }
 
+// SAFETY: every call is forwarded unchanged to `System`; counting allocates nothing.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
         if ARMED.with(|a| a.get()) {
             COUNT.with(|c| c.set(c.get() + 1));
         }
+        // SAFETY: the caller's contract for this call is passed on unchanged.
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: the caller's contract for this call is passed on unchanged.
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
         if ARMED.with(|a| a.get()) {
             COUNT.with(|c| c.set(c.get() + 1));
         }
+        // SAFETY: the caller's contract for this call is passed on unchanged.
         unsafe { System.realloc(p, l, n) }
     }
 }

@@ -13,6 +13,9 @@
 //! values outside the Q16 range saturate and are reported in
 //! [`ControlOutput::flags`].
 
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
 pub mod fx;
 pub mod law;
 pub mod pid;

@@ -11,6 +11,9 @@
 //! * [`export`]: the model directory (graphs + manifest): created, or updated
 //!   in place keeping files the exporter does not own.
 
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
 pub mod encoder;
 pub mod error;
 pub mod export;

@@ -7,6 +7,9 @@
 //! ([`contract`]), the manifest written next to exported graphs ([`manifest`])
 //! and the plausibility limits of the physical inputs ([`limits`]).
 
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
 pub mod bev;
 pub mod config;
 pub mod contract;

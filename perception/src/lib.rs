@@ -8,6 +8,8 @@
 //! - [`source`]: [`FrameSource`] with a recorded-drive and a synthetic source.
 //! - [`viz`]: BEV semantic map, offset flow colours, attention over the cameras.
 
+#![warn(missing_docs)]
+
 pub mod encoder_par;
 pub mod engine;
 pub mod error;

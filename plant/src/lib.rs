@@ -14,6 +14,9 @@
 //! The model itself is pure Rust without I/O; [`can`] puts it on a CAN bus
 //! like a real vehicle (E2E-protected frames at their DBC rates).
 
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
 pub mod can;
 pub mod error;
 pub mod frames;

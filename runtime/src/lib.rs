@@ -22,6 +22,8 @@
 //!   recorder task (files per run, sync, rotation, write-error health).
 //! - [`stats`]: fixed-size latency histograms and the percentile definition.
 
+#![warn(missing_docs)]
+
 mod can_io;
 pub mod cell;
 pub mod config;

@@ -127,18 +127,22 @@ fn allocations_here() -> u64 {
 unsafe impl GlobalAlloc for CountingAlloc {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         note_allocation();
-        System.alloc(layout)
+        // SAFETY: the caller's contract for this call is passed on unchanged.
+        unsafe { System.alloc(layout) }
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         note_allocation();
-        System.alloc_zeroed(layout)
+        // SAFETY: the caller's contract for this call is passed on unchanged.
+        unsafe { System.alloc_zeroed(layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         note_allocation();
-        System.realloc(ptr, layout, new_size)
+        // SAFETY: the caller's contract for this call is passed on unchanged.
+        unsafe { System.realloc(ptr, layout, new_size) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
+        // SAFETY: the caller's contract for this call is passed on unchanged.
+        unsafe { System.dealloc(ptr, layout) }
     }
 }
 
