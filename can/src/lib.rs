@@ -16,6 +16,19 @@
 //! ([`codec`], [`e2e`]) are allocation-free and never format, for the control
 //! tick. Transports: [`bus::VirtualBus`] (in-process), [`socketcan_bus`]
 //! (Linux SocketCAN on tokio), and candump logs ([`candump`]).
+//!
+//! ```
+//! use neat_can::codec::{decode, encode, VehicleSpeed};
+//! let msg = VehicleSpeed { speed_mps: 4.2, yaw_rate_radps: 0.0 };
+//! let frame = encode(&msg, 3).expect("in range");
+//! let (back, counter) = decode::<VehicleSpeed>(&frame).expect("valid frame");
+//! assert_eq!(counter, 3);
+//! assert!((back.speed_mps - 4.2).abs() < 0.01);
+//! // A flipped bit is caught by the E2E CRC.
+//! let mut bad = frame;
+//! bad.data[2] ^= 1;
+//! assert!(decode::<VehicleSpeed>(&bad).is_err());
+//! ```
 
 #![warn(missing_docs)]
 

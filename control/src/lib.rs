@@ -12,6 +12,22 @@
 //! [`ControlError::NonFinite`] naming the field (the state is untouched);
 //! values outside the Q16 range saturate and are reported in
 //! [`ControlOutput::flags`].
+//!
+//! ```
+//! use neat_control::{ControlInput, ControllerOptions, NeatController};
+//! let cfg = neat_models::ControllerConfig::default();
+//! let mut ctl = NeatController::new(&cfg, ControllerOptions::default());
+//! // Standing still, waypoints straight ahead (y forward negative), 2 m apart.
+//! let waypoints = [[0.0, -2.0], [0.0, -4.0]];
+//! let out = ctl
+//!     .step(&ControlInput { waypoints_m: &waypoints, speed_mps: 0.0, target_m: [0.0, -20.0], red_light: false })
+//!     .expect("finite input");
+//! assert!(out.throttle > 0.0 && out.brake == 0.0);
+//! assert!(out.steer.abs() < 1e-3);
+//! // A NaN is refused, naming the field, and leaves the state untouched.
+//! let bad = ControlInput { waypoints_m: &waypoints, speed_mps: f32::NAN, target_m: [0.0, -20.0], red_light: false };
+//! assert!(ctl.step(&bad).is_err());
+//! ```
 
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]

@@ -10,6 +10,21 @@
 //! * [`readers`]: torch.save and safetensors readers, sizes checked before reading.
 //! * [`export`]: the model directory (graphs + manifest): created, or updated
 //!   in place keeping files the exporter does not own.
+//!
+//! ```no_run
+//! use neat_export::export::{export_from, WeightsInput};
+//! // The seeded model of tests and benchmarks; official checkpoints and
+//! // safetensors files are other `WeightsInput`s.
+//! let cfg = neat_models::NeatConfig::default();
+//! let (_weights, manifest) = export_from(
+//!     &WeightsInput::Seed(1),
+//!     &cfg,
+//!     std::path::Path::new("model"),
+//!     neat_export::ExportOptions::default(),
+//! )?;
+//! println!("{} graphs written", manifest.graphs.len());
+//! # Ok::<(), neat_export::ExportError>(())
+//! ```
 
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]

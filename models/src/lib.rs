@@ -6,6 +6,16 @@
 //! waypoints and a red-light count ([`decode`]), the ONNX input/output contract
 //! ([`contract`]), the manifest written next to exported graphs ([`manifest`])
 //! and the plausibility limits of the physical inputs ([`limits`]).
+//!
+//! ```
+//! use neat_models::NeatConfig;
+//! let cfg = NeatConfig::default();
+//! // Three cameras, an 8x8 token grid each from the 256x256 crops.
+//! assert_eq!(cfg.num_images(), 3);
+//! assert_eq!(cfg.num_tokens(), 192);
+//! // The official plan (5 time steps) and light (16x32) query grids.
+//! assert_eq!((cfg.plan_queries(), cfg.light_queries()), (5, 512));
+//! ```
 
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]

@@ -7,6 +7,18 @@
 //! - [`encoder_par`]: the encoder as per-camera trunks on worker threads.
 //! - [`source`]: [`FrameSource`] with a recorded-drive and a synthetic source.
 //! - [`viz`]: BEV semantic map, offset flow colours, attention over the cameras.
+//!
+//! ```no_run
+//! use neat_perception::{CameraFrame, Perception, PerceptionOptions};
+//! // A model directory written by `neat-rt export` (manifest verified at load).
+//! let mut engine = Perception::load(std::path::Path::new("model"), PerceptionOptions::default())?;
+//! let mut frame = CameraFrame::blank(400, 300);
+//! frame.speed_mps = 4.0;
+//! frame.target_point_m = [1.5, -12.0];
+//! let out = engine.run(&frame)?;
+//! println!("waypoints {:?}, red light {}", out.waypoints_m, out.red_light);
+//! # Ok::<(), neat_perception::PerceptionError>(())
+//! ```
 
 #![warn(missing_docs)]
 

@@ -13,6 +13,18 @@
 //!
 //! The model itself is pure Rust without I/O; [`can`] puts it on a CAN bus
 //! like a real vehicle (E2E-protected frames at their DBC rates).
+//!
+//! ```
+//! use neat_plant::{Plant, PlantConfig, Route, VehicleParams};
+//! let route = Route::parse_spec("straight:80").expect("route spec");
+//! let mut plant = Plant::new(VehicleParams::default(), PlantConfig::default(), route, None)
+//!     .expect("plant");
+//! plant.advance(1_000_000_000).expect("advance 1 s");
+//! let t = plant.tracking();
+//! assert!((t.time_s - 1.0).abs() < 1e-9);
+//! // Without commands the vehicle stays on the route's centre line.
+//! assert!(t.lateral_error_m.abs() < 1e-6);
+//! ```
 
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]

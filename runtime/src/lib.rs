@@ -21,6 +21,14 @@
 //! - [`framing`], [`recorder`]: crash-safe framing, run header, and the
 //!   recorder task (files per run, sync, rotation, write-error health).
 //! - [`stats`]: fixed-size latency histograms and the percentile definition.
+//!
+//! ```
+//! use neat_runtime::Faults;
+//! // The status frame's fault bits, named as telemetry and logs name them.
+//! let faults = Faults(Faults::SPEED_TIMEOUT.0 | Faults::PERCEPTION_STALE.0);
+//! assert_eq!(faults.to_string(), "speed_timeout|perception_stale");
+//! assert_eq!(Faults::NONE.to_string(), "none");
+//! ```
 
 #![warn(missing_docs)]
 
