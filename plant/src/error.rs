@@ -29,6 +29,9 @@ pub enum PlantError {
     /// A light schedule is not usable.
     #[error("traffic light: {0}")]
     Light(String),
+    /// A camera view cannot be rendered into the given buffer.
+    #[error("render: {0}")]
+    Render(String),
     /// Time was asked to go backwards.
     #[error("plant time cannot go back: now {now_ns} ns, asked for {asked_ns} ns")]
     TimeBackwards {

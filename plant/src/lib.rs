@@ -11,6 +11,9 @@
 //!   route target point and "scripted perception" (waypoints from the route
 //!   geometry plus a red-light flag) in the NEAT ego frame ([`frames`]).
 //!
+//! - [`render`]: pictures of the world for the three NEAT cameras (sky,
+//!   ground, road with its markings, the traffic light in its phase).
+//!
 //! The model itself is pure Rust without I/O; [`can`] puts it on a CAN bus
 //! like a real vehicle (E2E-protected frames at their DBC rates).
 
@@ -19,11 +22,13 @@ pub mod error;
 pub mod frames;
 pub mod light;
 pub mod plant;
+pub mod render;
 pub mod route;
 pub mod vehicle;
 
 pub use error::PlantError;
 pub use light::{LightPhase, LightSchedule, TrafficLight};
 pub use plant::{Plant, PlantConfig, ScriptedFrame, Tracking};
+pub use render::{CameraViews, RenderPose, Renderer, View};
 pub use route::{Projection, Route, RouteBuilder};
 pub use vehicle::{Actuation, VehicleParams, VehicleState};
