@@ -40,6 +40,9 @@
 #   VM_KERNEL_REFRESH=1  fetch the kernel package again
 #   VM_FORCE=1           use the guest even when the host has vcan0
 #   VM_KEEP_ROOT=1       keep the unpacked initramfs tree for inspection
+#   VM_ARCH=x86_64|arm64 arm64: the tests built for aarch64 in an arm64 guest
+#                        (qemu-system-aarch64 -M virt, TCG; tests/vm/arm64.sh);
+#                        work folder target/vm-arm64
 #   NEAT_*, RUST_LOG, RUST_BACKTRACE  passed to the tests (in the guest too)
 #
 # Exit status: the guest's (non-zero when any test failed or a step failed),
@@ -48,7 +51,8 @@ set -euo pipefail
 
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$ROOT"
-VM_WORK=${VM_WORK:-$ROOT/target/vm}
+VM_ARCH=${VM_ARCH:-x86_64}
+VM_WORK=${VM_WORK:-$ROOT/target/vm$([[ $VM_ARCH == arm64 ]] && echo -arm64)}
 ACCEL=${ACCEL:-auto}
 VM_MEM=${VM_MEM:-4096M}
 VM_TIMEOUT=${VM_TIMEOUT:-2700}
@@ -61,6 +65,23 @@ el() { awk -v a="$1" -v b="$(t)" 'BEGIN{printf "%.1f", b-a}'; }
 say() { echo "vm: $*"; }
 die() { echo "vm: error: $*" >&2; exit 2; }
 T_ALL=$(t)
+
+# ------------------------------------------------------------------ arch
+# How the host runs a test binary (to list its tests), the strip tool, and
+# the qemu command, kernel and console of the guest; arm64 overrides them.
+RUN_EXE=()
+STRIP=strip
+BUSYBOX=/bin/busybox
+guest_tool() { command -v "$1"; }
+case "$VM_ARCH" in
+  x86_64) ;;
+  arm64)
+    . "$ROOT/tests/vm/arm64.sh"
+    arm64_setup
+    guest_tool() { arm64_tool "$1"; }
+    ;;
+  *) die "VM_ARCH: x86_64 or arm64, not '$VM_ARCH'" ;;
+esac
 
 case " ${RUSTFLAGS:-} ${CARGO_ENCODED_RUSTFLAGS:-} " in
   *target-cpu=native*) die "RUSTFLAGS holds target-cpu=native: the guest CPU may lack those instructions" ;;
@@ -79,6 +100,7 @@ if ! ip link show vcan0 >/dev/null 2>&1 || [[ -n "${VM_FORCE:-}" ]]; then
   command -v cpio >/dev/null || need+=(cpio)
   command -v zstd >/dev/null || need+=(zstd)
   command -v xz >/dev/null || need+=(xz-utils)
+  [[ $VM_ARCH == arm64 ]] && arm64_need
 else
   GUEST=
 fi
@@ -130,7 +152,7 @@ say "TIME build: $T_BUILD s ($(wc -l <"$VM_WORK/all-bins.txt") test binaries)"
 : >"$VM_WORK/bins.txt"
 ntests=0
 while read -r exe dir pkg name; do
-  n=$( (cd "$dir" && "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)${VM_FILTER}[^ ]*: test$" || true)
+  n=$( (cd "$dir" && "${RUN_EXE[@]}" "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)${VM_FILTER}[^ ]*: test$" || true)
   if ((n > 0)); then
     echo "$exe $dir $pkg $name" >>"$VM_WORK/bins.txt"
     ntests=$((ntests + n))
@@ -182,7 +204,11 @@ fi
 # the uncompressed ELF vmlinux (PVH boot: no real-mode setup, no in-guest
 # decompression) and the four CAN modules, decompressed to plain .ko.
 K=$VM_WORK/kernel
-if [[ -n "${VM_KERNEL_REFRESH:-}" || ! -s "$K/vmlinux" || ! -s "$K/modules/vcan.ko" ]]; then
+if [[ $VM_ARCH == arm64 ]]; then
+  arm64_kernel "$K"
+  ARM64_USERLAND=$VM_WORK/userland
+  arm64_userland "$ARM64_USERLAND"
+elif [[ -n "${VM_KERNEL_REFRESH:-}" || ! -s "$K/vmlinux" || ! -s "$K/modules/vcan.ko" ]]; then
   T0=$(t)
   rm -rf "$K"; mkdir -p "$K/modules"
   kpkg() { apt-cache depends linux-image-amd64 2>/dev/null | awk '/Depends: linux-image-[0-9]/{print $2; exit}'; }
@@ -224,8 +250,8 @@ fi
 T0=$(t)
 R=$VM_WORK/root
 rm -rf "$R"; mkdir -p "$R"/{bin,sbin,dev,proc,sys,tmp,run,etc,lib/modules,usr/bin}
-cp /bin/busybox "$R/bin/busybox"   # busybox-static: no shared libraries
-for a in $("$R/bin/busybox" --list); do [[ -e "$R/bin/$a" ]] || ln -s busybox "$R/bin/$a"; done
+cp "$BUSYBOX" "$R/bin/busybox"   # busybox-static: no shared libraries
+for a in $("${RUN_EXE[@]}" "$R/bin/busybox" --list); do [[ -e "$R/bin/$a" ]] || ln -s busybox "$R/bin/$a"; done
 cp "$K"/modules/*.ko "$R/lib/modules/"
 echo "root:x:0:0:root:/tmp:/bin/sh" >"$R/etc/passwd"
 echo "root:x:0:" >"$R/etc/group"
@@ -235,17 +261,19 @@ printf '127.0.0.1 localhost\n::1 localhost\n' >"$R/etc/hosts"
 # absolute paths (so PT_INTERP /lib64/ld-linux-x86-64.so.2 resolves).
 add_exe() {  # add_exe SRC DEST_IN_ROOT
   install -D -m 755 "$1" "$R/$2"
+  [[ $VM_ARCH == arm64 ]] && { arm64_libs "$1"; return; }
   ldd "$1" 2>/dev/null | grep -o '/[^ ]*' | while read -r lib; do
     [[ -e "$R$lib" ]] || { mkdir -p "$R$(dirname "$lib")"; cp -L "$lib" "$R$lib"; }
   done
 }
-for b in candump cansend canplayer log2asc cangen; do add_exe "$(command -v $b)" "usr/bin/$b"; done
+for b in candump cansend canplayer log2asc cangen; do add_exe "$(guest_tool $b)" "usr/bin/$b"; done
 
 # The workspace tree (fixtures, DBC, ...) at its absolute path, without build outputs.
 mkdir -p "$R$ROOT"
 tar -C "$ROOT" -c --exclude=./target --exclude=./.git --exclude=./out --exclude=./tmp . | tar -C "$R$ROOT" -x
 TARGET_DIR=$(cargo metadata --format-version 1 --no-deps 2>/dev/null |
   python3 -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')
+[[ $VM_ARCH == arm64 ]] && TARGET_DIR=$ARM64_TARGET_DIR
 mkdir -p "$R$TARGET_DIR/tmp"
 extra=(${VM_EXTRA_PATHS:-})
 [[ -f tests/vm/extra-paths.txt ]] && while read -r p; do
@@ -261,12 +289,12 @@ done
 # they are data, not debug info).
 while read -r exe; do
   add_exe "$exe" "$exe"
-  strip --strip-debug "$R$exe" 2>/dev/null || true
+  "$STRIP" --strip-debug "$R$exe" 2>/dev/null || true
 done <"$VM_WORK/pkg-bins.txt"
 : >"$R/etc/vm-bins"
 while read -r exe dir pkg name; do
   add_exe "$exe" "$exe"
-  strip --strip-debug "$R$exe" 2>/dev/null || true
+  "$STRIP" --strip-debug "$R$exe" 2>/dev/null || true
   echo "$exe $dir $pkg $name" >>"$R/etc/vm-bins"
 done <"$VM_WORK/bins.txt"
 : >"$R/etc/vm-env"
@@ -332,14 +360,18 @@ if [[ "$ACCEL" == kvm ]]; then
 else
   ACC=(-accel tcg,thread=multi -cpu max); VM_SMP=${VM_SMP:-2}
 fi
+QEMU_SYS=(qemu-system-x86_64)
+KERNEL_IMG=$K/vmlinux
+CONSOLE=ttyS0
+[[ $VM_ARCH == arm64 ]] && arm64_boot
 say "booting: $ACCEL, $VM_SMP cpu(s), $VM_MEM, timeout ${VM_TIMEOUT}s"
 LOG=$VM_WORK/console.log
 T0=$(t)
 set +e
-timeout "$VM_TIMEOUT" qemu-system-x86_64 "${ACC[@]}" -m "$VM_MEM" -smp "$VM_SMP" \
+timeout "$VM_TIMEOUT" "${QEMU_SYS[@]}" "${ACC[@]}" -m "$VM_MEM" -smp "$VM_SMP" \
   -nographic -nodefaults -serial stdio -no-reboot \
-  -kernel "$K/vmlinux" -initrd "$VM_WORK/initramfs.cpio" \
-  -append "console=ttyS0 panic=-1 quiet loglevel=3 rdinit=/init" \
+  -kernel "$KERNEL_IMG" -initrd "$VM_WORK/initramfs.cpio" \
+  -append "console=$CONSOLE panic=-1 quiet loglevel=3 rdinit=/init" \
   </dev/null 2>&1 | sed -u 's/\x1b\[[0-9;?]*[A-Za-z]//g; s/\x1bc//g; s/\r$//' | tee "$LOG"
 qrc=${PIPESTATUS[0]}
 set -e
