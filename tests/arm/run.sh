@@ -5,24 +5,27 @@
 # Installs what it needs on a fresh Debian machine. Output and timings:
 # $ARM_OUT (default target/arm/report).
 #
-#   tests/arm/run.sh          the CI subset (fits ~50 min on 2 cores)
+#   tests/arm/run.sh          the CI subset (tests/run-all.sh runs it)
 #   tests/arm/run.sh --all    also the parts named under "by hand" below
 #
 # CI subset, under qemu-user (TCG; -cpu and tract's kernel choice set per part):
-#   control, can, models, plant, runtime: every test of those crates
-#   export/tests/golden.rs golden_factored on two kernel families (a53, generic NEON)
-#   export/tests/golden.rs golden_naive on the generic NEON family
-#   `neat-rt export` and `neat-rt infer` as processes; outputs against x86_64
+#   the cross build of the test targets it runs (the whole dependency tree)
+#   `neat-rt export` and `neat-rt infer` (a53 and generic NEON kernels) as
+#   processes; the ONNX files and the network outputs against x86_64
 #   the lockstep CAN log and `neat-rt control` output: byte-identical to x86_64
-# By hand (--all):
-#   golden_naive on a53; golden_factored on the A55 kernels and on SVE2
+#   control, can, models, plant, runtime: every test of those crates
+#   export/tests/golden.rs golden_factored on the generic NEON kernels
+# By hand (--all), with the time each took in benches/results/:
+#   golden_factored on a53, A55 and SVE2; golden_naive on generic and a53
 #   perception, export (other than golden), root tests that run no child
 #   process (infer_engine, vcan_lockstep_model on the virtual bus)
 # Not under qemu-user: the root tests that start `neat-rt` as a child process
-# (bench_cli, can_cli, infer_cli, infer_errors, infer_golden, run_cli, deploy):
-# qemu-user does not follow execve into a foreign binary without binfmt_misc,
-# which a container cannot register; their subjects are covered here by
-# running `neat-rt export`/`infer`/`control` under qemu directly.
+# (bench_cli, can_cli, infer_cli, infer_errors, infer_golden, run_cli, deploy)
+# and runtime's recorder_kill (it starts itself again): qemu-user does not
+# follow execve into a foreign binary without binfmt_misc, which a container
+# cannot register; their subjects are covered here by running `neat-rt
+# export`/`infer`/`control` under qemu directly, and the vcan ones run in the
+# arm64 guest (VM_ARCH=arm64 tests/vm/run.sh).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
@@ -106,9 +109,33 @@ in_family() {
 # One build of every test target; the test executables are then run under
 # qemu-user directly (from their package's directory, as cargo does), so that
 # no part below rebuilds with another feature set.
-begin "cross build: workspace + tests for $TRIPLE"
-xcargo test --workspace --no-run --message-format=json-render-diagnostics >"$ARM_OUT/build.jsonl"
-xcargo build --workspace --bins >/dev/null
+# The CI subset builds the test targets it runs (every test file of the
+# packages in CI_PACKAGES, export's golden, and one root test so that cargo
+# builds the neat-rt binary); the dependencies are the same either way:
+# `cargo test` resolves features with the dev-dependencies of the whole
+# workspace, so deploy/build-deb.sh and VM_ARCH=arm64 tests/vm/run.sh reuse
+# this build. The binary is the one `cargo test` builds (not `cargo build`,
+# whose feature set differs and would rebuild half the dependencies).
+CI_PACKAGES=(neat-control neat-can neat-models neat-plant neat-runtime)
+if ((ALL)); then
+  build_targets=()
+else
+  mapfile -t build_targets < <(cargo metadata --format-version 1 --no-deps --locked |
+    python3 -c '
+import json, sys
+pkgs = set(sys.argv[1:])
+out = ["--lib", "--test", "golden", "--test", "cross_arch"]
+for p in json.load(sys.stdin)["packages"]:
+    if p["name"] in pkgs:
+        for t in p["targets"]:
+            if "test" in t["kind"]:
+                out += ["--test", t["name"]]
+print("\n".join(out))
+' "${CI_PACKAGES[@]}")
+fi
+begin "cross build: ${build_targets[*]:-workspace} tests for $TRIPLE"
+xcargo test --workspace --no-run "${build_targets[@]}" --message-format=json-render-diagnostics \
+  >"$ARM_OUT/build.jsonl"
 end
 ARM_BIN=$ARM_TARGET_DIR/$TRIPLE/debug/neat-rt
 file "$ARM_BIN" | grep -q 'ARM aarch64' || { echo "not an aarch64 binary: $ARM_BIN" >&2; exit 1; }
@@ -138,12 +165,21 @@ qemu_test() {
   exe=$(cut -f3 <<<"$row")
   (cd "$dir" && in_family "$fam" "${QEMU[@]}" "$exe" "$@")
 }
+# Test executables that start themselves again as a child process: the
+# child is an aarch64 executable too, which the host cannot exec without
+# binfmt_misc. recorder_kill (kill -9 of a recording run) is therefore run on
+# x86_64 only; the recorder's framing and fsync code has no arch-specific part.
+QEMU_USER_SKIP=(neat-runtime:recorder_kill:test)
 # Every test executable of the packages given (lib unit tests and tests/*.rs).
 qemu_packages() {
   local fam=$1 pkg key
   shift
   for pkg in "$@"; do
     while read -r key; do
+      if [[ " ${QEMU_USER_SKIP[*]} " == *" $key "* ]]; then
+        echo "-- $key: skipped under qemu-user (re-executes itself)"
+        continue
+      fi
       echo "-- $key"
       qemu_test "$fam" "$key" -q
     done < <(grep -oP "^$pkg:[^\t]+" "$ARM_OUT/tests.tsv")
@@ -151,7 +187,8 @@ qemu_packages() {
 }
 
 begin "host build: neat-rt and the comparison tests (x86_64)"
-cargo build --workspace --locked --bins >/dev/null
+# `cargo test` builds the neat-rt binary for the root package's tests, with
+# the feature set of `cargo test --workspace` (nothing new after it in CI).
 cargo test --workspace --locked --no-run --test cross_arch --test lockstep_log 2>/dev/null
 end
 X86_BIN=target/debug/neat-rt
@@ -246,10 +283,10 @@ golden() {
   grep -q 'test result: ok. 1 passed' "$ARM_OUT/golden-$test-$fam.txt"
   end
 }
-golden a53 golden_factored
 golden generic golden_factored
-golden generic golden_naive
 if ((ALL)); then
+  golden a53 golden_factored
+  golden generic golden_naive
   golden a53 golden_naive
   golden a55 golden_factored
   golden sve golden_factored
