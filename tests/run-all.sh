@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Runs every test of neat-rt: the cargo workspace tests here, then the vcan
 # hardware-in-the-loop tests (inside a QEMU guest when this kernel has no vcan).
-# Opt in: NEAT_TEST_ARM=1 adds the aarch64 suite under qemu-user
-# (tests/arm/run.sh), NEAT_TEST_DEB=1 the Debian package test
-# (deploy/test-deb.sh); each is also runnable by itself.
+# Opt in: NEAT_TEST_ARM=ci|all adds the aarch64 suite under qemu-user
+# (tests/arm/run.sh), NEAT_TEST_VM_ARM64=1 the vcan tests in the arm64 guest,
+# NEAT_TEST_DEB=1 the Debian package test (deploy/test-deb.sh); each is also
+# runnable by itself.
 # Installs what it needs (Debian packages) on a fresh machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -40,14 +41,30 @@ if [[ -x tests/vm/run.sh ]]; then
   tests/vm/run.sh
 fi
 
-if [[ -n "${NEAT_TEST_ARM:-}" ]]; then
-  echo "== aarch64: cross build, tests under qemu-user, cross-architecture comparison"
-  tests/arm/run.sh
-else
-  echo "== aarch64 suite: not run (NEAT_TEST_ARM=1 or tests/arm/run.sh)"
+# aarch64 under qemu-user (tests/arm/run.sh): NEAT_TEST_ARM=ci its CI subset,
+# =all everything; it compares the lockstep CAN log's hash and the control
+# law's output byte for byte with this x86_64 build. Opt-in until the suite
+# has passed end to end on a clean CI machine within its time.
+case "${NEAT_TEST_ARM:-0}" in
+  0) echo "== aarch64 suite: not run (NEAT_TEST_ARM=ci, =all, or tests/arm/run.sh)" ;;
+  all)
+    echo "== aarch64: everything (tests/arm/run.sh --all)"
+    tests/arm/run.sh --all ;;
+  *)
+    echo "== aarch64: cross build, CI subset under qemu-user, cross-architecture comparison"
+    tests/arm/run.sh ;;
+esac
+
+# The arm64 vcan guest (VM_ARCH=arm64 tests/vm/run.sh) on the aarch64 build:
+# NEAT_TEST_VM_ARM64=1.
+if [[ ${NEAT_TEST_VM_ARM64:-0} != 0 ]]; then
+  echo "== vcan tests in the arm64 guest"
+  VM_ARCH=arm64 tests/vm/run.sh
 fi
 
-if [[ -n "${NEAT_TEST_DEB:-}" ]]; then
+# The Debian package: systemd-analyze verify, dpkg -i in a clean root,
+# ExecStart there (DEB_VCAN=1: also against vcan in the guest).
+if [[ ${NEAT_TEST_DEB:-0} != 0 ]]; then
   echo "== Debian package: systemd-analyze verify, dpkg -i in a clean root, ExecStart"
   deploy/test-deb.sh
 else
