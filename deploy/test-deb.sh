@@ -5,7 +5,10 @@
 #     installed unit with `systemd-analyze verify --root` (any warning fails),
 #     and runs the unit's ExecStart there as the service user: with
 #     --print-config, then a short --ticks run on the virtual bus with
-#     scripted perception; then removes the package.
+#     scripted perception; then the installed root in the vcan guest
+#     (tests/vm/run.sh), where ExecStart runs against vcan0 with
+#     `neat-rt plant` as the vehicle (tests/deploy_vcan.rs; with DEB_VCAN=1);
+#     then removes the package.
 #  2. arm64: the package's contents, and its binary under qemu-user printing
 #     the installed config (a foreign-architecture chroot needs binfmt_misc).
 # DEB_PROFILE (default dev: the test build, no extra compile) picks the
@@ -112,6 +115,20 @@ EOF
   [[ $rc == 0 || $rc == 6 ]] || { cat "$work/run.err" >&2; fail "ExecStart run exited $rc"; }
   grep -q '^ticks  *2[0-9] ' <<<"$summary" || { cat "$work/run.err" >&2; fail "no run summary"; }
   echo "ExecStart ran in the clean root (exit $rc)"
+
+  # The same installed root in the vcan guest: ExecStart against vcan0
+  # (tests/deploy_vcan.rs), with DEB_VCAN=1.
+  if [[ ${DEB_VCAN:-0} != 0 ]]; then
+    echo "== deb: ExecStart in the installed root against vcan (tests/vm/run.sh guest)"
+    installed=$out/root-installed
+    rm -rf "$installed"
+    cp -a "$root" "$installed"
+    rm -rf "$installed"/usr/share/{doc,man,info,locale} "$installed"/var/cache/apt/* \
+      "$installed"/var/lib/apt/lists/*
+    VM_FILTER=deb_exec_start_runs_on_vcan VM_EXTRA_PATHS="$installed" \
+      NEAT_DEB_ROOT="$PWD/$installed" tests/vm/run.sh || fail "ExecStart on vcan in the guest failed"
+    rm -rf "$installed"
+  fi
 
   echo "== deb: dpkg -r"
   chroot "$root" dpkg -r neat-rt >/dev/null
