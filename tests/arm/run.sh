@@ -15,7 +15,7 @@
 #   the lockstep CAN log and `neat-rt control` output: byte-identical to x86_64
 #   control, can, models, plant, runtime: every test of those crates
 #   export/tests/golden.rs golden_factored on the generic NEON kernels
-# By hand (--all), with the time each took in benches/results/:
+# By hand (--all):
 #   golden_factored on a53, A55 and SVE2; golden_naive on generic and a53
 #   perception, export (other than golden), root tests that run no child
 #   process (infer_engine, vcan_lockstep_model on the virtual bus)
@@ -24,7 +24,7 @@
 # and runtime's recorder_kill (it starts itself again): qemu-user does not
 # follow execve into a foreign binary without binfmt_misc, which a container
 # cannot register; their subjects are covered here by running `neat-rt
-# export`/`infer`/`control` under qemu directly, and the vcan ones run in the
+# export`/`infer`/`control` under qemu directly; the vcan ones are for the
 # arm64 guest (VM_ARCH=arm64 tests/vm/run.sh).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -114,7 +114,7 @@ in_family() {
 # builds the neat-rt binary); the dependencies are the same either way:
 # `cargo test` resolves features with the dev-dependencies of the whole
 # workspace, so deploy/build-deb.sh and VM_ARCH=arm64 tests/vm/run.sh reuse
-# this build. The binary is the one `cargo test` builds (not `cargo build`,
+# its dependencies. The binary is the one `cargo test` builds (not `cargo build`,
 # whose feature set differs and would rebuild half the dependencies).
 CI_PACKAGES=(neat-control neat-can neat-models neat-plant neat-runtime)
 if ((ALL)); then
