@@ -297,7 +297,7 @@ done <"$VM_WORK/bins.txt"
 while read -r exe dir test; do
   T0=$(t)
   say "host half: $test"
-  (cd "$dir" && "$exe" --exact "$test" --test-threads 1 -q) || die "host half $test failed"
+  (cd "$dir" && "${RUN_EXE[@]}" "$exe" --exact "$test" --test-threads 1 -q) || die "host half $test failed"
   say "TIME host half $test: $(el "$T0") s"
 done <"$VM_WORK/host-halves.txt"
 if [[ -d "$TARGET_DIR/tmp/vm-inputs" ]]; then
