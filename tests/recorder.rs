@@ -3,7 +3,8 @@
 //! last two periods of telemetry; a full disk (RLIMIT_FSIZE) degrades the log
 //! but not the run; every run writes new files; bad paths are refused by key;
 //! the MCAP export reads back in the `mcap` Python package with the same
-//! counts and values.
+//! counts and values; the CAN log decodes in cantools with `can/neat.dbc`.
+//! The long RSS run is `tests/recorder_rss.rs`.
 
 use neat_runtime::recorder::stream_files;
 use neat_runtime::rt::monotonic_ns;
@@ -374,55 +375,68 @@ fn mcap_export_reads_back_in_the_python_mcap_package() {
     assert_eq!(n, 2 * recs.len() + seqs.len());
 }
 
-/// RSS of `pid`, kB.
-fn rss_kb(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()
-}
-
-/// A long run with RSS sampled each minute: flat after the first minute.
-/// `NEAT_RSS_MINUTES` (default 30) sets the length.
 #[test]
-#[ignore = "long: 30 minutes by default"]
-fn rss_stays_flat_over_a_long_run() {
-    let minutes: u64 = std::env::var("NEAT_RSS_MINUTES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(30);
+fn can_log_decodes_with_cantools_and_the_dbc() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), 50, "max_bytes = 1048576\nkeep_files = 3\n");
-    let mut child = neat_rt()
-        .args(["run", "--config"])
-        .arg(&cfg)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut samples = Vec::new();
-    for m in 0..=minutes {
-        if m > 0 {
-            std::thread::sleep(Duration::from_secs(60));
-        }
-        samples.push(rss_kb(child.id()).unwrap_or(0));
-        println!("minute {m}: RSS {} kB", samples[m as usize]);
-    }
-    // SAFETY: plain kill(2) of our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let status = child.wait().unwrap();
-    assert!(status.success());
-    let steady = &samples[1.min(samples.len() - 1)..];
-    let (lo, hi) = (
-        steady.iter().min().copied().unwrap_or(0),
-        steady.iter().max().copied().unwrap_or(0),
-    );
+    let cfg = config(dir.path(), 20, "can = true\n");
+    let out = run_ticks(&cfg, 60);
+    let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
-        hi - lo <= 1024,
-        "RSS grew from {lo} to {hi} kB: {samples:?}"
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stream_files(&dir.path().join("telemetry.bin")).len() <= 3);
+    let log = dir.path().join("can.log");
+    let recs = neat_can::candump::read_log_file(&log).unwrap();
+    let frames_sent: usize = stdout
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("frames sent")?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap();
+    // No other node on this virtual bus: the log is what the runtime sent.
+    assert_eq!(recs.len(), frames_sent, "{stdout}");
+    assert!(
+        stdout.contains(&format!("({frames_sent} frames)")),
+        "{stdout}"
+    );
+    let names: Vec<&str> = recs
+        .iter()
+        .map(|r| match r.event {
+            neat_can::RxEvent::Frame(f) => neat_can::spec::message_for_id(f.id).unwrap().name,
+            neat_can::RxEvent::Error(e) => panic!("error frame {e:?}"),
+        })
+        .collect();
+    if Command::new("python3")
+        .args(["-c", "import cantools"])
+        .output()
+        .map_or(true, |o| !o.status.success())
+    {
+        println!("cantools read-back skipped: python3 -m pip install cantools");
+        return;
+    }
+    let dbc = concat!(env!("CARGO_MANIFEST_DIR"), "/can/neat.dbc");
+    let py = Command::new("python3")
+        .args(["-m", "cantools", "decode", "--single-line", dbc])
+        .stdin(std::fs::File::open(&log).unwrap())
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let text = String::from_utf8_lossy(&py.stdout);
+    let decoded: Vec<&str> = text
+        .lines()
+        .map(|l| {
+            let m = l.split(" :: ").nth(1).unwrap_or("");
+            m.split('(').next().unwrap_or("")
+        })
+        .collect();
+    assert_eq!(decoded, names, "cantools' message names, line by line");
 }

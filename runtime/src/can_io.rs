@@ -8,12 +8,13 @@
 //! outside the loop) survives and the thread goes on forwarding the control
 //! task's frames, without the receive side, until the run ends.
 
+use crate::canlog::CanTap;
 use crate::realtime::{Counters, RxItem, RX_SLOTS, TX_SLOTS};
 use crate::rt::monotonic_ns;
 use crate::supervise::{
     inject, panic_message, Fallback, PanicInjection, Supervision, Task, TaskEnd,
 };
-use neat_can::{CanError, CanFrame, CanRx, CanTx};
+use neat_can::{CanError, CanFrame, CanRx, CanTx, RxEvent};
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
@@ -63,6 +64,8 @@ pub(crate) struct IoTask<'a> {
     pub period: Duration,
     /// HIL panic injection.
     pub inject: Option<PanicInjection>,
+    /// Frames for the CAN log (`None`: not recorded).
+    pub tap: Option<CanTap<'a>>,
 }
 
 /// Why a transmit-queue drain ended the loop.
@@ -123,7 +126,7 @@ where
         );
         // The transport outlives the panic: forward what the control task
         // still queues (its safe-stop periods) until it is done.
-        forward_until_done(&rt, &mut tx, &mut tx_q, io.c);
+        forward_until_done(&rt, &mut tx, &mut tx_q, io.c, io.tap.as_mut());
     }
     true
 }
@@ -136,13 +139,19 @@ fn forward_until_done<T: CanTx>(
     tx: &mut T,
     tx_q: &mut TxConsumer<'_>,
     c: &Counters,
+    mut tap: Option<&mut CanTap<'_>>,
 ) {
     let _enter = rt.enter();
     let mut reactor = true;
     loop {
         let done = c.done.load(Ordering::SeqCst);
         while let Some(f) = tx_q.dequeue() {
-            count_send(tx.try_send(&f), c);
+            let r = tx.try_send(&f);
+            if let (true, Some(t)) = (r.is_ok(), tap.as_deref_mut()) {
+                // Nothing reads the receiver any more: logged from the send.
+                t.record(monotonic_ns(), RxEvent::Frame(f));
+            }
+            count_send(r, c);
         }
         if done {
             return;
@@ -217,6 +226,9 @@ async fn serve<T: CanTx, R: CanRx>(
             let r = tx.try_send(&f);
             if r.is_ok() {
                 io.fallback.sent(&f);
+                if let Some(t) = io.tap.as_mut() {
+                    t.sent(monotonic_ns(), &f);
+                }
             }
             down |= count_send(r, c);
         }
@@ -237,6 +249,9 @@ async fn serve<T: CanTx, R: CanRx>(
             _ = rung(bell_fd.as_ref()) => drain(tx, io, &mut push),
             _ = tick.tick() => drain(tx, io, &mut push),
             ev = rx.recv() => {
+                if let (Ok(e), Some(t)) = (&ev, io.tap.as_mut()) {
+                    t.record(monotonic_ns(), *e);
+                }
                 push(RxItem::from_result(ev));
                 Drained::More
             }
@@ -256,7 +271,11 @@ async fn serve<T: CanTx, R: CanRx>(
             match io.fallback.period(k) {
                 Ok(frames) => {
                     for f in &frames {
-                        count_send(tx.try_send(f), c);
+                        let r = tx.try_send(f);
+                        if let (true, Some(t)) = (r.is_ok(), io.tap.as_mut()) {
+                            t.sent(monotonic_ns(), f);
+                        }
+                        count_send(r, c);
                     }
                 }
                 Err(e) => {
@@ -269,6 +288,16 @@ async fn serve<T: CanTx, R: CanRx>(
             "the control task died: the CAN I/O task sent {} safe-stop periods itself",
             io.fallback_periods
         );
+    }
+    // Where sent frames are logged from their echo, the echoes of the last
+    // ones are still unread: the CAN log takes what is pending (bounded).
+    if let Some(t) = io.tap.as_mut().filter(|t| t.echoed()) {
+        for _ in 0..crate::canlog::CAN_LOG_SLOTS {
+            match tokio::time::timeout(Duration::ZERO, rx.recv()).await {
+                Ok(Ok(e)) => t.record(monotonic_ns(), e),
+                _ => break,
+            }
+        }
     }
 }
 
@@ -347,6 +376,7 @@ mod tests {
                         fallback_periods: 3,
                         period: Duration::from_millis(50),
                         inject: None,
+                        tap: None,
                     },
                 )
             });

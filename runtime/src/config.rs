@@ -229,6 +229,9 @@ pub struct LoggingSection {
     pub max_bytes: u64,
     /// Files kept per stream; the oldest are removed first.
     pub keep_files: u32,
+    /// A candump log of every frame received and sent, `can.log` next to the
+    /// telemetry (next to the log where no telemetry is recorded).
+    pub can: bool,
 }
 
 impl Default for LoggingSection {
@@ -240,11 +243,22 @@ impl Default for LoggingSection {
             sync_period_ms: r.sync_period_ms,
             max_bytes: r.max_bytes,
             keep_files: r.keep_files,
+            can: false,
         }
     }
 }
 
 impl LoggingSection {
+    /// The CAN log's configured path (`None` unless `logging.can`).
+    pub fn can_log_path(&self) -> Option<PathBuf> {
+        let next_to = self.telemetry.as_ref().or(self.log.as_ref())?;
+        let dir = match next_to.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        self.can.then(|| dir.join(crate::canlog::CAN_LOG_NAME))
+    }
+
     /// Checks the limits, and that telemetry and log are different paths
     /// (the files themselves are checked by [`crate::recorder::preflight`]).
     pub fn validate(&self) -> Result<(), RuntimeConfigError> {
@@ -267,6 +281,13 @@ impl LoggingSection {
                 "logging.keep_files",
                 self.keep_files,
                 "must be in 1..=100000",
+            ));
+        }
+        if self.can && self.telemetry.is_none() && self.log.is_none() {
+            return Err(invalid(
+                "logging.can",
+                true,
+                "needs logging.telemetry or logging.log (the CAN log is written next to it)",
             ));
         }
         if let (Some(t), Some(l)) = (&self.telemetry, &self.log) {

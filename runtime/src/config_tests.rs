@@ -84,6 +84,7 @@ fn errors_name_the_field() {
             "[logging]\ntelemetry = \"a.bin\"\nlog = \"a.bin\"\n",
             "logging.log",
         ),
+        ("[logging]\ncan = true\n", "logging.can"),
     ];
     for (text, field) in cases {
         let e = RuntimeConfig::from_toml_str(text, "t")

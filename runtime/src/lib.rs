@@ -18,11 +18,13 @@
 //! - [`lockstep`]: simulated-clock mode.
 //! - [`notify`]: systemd readiness and watchdog keep-alives from the control task's progress.
 //! - [`rtlog`], [`telemetry`]: binary logging and per-tick records.
-//! - [`framing`], [`recorder`]: crash-safe framing, run header, and the
-//!   recorder task (files per run, sync, rotation, write-error health).
+//! - [`framing`], [`recorder`], [`canlog`]: crash-safe framing, run header,
+//!   the recorder task (files per run, sync, rotation, write-error health)
+//!   and its candump log of the bus.
 //! - [`stats`]: fixed-size latency histograms and the percentile definition.
 
 mod can_io;
+pub mod canlog;
 pub mod cell;
 pub mod config;
 pub mod control;
@@ -38,6 +40,7 @@ pub mod realtime;
 pub mod recorder;
 pub mod rt;
 pub mod rtlog;
+mod segments;
 pub mod stats;
 pub mod supervise;
 pub mod supervisor;

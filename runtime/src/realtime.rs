@@ -218,6 +218,9 @@ pub(crate) struct Counters {
     pub(crate) control_log_dropped: AtomicU64,
     pub(crate) perception_log_dropped: AtomicU64,
     pub(crate) recorder: crate::recorder::Health,
+    pub(crate) can_log_dropped: AtomicU64,
+    /// The CAN I/O task has ended (its last frames are in the CAN log ring).
+    pub(crate) can_io_done: AtomicBool,
 }
 
 /// What the control task hands back.
@@ -229,6 +232,15 @@ struct ControlOut {
     granted: RtGranted,
     elapsed_ns: u64,
     ended_in_fault: Option<crate::Faults>,
+}
+
+/// Sets its flag when dropped (also when the thread unwinds).
+struct SetOnDrop<'a>(&'a AtomicBool);
+
+impl Drop for SetOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
 }
 
 /// Spawns a task's thread in `s`, naming the task in the error.
@@ -266,6 +278,7 @@ where
     let mut tel_q: Spsc<TickRecord, TELEMETRY_SLOTS> = Spsc::new();
     let mut clog: LogRing = LogRing::new();
     let mut plog: LogRing = LogRing::new();
+    let mut can_log: crate::canlog::CanLogRing = Spsc::new();
     let (mut pub_perc, mut sub_perc) = latest_cell(PerceptionResult::NONE);
     let (mut pub_ego, mut sub_ego) = latest_cell(EgoState::default());
     let c = Counters::default();
@@ -275,6 +288,7 @@ where
     let (mut tel_prod, mut tel_cons) = tel_q.split();
     let (clog_prod, mut clog_cons) = clog.split();
     let (plog_prod, mut plog_cons) = plog.split();
+    let (can_log_prod, mut can_log_cons) = can_log.split();
 
     // Process-wide and held to the end of the run; refusal degrades like SCHED_FIFO's.
     let latency = opts.cpu_latency_max_us.and_then(|us| {
@@ -316,8 +330,12 @@ where
             fallback_periods: opts.exit_safe_stop_periods.max(3),
             period: std::time::Duration::from_nanos(opts.params.period_ns),
             inject: inject_panic,
+            tap: opts.recording.can_log.as_ref().map(|o| {
+                crate::canlog::CanTap::new(can_log_prod, &c.can_log_dropped, o.sent_frames_echoed)
+            }),
         };
         let io = spawn(s, "neat-can-io", Task::CanIo, move || {
+            let _done = SetOnDrop(&c.can_io_done);
             sup.supervise(Task::CanIo, || {
                 let _ = apply_realtime(&can_io_policy(&opts.rt_control), "CAN I/O");
                 if can_io(open_bus, rx_prod, tx_cons, bus_ok_tx, io_task)
@@ -385,6 +403,9 @@ where
                         clog: &mut clog_cons,
                         plog: &mut plog_cons,
                         done: &c.done,
+                        can: &mut can_log_cons,
+                        can_dropped: &c.can_log_dropped,
+                        can_io_done: &c.can_io_done,
                         control_dropped: &c.control_log_dropped,
                         perception_dropped: &c.perception_log_dropped,
                         health: &c.recorder,

@@ -199,8 +199,20 @@ pub fn options_from_config(
         max_ticks: ticks,
         telemetry_path: cfg.logging.telemetry.clone(),
         log_path: cfg.logging.log.clone(),
-        recording: neat_runtime::recorder::RecordingOptions::from_config(&cfg.logging),
+        recording: recording_options(cfg),
     }
+}
+
+/// The recorder's options. The CAN log names the configured interface, or
+/// `virtual` for the in-process bus, which echoes a node's own frames.
+pub fn recording_options(cfg: &RuntimeConfig) -> neat_runtime::recorder::RecordingOptions {
+    let virtual_bus = cfg.can.transport == "virtual";
+    let iface = if virtual_bus {
+        "virtual"
+    } else {
+        cfg.can.interface.as_str()
+    };
+    neat_runtime::recorder::RecordingOptions::from_config(&cfg.logging, iface, virtual_bus)
 }
 
 /// The run summary as printed.
@@ -281,6 +293,14 @@ pub fn write_recorder(o: &mut String, r: &neat_runtime::recorder::RecorderStats)
     };
     let _ = writeln!(o, "telemetry file     {}", show(&r.telemetry_file));
     let _ = writeln!(o, "log file           {}", show(&r.log_file));
+    if r.can_log_file.is_some() || r.can_frames > 0 {
+        let _ = writeln!(
+            o,
+            "can log file       {} ({} frames)",
+            show(&r.can_log_file),
+            r.can_frames
+        );
+    }
     let _ = writeln!(
         o,
         "recorded           {} bytes in {} files ({} old removed, {} syncs)",
