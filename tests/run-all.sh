@@ -17,6 +17,8 @@ fi
 
 # The MCAP export test reads the file back with the `mcap` Python package.
 python3 -c 'import mcap' 2>/dev/null || python3 -m pip install -q mcap || echo "== pip install mcap failed; the MCAP read-back test will fail"
+# The CAN log test decodes the candump log with the `cantools` Python package.
+python3 -c 'import cantools' 2>/dev/null || python3 -m pip install -q cantools || echo "== pip install cantools failed; the CAN log read-back is skipped"
 
 # Style and lint gates first: they fail in minutes, not after the long tests.
 if cargo fmt --version >/dev/null 2>&1; then
@@ -32,12 +34,38 @@ else
   echo "== cargo clippy: not installed, skipped"
 fi
 
+# The long RSS run (tests/recorder_rss.rs, ignored by default) costs little
+# CPU: build the tests once here, start it in the background, collect it at
+# the end. NEAT_RSS_MINUTES (default 30) sets its length; samples in
+# target/rss/rss-samples.json.
+echo "== cargo test --workspace --no-run (then the RSS run in the background)"
+mkdir -p target/rss
+cargo test --workspace --locked --no-run --message-format=json-render-diagnostics >target/rss/build.jsonl
+rss_bin=$(python3 -c '
+import json, sys
+for line in open(sys.argv[1]):
+    try:
+        m = json.loads(line)
+    except ValueError:
+        continue
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "recorder_rss":
+        print(m["executable"])' target/rss/build.jsonl | tail -1)
+NEAT_RSS_OUT=$PWD/target/rss/rss-samples.json "$rss_bin" --ignored --exact rss_stays_flat_over_a_long_run \
+  --nocapture >target/rss/rss.log 2>&1 &
+rss_pid=$!
+trap 'kill "$rss_pid" 2>/dev/null || true' EXIT
+
 echo "== cargo test --workspace"
 cargo test --workspace --locked 2>&1
 
 if [[ -x tests/vm/run.sh ]]; then
   echo "== vcan tests"
   tests/vm/run.sh
+fi
+
+if [[ -x tests/vm/power-cut.sh ]]; then
+  echo "== power cut: SIGKILL of a QEMU guest recording to an ext4 disk, loss measured"
+  tests/vm/power-cut.sh
 fi
 
 if [[ -n "${NEAT_TEST_ARM:-}" ]]; then
@@ -52,4 +80,14 @@ if [[ -n "${NEAT_TEST_DEB:-}" ]]; then
   deploy/test-deb.sh
 else
   echo "== Debian package test: not run (NEAT_TEST_DEB=1 or deploy/test-deb.sh)"
+fi
+
+echo "== RSS run: waiting for it (started after the build)"
+rss_rc=0
+wait "$rss_pid" || rss_rc=$?
+trap - EXIT
+cat target/rss/rss.log
+if ((rss_rc != 0)); then
+  echo "== RSS run failed (exit $rss_rc)"
+  exit 1
 fi
