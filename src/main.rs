@@ -35,6 +35,8 @@ enum Command {
     Demo(cli::demo::Args),
     /// Run the vehicle plant model on a CAN interface (HIL benches).
     Plant(cli::plant::Args),
+    /// V4L2 cameras: list devices, snap a synchronised frame set, monitor rates.
+    Cameras(cli::cameras::Args),
     /// Worst-case timing harness.
     Bench(cli::bench::Args),
     /// Decode binary real-time logs, or export a run as MCAP, CSV or JSON.
@@ -61,6 +63,7 @@ fn main() -> ExitCode {
         Command::Run(a) => cli::run::run(a),
         Command::Demo(a) => cli::demo::run(a),
         Command::Plant(a) => cli::plant::run(a),
+        Command::Cameras(a) => cli::cameras::run(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Log(a) => cli::log::run(a),
         Command::Report(a) => cli::report::run(a),

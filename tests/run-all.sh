@@ -9,7 +9,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 need_pkgs=()
-for p in can-utils fonts-dejavu-core; do dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p"); done
+# libclang-dev and linux-libc-dev: the `v4l` crate generates its V4L2
+# bindings from <linux/videodev2.h> with bindgen at build time.
+for p in can-utils fonts-dejavu-core libclang-dev linux-libc-dev; do dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p"); done
 if ((${#need_pkgs[@]})); then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -q >/dev/null && apt-get install -y -q --no-install-recommends "${need_pkgs[@]}" >/dev/null

@@ -138,13 +138,18 @@ pub trait Message: Sized + Copy {
 }
 
 #[inline]
-fn put(spec: &'static MessageSpec, idx: usize, word: u64, value: f64) -> Result<u64, CanError> {
+pub(crate) fn put(
+    spec: &'static MessageSpec,
+    idx: usize,
+    word: u64,
+    value: f64,
+) -> Result<u64, CanError> {
     let s = &spec.signals[idx];
     Ok(s.insert_raw(word, s.to_raw(value)?))
 }
 
 #[inline]
-fn get(spec: &'static MessageSpec, idx: usize, word: u64) -> Result<f64, CanError> {
+pub(crate) fn get(spec: &'static MessageSpec, idx: usize, word: u64) -> Result<f64, CanError> {
     spec.signals[idx].decode(word)
 }
 
@@ -348,6 +353,8 @@ pub enum AnyMessage {
     RouteTarget(RouteTarget),
     /// `NEAT_RuntimeStatus`.
     RuntimeStatus(RuntimeStatus),
+    /// `NEAT_CameraStatus`.
+    CameraStatus(crate::camera_status::CameraStatus),
 }
 
 /// Identifies and decodes any contract frame (no counter check). Returns the
@@ -361,6 +368,7 @@ pub fn decode_any(frame: &CanFrame) -> Result<(AnyMessage, u8), CanError> {
         0x0B0 => AnyMessage::VehicleSpeed(VehicleSpeed::read_signals(word)?),
         0x120 => AnyMessage::Actuation(Actuation::read_signals(word)?),
         0x200 => AnyMessage::RouteTarget(RouteTarget::read_signals(word)?),
+        0x320 => AnyMessage::CameraStatus(crate::camera_status::CameraStatus::read_signals(word)?),
         _ => AnyMessage::RuntimeStatus(RuntimeStatus::read_signals(word)?),
     };
     Ok((m, c))

@@ -347,6 +347,9 @@ impl E2eReceiver {
             0x0B0 => VehicleSpeed::read_signals(word).map(AnyMessage::VehicleSpeed),
             0x120 => Actuation::read_signals(word).map(AnyMessage::Actuation),
             0x200 => RouteTarget::read_signals(word).map(AnyMessage::RouteTarget),
+            0x320 => {
+                crate::camera_status::CameraStatus::read_signals(word).map(AnyMessage::CameraStatus)
+            }
             _ => RuntimeStatus::read_signals(word).map(AnyMessage::RuntimeStatus),
         }
         .map_err(|e| self.error(e))?;

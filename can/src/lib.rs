@@ -10,6 +10,7 @@
 //! | 0x120 | `NEAT_Actuation` | NEAT | 50 ms | steer, throttle, brake, runtime state |
 //! | 0x200 | `NEAT_RouteTarget` | VEHICLE | 100 ms | target point x, y m (NEAT ego frame) |
 //! | 0x310 | `NEAT_RuntimeStatus` | NEAT | 100 ms | state, fault bits, deadline misses, log degraded, perception age/latency |
+//! | 0x320 | `NEAT_CameraStatus` | NEAT | 100 ms | per-camera fault bits, frame-set skew, dropped buffers (V4L2 cameras only) |
 //!
 //! Every message carries an E2E CRC (byte 0) and a 4-bit alive counter
 //! (byte 1, low nibble): [`e2e`]. Encoding, decoding and E2E checks
@@ -18,6 +19,7 @@
 //! (Linux SocketCAN on tokio), and candump logs ([`candump`]).
 
 pub mod bus;
+pub mod camera_status;
 pub mod candump;
 pub mod codec;
 pub mod crc;
@@ -28,6 +30,7 @@ pub mod socketcan_bus;
 pub mod spec;
 
 pub use bus::{CanRx, CanTx, VirtualBus, VirtualRx, VirtualTx};
+pub use camera_status::CameraStatus;
 pub use codec::{
     decode, decode_any, encode, Actuation, AnyMessage, DriverHeartbeat, Message, RouteTarget,
     RuntimeState, RuntimeStatus, SignalValues, VehicleSpeed,

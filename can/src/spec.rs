@@ -451,13 +451,52 @@ pub const RUNTIME_STATUS: MessageSpec = MessageSpec {
     ],
 };
 
+/// `NEAT_CameraStatus` (0x320, NEAT -> VEHICLE, cyclic 100 ms; sent only
+/// when the runtime reads V4L2 cameras): per-camera fault bits (one byte
+/// each: missing, stalled, skew, format, gone, recovering), the exposure
+/// skew of the last frame set and the stale buffers dropped.
+pub const CAMERA_STATUS: MessageSpec = MessageSpec {
+    name: "NEAT_CameraStatus",
+    id: 0x320,
+    dlc: 8,
+    sender: Node::Neat,
+    cycle_ms: 100,
+    send_type: SendType::Cyclic,
+    data_id: 0x4E50,
+    signals: &[
+        crc("CAM_CRC"),
+        counter("CAM_Counter"),
+        flag("CAM_FrontMissing", 16),
+        flag("CAM_FrontStalled", 17),
+        flag("CAM_FrontSkew", 18),
+        flag("CAM_FrontFormat", 19),
+        flag("CAM_FrontGone", 20),
+        flag("CAM_FrontRecovering", 21),
+        flag("CAM_LeftMissing", 24),
+        flag("CAM_LeftStalled", 25),
+        flag("CAM_LeftSkew", 26),
+        flag("CAM_LeftFormat", 27),
+        flag("CAM_LeftGone", 28),
+        flag("CAM_LeftRecovering", 29),
+        flag("CAM_RightMissing", 32),
+        flag("CAM_RightStalled", 33),
+        flag("CAM_RightSkew", 34),
+        flag("CAM_RightFormat", 35),
+        flag("CAM_RightGone", 36),
+        flag("CAM_RightRecovering", 37),
+        data("CAM_SkewMs", 40, 16, false, 0.1, 0.0, 6553.5, "ms"),
+        data("CAM_DroppedFrames", 56, 8, false, 1.0, 0.0, 255.0, ""),
+    ],
+};
+
 /// Every message of the contract, ordered by identifier.
-pub const MESSAGES: [&MessageSpec; 5] = [
+pub const MESSAGES: [&MessageSpec; 6] = [
     &DRIVER_HEARTBEAT,
     &VEHICLE_SPEED,
     &ACTUATION,
     &ROUTE_TARGET,
     &RUNTIME_STATUS,
+    &CAMERA_STATUS,
 ];
 
 /// Finds the message a frame identifier belongs to. An extended identifier

@@ -112,6 +112,15 @@ pub enum PerceptionError {
         /// What is wrong.
         message: String,
     },
+    /// A live camera source failed (device missing or gone, stalled,
+    /// skewed set, format change, undecodable frame).
+    #[error("{message}")]
+    Camera {
+        /// `front`, `left`, `right` or `set`.
+        camera: String,
+        /// The camera crate's message (names the device and the key).
+        message: String,
+    },
 }
 
 impl PerceptionError {

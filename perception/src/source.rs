@@ -26,6 +26,11 @@ pub struct CameraFrame {
     pub speed_mps: f32,
     /// Route target `[x, y]`, metres, NEAT ego convention (x right, forward negative y).
     pub target_point_m: [f32; 2],
+    /// Exposure time of the frame (the oldest of the three cameras),
+    /// CLOCK_MONOTONIC ns, where the source has a sensor clock (V4L2 buffer
+    /// timestamps); `None` for recorded and synthetic frames, whose capture
+    /// time is when they were read.
+    pub capture_ns: Option<u64>,
 }
 
 impl CameraFrame {
@@ -38,6 +43,7 @@ impl CameraFrame {
             right: RgbImage::new(width_px, height_px),
             speed_mps: 0.0,
             target_point_m: [0.0, 0.0],
+            capture_ns: None,
         }
     }
 }

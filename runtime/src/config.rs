@@ -129,13 +129,15 @@ impl Default for CanSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PerceptionSection {
-    /// `model` (NEAT on tract) or `scripted` (straight-road waypoints).
+    /// `model` (NEAT on tract) or `scripted` (straight-road waypoints; with
+    /// `source = "v4l2"` the cameras are still read and supervised).
     pub mode: String,
     /// Exported model directory (encoder.onnx, field.onnx, manifest.json).
     pub model_dir: PathBuf,
     /// Optional NEAT config TOML overriding the manifest's controller constants.
     pub neat_config: Option<PathBuf>,
-    /// Frame source: `synthetic` or a recorded route directory (NEAT layout).
+    /// Frame source: `synthetic`, `v4l2` (the cameras of `[cameras]`) or a
+    /// recorded route directory (NEAT layout).
     pub source: String,
     /// Intra-op threads of the inference engine (>= 1).
     pub threads: usize,
@@ -296,6 +298,8 @@ pub struct RuntimeConfig {
     pub can: CanSection,
     /// Perception.
     pub perception: PerceptionSection,
+    /// V4L2 cameras, used when `perception.source = "v4l2"`.
+    pub cameras: neat_cameras::CamerasConfig,
     /// Scheduling.
     pub realtime: RealtimeSection,
     /// Outputs.
@@ -468,6 +472,23 @@ impl RuntimeConfig {
                 ))
             }
         }
+        self.cameras.validate().map_err(|e| match e {
+            neat_cameras::CameraError::Config {
+                field,
+                value,
+                reason,
+            } => RuntimeConfigError::Invalid {
+                field,
+                value,
+                reason,
+            },
+            // `validate` returns only `Config`; any other is still named.
+            e => RuntimeConfigError::Invalid {
+                field: "cameras".into(),
+                value: e.to_string(),
+                reason: "is refused",
+            },
+        })?;
         let p = &self.perception;
         match p.mode.as_str() {
             "model" => {
@@ -482,7 +503,7 @@ impl RuntimeConfig {
                     return Err(invalid(
                         "perception.source",
                         "\"\"",
-                        "must be \"synthetic\" or a route directory",
+                        "must be \"synthetic\", \"v4l2\" or a route directory",
                     ));
                 }
             }

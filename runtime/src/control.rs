@@ -83,8 +83,9 @@ pub struct TickInput {
     pub task_failed: bool,
 }
 
-/// Frames produced by one tick (at most an actuation and a status frame).
-pub type TickFrames = heapless::Vec<CanFrame, 2>;
+/// Frames produced by one tick (at most an actuation, a status and a
+/// camera status frame).
+pub type TickFrames = heapless::Vec<CanFrame, 3>;
 
 /// State of the control task.
 pub struct ControlCore {
@@ -96,6 +97,7 @@ pub struct ControlCore {
     last_faults: Faults,
     waypoints: [[f32; 2]; neat_models::MAX_PRED_LEN],
     log_degraded: bool,
+    camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
 }
 
 impl ControlCore {
@@ -110,7 +112,17 @@ impl ControlCore {
             last_faults: Faults::NONE,
             waypoints: [[0.0; 2]; neat_models::MAX_PRED_LEN],
             log_degraded: false,
+            camera_status: None,
         }
+    }
+
+    /// Sends `NEAT_CameraStatus` with each status frame from this shared
+    /// camera health (`None`: not sent).
+    pub fn set_camera_status(
+        &mut self,
+        status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
+    ) {
+        self.camera_status = status;
     }
 
     /// Whether the recorder has lost records (`STS_LogDegraded` in the
@@ -338,6 +350,11 @@ impl ControlCore {
             ) {
                 let _ = frames.push(f);
             }
+            if let Some(cs) = &self.camera_status {
+                if let Ok(f) = self.link.camera_status_frame(&cs.snapshot()) {
+                    let _ = frames.push(f);
+                }
+            }
         }
         self.last_faults = faults;
         rec.steer = out.actuation.steer;
@@ -452,6 +469,45 @@ mod tests {
             }
             last
         }
+    }
+
+    #[test]
+    fn camera_status_goes_out_with_each_status_frame_only_when_set() {
+        let d = AtomicU64::new(0);
+        let mut log = RtLogger::disabled(&d);
+        let mut core = ControlCore::new(ControlParams::default(), &ControllerConfig::default(), 0);
+        let tick = |core: &mut ControlCore, log: &mut RtLogger<'_>, k: u64| {
+            let input = TickInput {
+                tick: k,
+                deadline_ns: k * 50 * MS,
+                woke_ns: k * 50 * MS,
+                overran: false,
+                perception: PerceptionResult::NONE,
+                perception_read_ns: k * 50 * MS,
+                shutdown: false,
+                tx_overflow: false,
+                task_failed: false,
+            };
+            let t = k * 50 * MS;
+            core.tick(&input, &mut || t, log).0
+        };
+        let ids = |f: &TickFrames| f.iter().map(|f| f.id.raw()).collect::<Vec<_>>();
+        assert_eq!(ids(&tick(&mut core, &mut log, 0)), [0x120, 0x310]);
+        let cams = std::sync::Arc::new(neat_cameras::SharedStatus::default());
+        cams.set_faults([
+            neat_cameras::CamFaults::STALLED | neat_cameras::CamFaults::RECOVERING,
+            neat_cameras::CamFaults::default(),
+            neat_cameras::CamFaults::GONE,
+        ]);
+        cams.set_skew_ns(3_250_000);
+        core.set_camera_status(Some(cams));
+        // Status ticks only (every `status_every` = 2).
+        assert_eq!(ids(&tick(&mut core, &mut log, 1)), [0x120]);
+        let frames = tick(&mut core, &mut log, 2);
+        assert_eq!(ids(&frames), [0x120, 0x310, 0x320]);
+        let (m, _) = neat_can::decode::<neat_can::CameraStatus>(&frames[2]).unwrap();
+        assert_eq!(m.faults, [0b10_0010, 0, 0b1_0000]);
+        assert_eq!(m.skew_01ms, 32);
     }
 
     #[test]

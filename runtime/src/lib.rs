@@ -46,7 +46,7 @@ pub mod telemetry;
 pub use control::{ControlCore, ControlParams, TickInput};
 pub use faults::Faults;
 pub use lockstep::Lockstep;
-pub use model::ModelPerception;
+pub use model::{ModelPerception, ScriptedOnFrames};
 pub use perception::{EgoState, Perceived, PerceptionResult, PerceptionSource, ScriptedPerception};
 pub use supervise::{PanicInjection, RuntimeError, Task};
 pub use supervisor::{Actuation, State, Supervisor, SupervisorConfig};

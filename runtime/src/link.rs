@@ -52,6 +52,7 @@ pub struct VehicleLink {
     inputs: VehicleInputs,
     actuation_tx: E2eSender,
     status_tx: E2eSender,
+    camera_tx: E2eSender,
     bus_fault_until_us: u64,
     bus_down: bool,
     bus_hold_us: u64,
@@ -87,6 +88,7 @@ impl VehicleLink {
             inputs: VehicleInputs::default(),
             actuation_tx: E2eSender::default(),
             status_tx: E2eSender::default(),
+            camera_tx: E2eSender::default(),
             bus_fault_until_us: 0,
             bus_down: false,
             bus_hold_us: bus_hold_ns / 1000,
@@ -247,6 +249,18 @@ impl VehicleLink {
             perception_age_ms: perception_age_ms.min(1023),
             perception_latency_ms: perception_latency_ms.min(1023),
             log_degraded,
+        })
+    }
+
+    /// Seals a camera status frame from a snapshot of the cameras' health.
+    pub fn camera_status_frame(
+        &mut self,
+        s: &neat_cameras::StatusSnapshot,
+    ) -> Result<CanFrame, CanError> {
+        self.camera_tx.protect(&neat_can::CameraStatus {
+            faults: s.faults.map(|f| f.0 & 0x3F),
+            skew_01ms: s.skew_01ms,
+            dropped_frames: (s.dropped % 256) as u8,
         })
     }
 }

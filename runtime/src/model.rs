@@ -1,5 +1,5 @@
 //! The NEAT network as a [`PerceptionSource`]: `neat-perception`'s engine fed
-//! by a frame source (recorded drive, synthetic, later a camera driver), with
+//! by a frame source (recorded drive, synthetic, V4L2 cameras), with
 //! the live speed and route target from the bus in place of the frame's
 //! recorded ones. Runs on the perception thread (real time) or inside each
 //! lockstep tick; it may allocate (tract does), the control task never calls it.
@@ -15,6 +15,7 @@ pub struct ModelPerception {
     last_error: Option<String>,
     frames: u64,
     errors: u64,
+    camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
 }
 
 impl ModelPerception {
@@ -27,7 +28,18 @@ impl ModelPerception {
             last_error: None,
             frames: 0,
             errors: 0,
+            camera_status: None,
         }
+    }
+
+    /// Publishes the health of the cameras behind the frame source (sent
+    /// as `NEAT_CameraStatus`).
+    pub fn with_camera_status(
+        mut self,
+        status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
+    ) -> Self {
+        self.camera_status = status;
+        self
     }
 
     /// The engine (configuration, manifest, last raw outputs).
@@ -66,7 +78,17 @@ impl PerceptionSource for ModelPerception {
         self.last_error.as_deref()
     }
 
+    fn capture_ns(&self) -> Option<u64> {
+        self.frame.capture_ns
+    }
+
+    fn camera_status(&self) -> Option<std::sync::Arc<neat_cameras::SharedStatus>> {
+        self.camera_status.clone()
+    }
+
     fn perceive(&mut self, ego: &EgoState) -> Perceived {
+        // A failed read must not leave the previous frame's exposure time.
+        self.frame.capture_ns = None;
         match self.source.next_frame(&mut self.frame) {
             Ok(true) => {}
             Ok(false) => return Perceived::Exhausted,
@@ -97,5 +119,70 @@ impl PerceptionSource for ModelPerception {
                 }
             }
         }
+    }
+}
+
+/// Scripted waypoints on a live frame source: every frame is read as for
+/// the network (its failures are perception errors, its exposure time the
+/// result's capture time), the waypoints come from the script. Camera
+/// bring-up and HIL without the network's cost.
+pub struct ScriptedOnFrames<F>
+where
+    F: FnMut(&EgoState) -> Perceived + Send,
+{
+    source: Box<dyn FrameSource + Send>,
+    frame: CameraFrame,
+    script: F,
+    last_error: Option<String>,
+    camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
+}
+
+impl<F> ScriptedOnFrames<F>
+where
+    F: FnMut(&EgoState) -> Perceived + Send,
+{
+    /// Wraps a frame source and a script; `camera_status` is the health the
+    /// source publishes, if it is a camera set.
+    pub fn new(
+        source: Box<dyn FrameSource + Send>,
+        script: F,
+        camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
+    ) -> Self {
+        Self {
+            source,
+            frame: CameraFrame::blank(1, 1),
+            script,
+            last_error: None,
+            camera_status,
+        }
+    }
+}
+
+impl<F> PerceptionSource for ScriptedOnFrames<F>
+where
+    F: FnMut(&EgoState) -> Perceived + Send,
+{
+    fn perceive(&mut self, ego: &EgoState) -> Perceived {
+        self.frame.capture_ns = None;
+        match self.source.next_frame(&mut self.frame) {
+            Ok(true) => (self.script)(ego),
+            Ok(false) => Perceived::Exhausted,
+            Err(e) => {
+                self.last_error = Some(format!("frame source: {e}"));
+                Perceived::Failed
+            }
+        }
+    }
+
+    fn last_error(&self) -> Option<&str> {
+        self.last_error.as_deref()
+    }
+
+    fn capture_ns(&self) -> Option<u64> {
+        self.frame.capture_ns
+    }
+
+    fn camera_status(&self) -> Option<std::sync::Arc<neat_cameras::SharedStatus>> {
+        self.camera_status.clone()
     }
 }

@@ -122,6 +122,20 @@ pub trait PerceptionSource: Send {
     fn last_error(&self) -> Option<&str> {
         None
     }
+
+    /// Exposure time of the frame the last [`perceive`](Self::perceive)
+    /// ran on, CLOCK_MONOTONIC ns, where the frame source stamps one (V4L2
+    /// cameras); `None`: the frame's capture time is when it was taken.
+    fn capture_ns(&self) -> Option<u64> {
+        None
+    }
+
+    /// The camera health the source publishes (V4L2 cameras), which the
+    /// control task sends as `NEAT_CameraStatus`; `None`: no cameras, and
+    /// no such message on the bus.
+    fn camera_status(&self) -> Option<std::sync::Arc<neat_cameras::SharedStatus>> {
+        None
+    }
 }
 
 impl PerceptionResult {
@@ -156,6 +170,14 @@ impl<P: PerceptionSource + ?Sized> PerceptionSource for Box<P> {
 
     fn last_error(&self) -> Option<&str> {
         (**self).last_error()
+    }
+
+    fn capture_ns(&self) -> Option<u64> {
+        (**self).capture_ns()
+    }
+
+    fn camera_status(&self) -> Option<std::sync::Arc<neat_cameras::SharedStatus>> {
+        (**self).camera_status()
     }
 }
 

@@ -1,9 +1,10 @@
 //! The perception task of the real-time runner: runs a
 //! [`PerceptionSource`] frame after frame and publishes each result with its
-//! capture time, never faster than its minimum period; a failed frame is
-//! published as an error (the control task then refuses to drive on it),
-//! counted, and logged at most once per [`PERCEPTION_FAILURE_LOG_NS`] with
-//! the count; an exhausted source (the end of a recorded drive) ends the task.
+//! capture time (the camera exposure time where the source has one), never
+//! faster than its minimum period; a failed frame is published as an error
+//! (the control task then refuses to drive on it), counted, and logged at
+//! most once per [`PERCEPTION_FAILURE_LOG_NS`] with the count; an exhausted
+//! source (the end of a recorded drive) ends the task.
 
 use crate::cell::{Publisher, Subscriber};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
@@ -47,6 +48,9 @@ pub(crate) fn perception_task<P: PerceptionSource>(
         e.now_ns = t0;
         let res = perception.perceive(&e);
         let done = monotonic_ns();
+        // The frame's exposure time where the source stamps one (cameras),
+        // else when the frame was taken.
+        let capture = perception.capture_ns().unwrap_or(t0);
         match res {
             crate::Perceived::Exhausted => {
                 // Nothing more to see: the task ends, results go stale and
@@ -61,7 +65,7 @@ pub(crate) fn perception_task<P: PerceptionSource>(
             crate::Perceived::Failed => {
                 seq += 1;
                 failures += 1;
-                out.publish(PerceptionResult::from_perceived(seq, t0, done, &res));
+                out.publish(PerceptionResult::from_perceived(seq, capture, done, &res));
                 // Counted every time, logged at most once per interval.
                 if failure_logged_ns.is_none_or(|t| done - t >= PERCEPTION_FAILURE_LOG_NS) {
                     log.log(
@@ -81,12 +85,12 @@ pub(crate) fn perception_task<P: PerceptionSource>(
             }
             _ => {
                 seq += 1;
-                let r = PerceptionResult::from_perceived(seq, t0, done, &res);
+                let r = PerceptionResult::from_perceived(seq, capture, done, &res);
                 out.publish(r);
                 log.log(
                     done,
                     rtlog::id::PERCEPTION_DONE,
-                    &[seq, done - t0, r.red_light as u64],
+                    &[seq, done.saturating_sub(capture), r.red_light as u64],
                 );
             }
         }

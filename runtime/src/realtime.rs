@@ -141,6 +141,10 @@ pub struct RunSummary {
     pub overruns: u64,
     /// Wake-up latencies of every tick, ns (fixed-size histogram).
     pub wake_latency: crate::stats::LatencyHistogram,
+    /// Age of the perception result each tick used (tick wake-up minus the
+    /// frame's capture time: from exposure where the cameras stamp it), ns;
+    /// ticks without a result are not counted.
+    pub perception_age: crate::stats::LatencyHistogram,
     /// Fault bits seen at least once.
     pub faults_seen: crate::Faults,
     /// Final state.
@@ -267,6 +271,9 @@ where
     let mut clog: LogRing = LogRing::new();
     let mut plog: LogRing = LogRing::new();
     let (mut pub_perc, mut sub_perc) = latest_cell(PerceptionResult::NONE);
+    // Camera health for `NEAT_CameraStatus`, taken before the source moves
+    // to its thread.
+    let camera_status = perception.camera_status();
     let (mut pub_ego, mut sub_ego) = latest_cell(EgoState::default());
     let c = Counters::default();
     let sup = Supervision::new();
@@ -419,6 +426,7 @@ where
                     c,
                     sup,
                     bell,
+                    camera_status,
                 )
             });
             // Also after a panic: the CAN I/O task, woken, sends the
@@ -454,6 +462,7 @@ where
             elapsed_ns: ctl.elapsed_ns,
             overruns: ctl.overruns,
             wake_latency: rec.wake,
+            perception_age: rec.perception_age,
             faults_seen: rec.faults,
             final_state: rec.state,
             ended_in_fault: ctl.ended_in_fault,
@@ -499,10 +508,12 @@ fn control_task(
     c: &Counters,
     sup: &Supervision,
     bell: Option<&TxDoorbell>,
+    camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
 ) -> ControlOut {
     let p = opts.params;
     let start = monotonic_ns();
     let mut core = ControlCore::new(p, &opts.controller, start);
+    core.set_camera_status(camera_status);
     let mut timer = PeriodicTimer::starting_at(p.period_ns, start + p.period_ns);
     log.log(
         start,

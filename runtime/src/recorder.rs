@@ -515,6 +515,7 @@ pub(crate) struct Inputs<'q, 'a> {
 #[derive(Debug, Clone, Default)]
 pub(crate) struct RecorderOut {
     pub wake: LatencyHistogram,
+    pub perception_age: LatencyHistogram,
     pub faults: crate::Faults,
     pub state: Option<crate::State>,
     pub stats: RecorderStats,
@@ -546,6 +547,9 @@ pub(crate) fn recorder_task(
         let mut n = 0u64;
         while let Some(r) = io.tel.dequeue() {
             out.wake.record(r.wake_latency_ns());
+            if r.perception_seq != 0 {
+                out.perception_age.record(r.perception_age_ns);
+            }
             out.faults.insert(r.faults);
             out.state = r.state();
             if tsink.is_some() {

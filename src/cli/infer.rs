@@ -170,6 +170,7 @@ pub(crate) fn single_frame(
         right: load_camera(right, crop_px)?,
         speed_mps,
         target_point_m,
+        capture_ns: None,
     })
 }
 

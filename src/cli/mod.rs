@@ -3,6 +3,7 @@
 pub mod args;
 pub mod bench;
 pub mod bev;
+pub mod cameras;
 pub mod can;
 pub mod control;
 pub mod demo;

@@ -128,6 +128,14 @@ pub fn check_perception_age(limit_ms: f64, warm: &WarmUp) -> anyhow::Result<()> 
     Ok(())
 }
 
+/// Opens the cameras of `[cameras]`. A camera missing at start is a counted
+/// fault (safe stop until it is back), not a refusal; a device that refuses
+/// the configured format is a configuration error.
+fn open_cameras(cfg: &RuntimeConfig) -> anyhow::Result<neat_cameras::V4l2Source> {
+    neat_cameras::V4l2Source::open(&cfg.cameras, false)
+        .map_err(|e| exit::coded(exit::CONFIG, e.to_string()))
+}
+
 /// Builds the configured perception source.
 pub fn perception_from_config(
     cfg: &RuntimeConfig,
@@ -137,11 +145,21 @@ pub fn perception_from_config(
     let src: Box<dyn PerceptionSource> = match p.mode.as_str() {
         "scripted" => {
             let red = p.scripted_red_from_s.zip(p.scripted_red_to_s);
-            Box::new(ScriptedPerception::new(straight_script(
-                p.scripted_speed_mps,
-                red,
-                neat_runtime::rt::monotonic_ns(),
-            )))
+            let script =
+                straight_script(p.scripted_speed_mps, red, neat_runtime::rt::monotonic_ns());
+            if p.source == "v4l2" {
+                // Camera bring-up: the cameras are read and supervised, the
+                // waypoints scripted.
+                let cams = open_cameras(cfg)?;
+                let status = Some(cams.status());
+                Box::new(neat_runtime::ScriptedOnFrames::new(
+                    Box::new(cams),
+                    script,
+                    status,
+                ))
+            } else {
+                Box::new(ScriptedPerception::new(script))
+            }
         }
         _ => {
             // A multi-threaded engine is left unpinned: its executor threads should spread.
@@ -151,8 +169,13 @@ pub fn perception_from_config(
             let warm = warm_up(&mut engine)?;
             check_perception_age(cfg.control.max_perception_age_ms, &warm)?;
             controller = engine.config().controller;
+            let mut camera_status = None;
             let source: Box<dyn neat_perception::FrameSource + Send> = if p.source == "synthetic" {
                 Box::new(neat_perception::SyntheticSource::new(400, 300, None))
+            } else if p.source == "v4l2" {
+                let cams = open_cameras(cfg)?;
+                camera_status = Some(cams.status());
+                Box::new(cams)
             } else {
                 // The frames the recording holds: once they are used up the
                 // perception task ends and the results go stale.
@@ -164,7 +187,7 @@ pub fn perception_from_config(
                     })?;
                 Box::new(source)
             };
-            Box::new(ModelPerception::new(engine, source))
+            Box::new(ModelPerception::new(engine, source).with_camera_status(camera_status))
         }
     };
     if let Some(path) = &p.neat_config {
@@ -233,6 +256,15 @@ pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
         s.perception_frames,
         s.perception_frames as f64 / secs.max(1e-9),
         s.perception_failures
+    );
+    let [_, a50, a99, _, amax] = s.perception_age.percentiles();
+    let _ = writeln!(
+        o,
+        "perception age ms  p50 {:.1} p99 {:.1} max {:.1} ({} ticks with a result)",
+        a50 as f64 / 1e6,
+        a99 as f64 / 1e6,
+        amax as f64 / 1e6,
+        s.perception_age.count()
     );
     let _ = writeln!(
         o,

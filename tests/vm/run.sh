@@ -34,7 +34,8 @@
 #   VM_MEM=4096M         guest memory (a full NEAT model needs >= 2 GiB)
 #   VM_SMP=2             guest CPUs (TCG runs them multi-threaded)
 #   VM_TIMEOUT=2700      seconds before the guest is killed (TCG is slow)
-#   VM_FILTER=vcan_      test name filter passed to every binary
+#   VM_FILTER="vcan_|v4l2_"  test name prefixes, `|`-separated; each is passed
+#                        to every binary that has such tests
 #   VM_CARGO_ARGS="--workspace"  what to build (e.g. "-p neat-can")
 #   VM_WORK=target/vm    work folder; the kernel download is cached in it
 #   VM_KERNEL_REFRESH=1  fetch the kernel package again
@@ -52,7 +53,7 @@ VM_WORK=${VM_WORK:-$ROOT/target/vm}
 ACCEL=${ACCEL:-auto}
 VM_MEM=${VM_MEM:-4096M}
 VM_TIMEOUT=${VM_TIMEOUT:-2700}
-VM_FILTER=${VM_FILTER:-vcan_}
+VM_FILTER=${VM_FILTER:-vcan_|v4l2_}
 read -r -a CARGO_ARGS <<<"${VM_CARGO_ARGS:---workspace}"
 mkdir -p "$VM_WORK"
 
@@ -130,7 +131,7 @@ say "TIME build: $T_BUILD s ($(wc -l <"$VM_WORK/all-bins.txt") test binaries)"
 : >"$VM_WORK/bins.txt"
 ntests=0
 while read -r exe dir pkg name; do
-  n=$( (cd "$dir" && "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)${VM_FILTER}[^ ]*: test$" || true)
+  n=$( (cd "$dir" && "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)(${VM_FILTER})[^ ]*: test$" || true)
   if ((n > 0)); then
     echo "$exe $dir $pkg $name" >>"$VM_WORK/bins.txt"
     ntests=$((ntests + n))
@@ -158,6 +159,10 @@ summarise() {  # summarise LOG: cargo's result lines and the totals
 # ------------------------------------------------------------------ direct
 if [[ -z "$GUEST" ]]; then
   say "host has vcan0: running the tests directly"
+  if [[ ! -e /dev/video5 && "$VM_FILTER" == *v4l2_* ]]; then
+    say "warning: host has no vivid nodes (/dev/video0..5): v4l2_ tests not run (VM_FORCE=1 runs the guest)"
+    VM_FILTER=$(echo "$VM_FILTER" | tr '|' '\n' | grep -v '^v4l2_' | paste -sd'|')
+  fi
   ip link show vcan1 >/dev/null 2>&1 || say "warning: host has no vcan1 (tests needing it will fail)"
   rc=0
   T0=$(t)
@@ -165,9 +170,12 @@ if [[ -z "$GUEST" ]]; then
   while read -r exe dir pkg name; do
     echo "VM-BIN-BEGIN $pkg/$name" | tee -a "$VM_WORK/direct.log"
     set +e
-    (cd "$dir" && env "${test_env[@]}" CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
-      "$exe" --ignored "$VM_FILTER" --test-threads=1) 2>&1 | tee -a "$VM_WORK/direct.log"
-    r=${PIPESTATUS[0]}
+    r=0
+    for f in ${VM_FILTER//|/ }; do
+      (cd "$dir" && env "${test_env[@]}" CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
+        "$exe" --ignored "$f" --test-threads=1) 2>&1 | tee -a "$VM_WORK/direct.log"
+      ((PIPESTATUS[0] == 0)) || r=1
+    done
     set -e
     echo "VM-BIN-END $pkg/$name rc=$r" | tee -a "$VM_WORK/direct.log"
     ((r == 0)) || rc=1
@@ -182,7 +190,8 @@ fi
 # the uncompressed ELF vmlinux (PVH boot: no real-mode setup, no in-guest
 # decompression) and the four CAN modules, decompressed to plain .ko.
 K=$VM_WORK/kernel
-if [[ -n "${VM_KERNEL_REFRESH:-}" || ! -s "$K/vmlinux" || ! -s "$K/modules/vcan.ko" ]]; then
+VIVID_MODULES="mc videodev rc-core cec v4l2-dv-timings v4l2-tpg videobuf2-common videobuf2-v4l2 videobuf2-memops videobuf2-vmalloc videobuf2-dma-contig vivid"
+if [[ -n "${VM_KERNEL_REFRESH:-}" || ! -s "$K/vmlinux" || ! -s "$K/modules/vcan.ko" || ! -s "$K/media/vivid.ko" ]]; then
   T0=$(t)
   rm -rf "$K"; mkdir -p "$K/modules"
   kpkg() { apt-cache depends linux-image-amd64 2>/dev/null | awk '/Depends: linux-image-[0-9]/{print $2; exit}'; }
@@ -193,7 +202,8 @@ if [[ -n "${VM_KERNEL_REFRESH:-}" || ! -s "$K/vmlinux" || ! -s "$K/modules/vcan.
   mkdir "$K/x"
   dpkg-deb --fsys-tarfile "$K"/linux-image-*.deb | tar -x -C "$K/x" --wildcards \
     './boot/vmlinuz-*' './lib/modules/*/kernel/net/can/*' \
-    './lib/modules/*/kernel/drivers/net/can/vcan.ko*' './lib/modules/*/kernel/drivers/net/can/dev/*'
+    './lib/modules/*/kernel/drivers/net/can/vcan.ko*' './lib/modules/*/kernel/drivers/net/can/dev/*' \
+    './lib/modules/*/kernel/drivers/media/*'
   VZ=$(ls "$K"/x/boot/vmlinuz-* | head -1)
   # Find the compressed payload inside the bzImage and unpack it to an ELF.
   for fmt in 'xz:\xfd\x37\x7a\x58\x5a\x00' 'zstd:\x28\xb5\x2f\xfd' 'gzip:\x1f\x8b\x08'; do
@@ -213,6 +223,19 @@ if [[ -n "${VM_KERNEL_REFRESH:-}" || ! -s "$K/vmlinux" || ! -s "$K/modules/vcan.
       *.ko.gz) gzip -dc "$f" >"$K/modules/$n" ;;
     esac
   done
+  # Cameras: the virtual video driver vivid and the media modules it needs,
+  # in load order (each .ko's depends=).
+  mkdir -p "$K/media"
+  for m in $VIVID_MODULES; do
+    f=$(find "$MODDIR/kernel/drivers/media" -name "$m.ko*" | head -1)
+    [[ -n "$f" ]] || die "kernel package has no $m module"
+    case "$f" in
+      *.ko) cp "$f" "$K/media/$m.ko" ;;
+      *.ko.xz) xz -dc "$f" >"$K/media/$m.ko" ;;
+      *.ko.zst) zstd -qdc "$f" >"$K/media/$m.ko" ;;
+      *.ko.gz) gzip -dc "$f" >"$K/media/$m.ko" ;;
+    esac
+  done
   echo "$KPKG" >"$K/package"
   rm -rf "$K/x" "$K"/*.deb
   say "TIME kernel download+extract ($KPKG): $(el "$T0") s"
@@ -227,6 +250,8 @@ rm -rf "$R"; mkdir -p "$R"/{bin,sbin,dev,proc,sys,tmp,run,etc,lib/modules,usr/bi
 cp /bin/busybox "$R/bin/busybox"   # busybox-static: no shared libraries
 for a in $("$R/bin/busybox" --list); do [[ -e "$R/bin/$a" ]] || ln -s busybox "$R/bin/$a"; done
 cp "$K"/modules/*.ko "$R/lib/modules/"
+mkdir -p "$R/lib/modules/media" && cp "$K"/media/*.ko "$R/lib/modules/media/"
+echo "$VIVID_MODULES" >"$R/etc/vm-vivid-modules"
 echo "root:x:0:0:root:/tmp:/bin/sh" >"$R/etc/passwd"
 echo "root:x:0:" >"$R/etc/group"
 printf '127.0.0.1 localhost\n::1 localhost\n' >"$R/etc/hosts"
@@ -289,6 +314,12 @@ step() { "$@" || { echo "VM-STEP-FAILED($?): $*"; rc=1; }; }
 for m in can can-raw can-dev vcan; do step insmod /lib/modules/$m.ko; done
 step ip link set lo up
 for i in vcan0 vcan1; do step ip link add dev $i type vcan; step ip link set $i up; done
+# Cameras: three vivid instances, each one capture and one output node
+# (/dev/video0+1, 2+3, 4+5), for the v4l2_* tests.
+for m in $(cat /etc/vm-vivid-modules); do
+  if [ "$m" = vivid ]; then a="n_devs=3 node_types=0x101,0x101,0x101"; else a=; fi
+  step insmod /lib/modules/media/$m.ko $a
+done
 . /etc/vm-env
 grep -E 'MemTotal|MemAvailable' /proc/meminfo | tr -s ' ' | sed 's/^/VM-MEM-BEFORE /'
 T_START=$(up)
@@ -297,9 +328,11 @@ while read -r exe dir pkg name; do
   echo "VM-BIN-BEGIN $pkg/$name"
   t0=$(up)
   cd "$dir"
-  CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
-    time -o /tmp/vm-time.txt -v "$exe" --ignored "$VM_FILTER" --test-threads=1
-  r=$?
+  r=0
+  for f in $(echo "$VM_FILTER" | tr '|' ' '); do
+    CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
+      time -o /tmp/vm-time.txt -v "$exe" --ignored "$f" --test-threads=1 || r=1
+  done
   cd /
   rss=$(sed -n 's/.*Maximum resident set size (kbytes): *//p' /tmp/vm-time.txt)
   echo "VM-BIN-END $pkg/$name rc=$r seconds=$(awk -v a="$t0" -v b="$(up)" 'BEGIN{printf "%.1f", b-a}') max_rss_kib=${rss:-?}"

@@ -1,0 +1,28 @@
+//! Three V4L2 cameras (front, left, right) as the NEAT runtime's frame
+//! source: mmap streaming through the `v4l` crate, RGB24 / YUYV / MJPEG
+//! to RGB, any sensor size fitted to the official 400x300, the kernel's
+//! CLOCK_MONOTONIC buffer timestamp as each frame's exposure time.
+//!
+//! - [`config`]: `[cameras]` of `neat.toml` ([`CamerasConfig`]).
+//! - [`convert`]: pixel formats and the scale-to-cover fit.
+//! - [`capture`]: one device, newest-frame policy, timestamp checks.
+//! - [`source`]: [`V4l2Source`], synchronised frame sets within
+//!   `cameras.max_skew_ms`, per-camera faults, reopening, recovery.
+//! - [`health`]: fault bits, counts, and the status the CAN message reports.
+//! - [`output`]: frames into V4L2 output nodes (vivid's loop-back in HIL).
+//! - [`list`]: devices, formats, sizes and rates for `neat-rt cameras list`.
+
+pub mod capture;
+pub mod config;
+pub mod convert;
+pub mod error;
+pub mod health;
+pub mod list;
+pub mod output;
+pub mod source;
+
+pub use config::{CamerasConfig, PixelFormat, CAMERAS};
+pub use error::CameraError;
+pub use health::{CamFaults, Health, SharedStatus, StatusSnapshot};
+pub use output::OutputNode;
+pub use source::{FrameSet, V4l2Source};
