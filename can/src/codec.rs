@@ -15,7 +15,7 @@ use crate::spec::{
 use crate::CanError;
 
 /// Most signals any contract message has (for fixed-size value arrays).
-pub const MAX_SIGNALS: usize = 8;
+pub const MAX_SIGNALS: usize = 24;
 
 /// State of the NEAT runtime, as sent in actuation and status frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]

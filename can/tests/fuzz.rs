@@ -29,7 +29,7 @@ fn arb_frame() -> impl Strategy<Value = CanFrame> {
 
 /// A valid frame of a random contract message with random in-range values.
 fn arb_valid() -> impl Strategy<Value = CanFrame> {
-    (0usize..MESSAGES.len(), any::<[u32; 8]>(), 0u8..16).prop_map(|(m, r, c)| {
+    (0usize..MESSAGES.len(), any::<[u32; 32]>(), 0u8..16).prop_map(|(m, r, c)| {
         let spec = MESSAGES[m];
         let mut v = SignalValues::zeroed(spec);
         for (i, s) in spec.signals.iter().enumerate().skip(2) {
