@@ -1,0 +1,23 @@
+//! Route planning as the official NEAT agent does it: GNSS fixes (latitude,
+//! longitude, compass heading) are scaled to metres, the route's reached
+//! waypoints are dropped ([`RoutePlanner`]), and the next waypoint is turned
+//! into the network's target point in the ego frame ([`target_point`]).
+//!
+//! The planner core is plain Rust: no I/O and no allocation per fix. Route
+//! files (GPX, GeoJSON LineString) are read by [`read_route_file`]; the
+//! `[route]` configuration section is [`RouteConfig`].
+
+mod config;
+mod error;
+mod file;
+mod geo;
+pub mod gpsd;
+mod planner;
+
+pub use config::{RouteConfig, RouteConfigError, RouteSource};
+pub use error::RouteError;
+pub use file::{read_route_file, RouteFormat, MAX_ROUTE_FILE_BYTES, MAX_ROUTE_POINTS};
+pub use geo::{
+    target_point, GeoPoint, LocalPoint, LAT_SCALE_M_PER_DEG, LON_SCALE_M_PER_DEG,
+};
+pub use planner::{RoutePlanner, MAX_DISTANCE_M, MIN_DISTANCE_M};
