@@ -9,10 +9,12 @@
 use crate::crc::e2e_crc;
 use crate::frame::{CanFrame, CanId};
 use crate::spec::{
-    message_for_id, MessageSpec, SignalRole, ACTUATION, DRIVER_HEARTBEAT, ROUTE_TARGET,
-    RUNTIME_STATUS, VEHICLE_SPEED,
+    message_for_id, MessageSpec, SignalRole, ACTUATION, DRIVER_HEARTBEAT, GNSS_STATUS,
+    ROUTE_TARGET, RUNTIME_STATUS, VEHICLE_SPEED,
 };
 use crate::CanError;
+
+pub use crate::gnss_status::GnssStatus;
 
 /// Most signals any contract message has (for fixed-size value arrays).
 pub const MAX_SIGNALS: usize = 8;
@@ -348,6 +350,8 @@ pub enum AnyMessage {
     RouteTarget(RouteTarget),
     /// `NEAT_RuntimeStatus`.
     RuntimeStatus(RuntimeStatus),
+    /// `NEAT_GnssStatus`.
+    GnssStatus(GnssStatus),
 }
 
 /// Identifies and decodes any contract frame (no counter check). Returns the
@@ -361,6 +365,7 @@ pub fn decode_any(frame: &CanFrame) -> Result<(AnyMessage, u8), CanError> {
         0x0B0 => AnyMessage::VehicleSpeed(VehicleSpeed::read_signals(word)?),
         0x120 => AnyMessage::Actuation(Actuation::read_signals(word)?),
         0x200 => AnyMessage::RouteTarget(RouteTarget::read_signals(word)?),
+        id if id == GNSS_STATUS.id => AnyMessage::GnssStatus(GnssStatus::read_signals(word)?),
         _ => AnyMessage::RuntimeStatus(RuntimeStatus::read_signals(word)?),
     };
     Ok((m, c))

@@ -18,7 +18,7 @@
 use crate::codec::AnyMessage;
 use crate::codec::{check_frame, counter_of, encode, Message};
 use crate::frame::CanFrame;
-use crate::spec::{MessageSpec, Node, MESSAGES};
+use crate::spec::{MessageSpec, Node, SendType, MESSAGES};
 use crate::CanError;
 
 /// Receiver tuning, the same for every message unless set per receiver.
@@ -217,6 +217,11 @@ impl E2eReceiver {
     /// [`Self::receive`] apply the timeout too (without returning it), so
     /// callers should judge usability by [`Self::health`], not by this error.
     pub fn poll(&mut self, now_us: u64) -> Result<Health, CanError> {
+        // A message sent only while its feature is in use is not missing
+        // before it was ever seen.
+        if self.spec.send_type == SendType::IfActive && self.health == Health::Init {
+            return Ok(self.health);
+        }
         let silent_us = now_us.saturating_sub(self.last_valid_us);
         if silent_us > self.timeout_us && !self.timed_out {
             self.timed_out = true;
@@ -347,6 +352,9 @@ impl E2eReceiver {
             0x0B0 => VehicleSpeed::read_signals(word).map(AnyMessage::VehicleSpeed),
             0x120 => Actuation::read_signals(word).map(AnyMessage::Actuation),
             0x200 => RouteTarget::read_signals(word).map(AnyMessage::RouteTarget),
+            id if id == crate::spec::GNSS_STATUS.id => {
+                GnssStatus::read_signals(word).map(AnyMessage::GnssStatus)
+            }
             _ => RuntimeStatus::read_signals(word).map(AnyMessage::RuntimeStatus),
         }
         .map_err(|e| self.error(e))?;
@@ -742,6 +750,7 @@ mod tests {
             })
         ));
         let plant = Inbox::for_node(Node::Vehicle, E2eConfig::default(), 0);
-        assert_eq!(plant.specs().count(), 2);
+        // Actuation, runtime status, GNSS status.
+        assert_eq!(plant.specs().count(), 3);
     }
 }

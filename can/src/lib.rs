@@ -10,6 +10,7 @@
 //! | 0x120 | `NEAT_Actuation` | NEAT | 50 ms | steer, throttle, brake, runtime state |
 //! | 0x200 | `NEAT_RouteTarget` | VEHICLE | 100 ms | target point x, y m (NEAT ego frame) |
 //! | 0x310 | `NEAT_RuntimeStatus` | NEAT | 100 ms | state, fault bits, deadline misses, log degraded, perception age/latency |
+//! | 0x330 | `NEAT_GnssStatus` | NEAT | 100 ms (only with `route.source = "gnss"`) | fix mode, fix age ms, distance to route m, no fix / stale / off route |
 //!
 //! Every message carries an E2E CRC (byte 0) and a 4-bit alive counter
 //! (byte 1, low nibble): [`e2e`]. Encoding, decoding and E2E checks
@@ -24,12 +25,14 @@ pub mod crc;
 pub mod e2e;
 pub mod error;
 pub mod frame;
+mod gnss_status;
 pub mod socketcan_bus;
 pub mod spec;
 
 pub use bus::{CanRx, CanTx, VirtualBus, VirtualRx, VirtualTx};
 pub use codec::{
-    decode, decode_any, encode, Actuation, AnyMessage, DriverHeartbeat, Message, RouteTarget,
+    decode, decode_any, encode, Actuation, AnyMessage, DriverHeartbeat, GnssStatus, Message,
+    RouteTarget,
     RuntimeState, RuntimeStatus, SignalValues, VehicleSpeed,
 };
 pub use e2e::{

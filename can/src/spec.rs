@@ -53,6 +53,9 @@ pub enum SendType {
     Cyclic,
     /// Sent when something changes.
     OnEvent,
+    /// Sent every `cycle_ms` while the sender's feature is in use (a
+    /// receiver does not time out before its first frame).
+    IfActive,
 }
 
 impl SendType {
@@ -61,6 +64,7 @@ impl SendType {
         match self {
             SendType::Cyclic => "Cyclic",
             SendType::OnEvent => "OnEvent",
+            SendType::IfActive => "IfActive",
         }
     }
 }
@@ -451,13 +455,36 @@ pub const RUNTIME_STATUS: MessageSpec = MessageSpec {
     ],
 };
 
+/// `NEAT_GnssStatus` (0x330, NEAT -> VEHICLE, cyclic 100 ms; sent only
+/// while the route target comes from GNSS).
+pub const GNSS_STATUS: MessageSpec = MessageSpec {
+    name: "NEAT_GnssStatus",
+    id: 0x330,
+    dlc: 8,
+    sender: Node::Neat,
+    cycle_ms: 100,
+    send_type: SendType::IfActive,
+    data_id: 0x4E47,
+    signals: &[
+        crc("GNS_CRC"),
+        counter("GNS_Counter"),
+        data("GNS_FixMode", 12, 4, false, 1.0, 0.0, 3.0, ""),
+        data("GNS_FixAge", 16, 16, false, 1.0, 0.0, 65535.0, "ms"),
+        data("GNS_DistToRoute", 32, 16, false, 0.01, 0.0, 655.35, "m"),
+        flag("GNS_NoFix", 48),
+        flag("GNS_FixStale", 49),
+        flag("GNS_OffRoute", 50),
+    ],
+};
+
 /// Every message of the contract, ordered by identifier.
-pub const MESSAGES: [&MessageSpec; 5] = [
+pub const MESSAGES: [&MessageSpec; 6] = [
     &DRIVER_HEARTBEAT,
     &VEHICLE_SPEED,
     &ACTUATION,
     &ROUTE_TARGET,
     &RUNTIME_STATUS,
+    &GNSS_STATUS,
 ];
 
 /// Finds the message a frame identifier belongs to. An extended identifier

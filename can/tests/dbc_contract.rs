@@ -201,8 +201,16 @@ fn cycle_times_meet_the_issue() {
         (10..=20).contains(&VEHICLE_SPEED.cycle_ms),
         "speed at 50..100 Hz"
     );
+    assert_eq!(GNSS_STATUS.cycle_ms, 100, "GNSS status at 10 Hz");
+    // Cyclic; a message sent only while its feature is in use (GNSS status)
+    // is cyclic while it is.
     for m in MESSAGES {
-        assert_eq!(m.send_type, SendType::Cyclic);
+        let cyclic = match m.send_type {
+            SendType::Cyclic => true,
+            SendType::IfActive => m.sender == Node::Neat,
+            SendType::OnEvent => false,
+        };
+        assert!(cyclic && m.cycle_ms > 0, "{}: {:?}", m.name, m.send_type);
     }
     let mut ids: Vec<u16> = MESSAGES.iter().map(|m| m.data_id).collect();
     ids.dedup();

@@ -11,6 +11,8 @@
 //!   route target point and "scripted perception" (waypoints from the route
 //!   geometry plus a red-light flag) in the NEAT ego frame ([`frames`]).
 //!
+//! - [`nmea`]: the pose as NMEA sentences for gpsd and the route as GeoJSON.
+//!
 //! The model itself is pure Rust without I/O; [`can`] puts it on a CAN bus
 //! like a real vehicle (E2E-protected frames at their DBC rates).
 
@@ -18,6 +20,8 @@ pub mod can;
 pub mod error;
 pub mod frames;
 pub mod light;
+pub mod nmea;
+pub mod nmea_out;
 pub mod plant;
 pub mod route;
 pub mod vehicle;
