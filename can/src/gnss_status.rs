@@ -36,7 +36,11 @@ impl Message for GnssStatus {
     /// Mode, age and distance saturate at their field maximum instead of failing.
     fn write_signals(&self, w: u64) -> Result<u64, CanError> {
         let dist = f64::from(self.dist_to_route_m);
-        let dist = if dist.is_nan() { 655.35 } else { dist.clamp(0.0, 655.35) };
+        let dist = if dist.is_nan() {
+            655.35
+        } else {
+            dist.clamp(0.0, 655.35)
+        };
         let w = put(2, w, f64::from(self.fix_mode.min(3)))?;
         let w = put(3, w, f64::from(self.fix_age_ms.min(65535)))?;
         let w = put(4, w, dist)?;

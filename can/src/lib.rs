@@ -32,8 +32,7 @@ pub mod spec;
 pub use bus::{CanRx, CanTx, VirtualBus, VirtualRx, VirtualTx};
 pub use codec::{
     decode, decode_any, encode, Actuation, AnyMessage, DriverHeartbeat, GnssStatus, Message,
-    RouteTarget,
-    RuntimeState, RuntimeStatus, SignalValues, VehicleSpeed,
+    RouteTarget, RuntimeState, RuntimeStatus, SignalValues, VehicleSpeed,
 };
 pub use e2e::{
     CheckStatus, E2eConfig, E2eCounters, E2eReceiver, E2eSender, FaultCause, Health, Inbox,

@@ -86,7 +86,10 @@ impl NmeaOut {
             .name("plant-nmea".into())
             .spawn(move || {
                 for burst in rx {
-                    if w.write_all(burst.as_bytes()).and_then(|()| w.flush()).is_err() {
+                    if w.write_all(burst.as_bytes())
+                        .and_then(|()| w.flush())
+                        .is_err()
+                    {
                         // A reader that went away: keep draining, writes are best effort.
                         continue;
                     }

@@ -70,9 +70,9 @@ impl RouteConfig {
             ));
         }
         let g = &self.gpsd;
-        let port_ok = g
-            .rsplit_once(':')
-            .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0));
+        let port_ok = g.rsplit_once(':').is_some_and(|(host, port)| {
+            !host.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0)
+        });
         if !port_ok || g.len() > 255 || g.contains(char::is_whitespace) {
             return Err(err(
                 "gpsd",

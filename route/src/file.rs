@@ -145,17 +145,20 @@ fn parse_geojson(path: &Path, bytes: &[u8]) -> Result<Vec<GeoPoint>, RouteError>
         message,
     };
     let text = std::str::from_utf8(bytes).map_err(|e| parse(e.to_string()))?;
-    let doc: GeoJson = text.parse().map_err(|e: geojson::Error| parse(e.to_string()))?;
+    let doc: GeoJson = text
+        .parse()
+        .map_err(|e: geojson::Error| parse(e.to_string()))?;
     let no_line = |what: String| RouteError::NoLine {
         path: path.to_path_buf(),
         what,
     };
     let value = match doc {
         GeoJson::Geometry(g) => g.value,
-        GeoJson::Feature(f) => f
-            .geometry
-            .ok_or_else(|| no_line("the feature has no geometry".into()))?
-            .value,
+        GeoJson::Feature(f) => {
+            f.geometry
+                .ok_or_else(|| no_line("the feature has no geometry".into()))?
+                .value
+        }
         GeoJson::FeatureCollection(c) => {
             let mut lines = c.features.into_iter().filter_map(|f| match f.geometry {
                 Some(g) if matches!(g.value, Value::LineString(_)) => Some(g.value),

@@ -71,7 +71,10 @@ mod tests {
     fn ahead_is_negative_y_and_right_is_positive_x() {
         // Heading north: a point 10 m north is straight ahead, 3 m east is right.
         let t = target_point([0.0, 0.0], 0.0, [10.0, 3.0]);
-        assert!((t[0] - 3.0).abs() < 1e-12 && (t[1] + 10.0).abs() < 1e-12, "{t:?}");
+        assert!(
+            (t[0] - 3.0).abs() < 1e-12 && (t[1] + 10.0).abs() < 1e-12,
+            "{t:?}"
+        );
         // Heading east: a point north of the ego is on its left.
         let t = target_point([0.0, 0.0], std::f64::consts::FRAC_PI_2, [5.0, 0.0]);
         assert!((t[0] + 5.0).abs() < 1e-12 && t[1].abs() < 1e-12, "{t:?}");
@@ -86,6 +89,10 @@ mod tests {
         let back = GeoPoint::from_local(g.to_local());
         assert!((back.lat_deg - g.lat_deg).abs() < 1e-12);
         assert!((back.lon_deg - g.lon_deg).abs() < 1e-12);
-        assert!(!GeoPoint { lat_deg: 91.0, lon_deg: 0.0 }.is_valid());
+        assert!(!GeoPoint {
+            lat_deg: 91.0,
+            lon_deg: 0.0
+        }
+        .is_valid());
     }
 }

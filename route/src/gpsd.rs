@@ -115,10 +115,19 @@ mod tests {
         };
         assert_eq!((t.mode, t.lat_deg, t.lon_deg), (3, Some(48.1), Some(11.5)));
         assert_eq!((t.track_deg, t.speed_mps), (Some(90.5), Some(4.2)));
-        let since = t.time.unwrap().duration_since(SystemTime::UNIX_EPOCH).unwrap();
+        let since = t
+            .time
+            .unwrap()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap();
         assert_eq!(since.subsec_millis(), 250);
         let a = parse_report(r#"{"class":"ATT","heading":271.0}"#).unwrap();
-        assert_eq!(a, Report::Att(Att { heading_deg: Some(271.0) }));
+        assert_eq!(
+            a,
+            Report::Att(Att {
+                heading_deg: Some(271.0)
+            })
+        );
         let v = parse_report(r#"{"class":"VERSION","release":"3.25"}"#).unwrap();
         assert_eq!(v, Report::Other);
         // No fix: mode 1, no position.
@@ -130,7 +139,14 @@ mod tests {
 
     #[test]
     fn bad_lines_are_errors() {
-        for l in ["", "{", "[1,2]", r#"{"mode":3}"#, r#"{"class":"TPV","lat":"x"}"#, "\u{0}\u{1}"] {
+        for l in [
+            "",
+            "{",
+            "[1,2]",
+            r#"{"mode":3}"#,
+            r#"{"class":"TPV","lat":"x"}"#,
+            "\u{0}\u{1}",
+        ] {
             assert!(matches!(parse_report(l), Err(GpsdError::Json(_))), "{l:?}");
         }
         let e = parse_report(r#"{"class":"TPV","mode":3,"time":"yesterday"}"#);

@@ -17,7 +17,5 @@ mod planner;
 pub use config::{RouteConfig, RouteConfigError, RouteSource};
 pub use error::RouteError;
 pub use file::{read_route_file, RouteFormat, MAX_ROUTE_FILE_BYTES, MAX_ROUTE_POINTS};
-pub use geo::{
-    target_point, GeoPoint, LocalPoint, LAT_SCALE_M_PER_DEG, LON_SCALE_M_PER_DEG,
-};
+pub use geo::{target_point, GeoPoint, LocalPoint, LAT_SCALE_M_PER_DEG, LON_SCALE_M_PER_DEG};
 pub use planner::{RoutePlanner, MAX_DISTANCE_M, MIN_DISTANCE_M};

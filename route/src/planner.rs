@@ -186,8 +186,14 @@ mod tests {
 
     #[test]
     fn refuses_empty_and_invalid() {
-        assert!(matches!(RoutePlanner::official(&[]), Err(RouteError::EmptyRoute)));
-        let bad = [GeoPoint { lat_deg: f64::NAN, lon_deg: 0.0 }];
+        assert!(matches!(
+            RoutePlanner::official(&[]),
+            Err(RouteError::EmptyRoute)
+        ));
+        let bad = [GeoPoint {
+            lat_deg: f64::NAN,
+            lon_deg: 0.0,
+        }];
         assert!(matches!(
             RoutePlanner::official(&bad),
             Err(RouteError::BadWaypoint { index: 0, .. })

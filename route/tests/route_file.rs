@@ -29,7 +29,9 @@ fn gpx_track_and_route() {
     let rte = write(
         &d,
         "r.gpx",
-        &format!("{GPX_HEAD}<rte><rtept lat=\"1\" lon=\"2\"/><rtept lat=\"3\" lon=\"4\"/></rte></gpx>"),
+        &format!(
+            "{GPX_HEAD}<rte><rtept lat=\"1\" lon=\"2\"/><rtept lat=\"3\" lon=\"4\"/></rte></gpx>"
+        ),
     );
     let pts = read_route_file(&rte).unwrap();
     assert_eq!((pts[1].lat_deg, pts[1].lon_deg), (3.0, 4.0));
@@ -40,9 +42,14 @@ fn geojson_line_in_every_wrapping() {
     let d = tempfile::tempdir().unwrap();
     let geom = r#"{"type":"LineString","coordinates":[[11.5,48.1],[11.6,48.2,500.0]]}"#;
     let feature = format!(r#"{{"type":"Feature","properties":{{}},"geometry":{geom}}}"#);
-    let point = r#"{"type":"Feature","properties":{},"geometry":{"type":"Point","coordinates":[0,0]}}"#;
+    let point =
+        r#"{"type":"Feature","properties":{},"geometry":{"type":"Point","coordinates":[0,0]}}"#;
     let coll = format!(r#"{{"type":"FeatureCollection","features":[{point},{feature}]}}"#);
-    for (name, text) in [("g.geojson", geom.to_string()), ("f.json", feature), ("c.geojson", coll)] {
+    for (name, text) in [
+        ("g.geojson", geom.to_string()),
+        ("f.json", feature),
+        ("c.geojson", coll),
+    ] {
         let pts = read_route_file(&write(&d, name, &text)).unwrap();
         // [lon, lat] in the file.
         assert_eq!((pts[0].lat_deg, pts[0].lon_deg), (48.1, 11.5), "{name}");
@@ -56,7 +63,11 @@ fn bad_files_name_the_file_and_element() {
     let cases: [(&str, String, &str); 8] = [
         ("a.txt", "x".into(), "unknown format"),
         ("b.gpx", "not xml at all".into(), "not valid GPX"),
-        ("c.gpx", format!("{GPX_HEAD}</gpx>"), "no <rte> and no <trk>"),
+        (
+            "c.gpx",
+            format!("{GPX_HEAD}</gpx>"),
+            "no <rte> and no <trk>",
+        ),
         (
             "d.gpx",
             format!("{GPX_HEAD}<rte><rtept lat=\"1\" lon=\"2\"/></rte></gpx>"),
@@ -85,7 +96,10 @@ fn bad_files_name_the_file_and_element() {
         assert!(e.contains(name) && e.contains(want), "{name}: {e}");
     }
     let missing = d.path().join("missing.gpx");
-    assert!(matches!(read_route_file(&missing), Err(RouteError::Io { .. })));
+    assert!(matches!(
+        read_route_file(&missing),
+        Err(RouteError::Io { .. })
+    ));
 }
 
 #[test]
