@@ -300,6 +300,8 @@ pub struct RuntimeConfig {
     pub realtime: RealtimeSection,
     /// Outputs.
     pub logging: LoggingSection,
+    /// Route target source (CAN or GNSS planning).
+    pub route: neat_route::RouteConfig,
 }
 
 /// Serializes an `f32` as the `f64` nearest its shortest decimal form, so
@@ -413,6 +415,13 @@ impl RuntimeConfig {
             .map_err(|e| RuntimeConfigError::Invalid {
                 field: format!("supervisor.{}", e.field),
                 value: e.value.to_string(),
+                reason: e.reason,
+            })?;
+        self.route
+            .validate()
+            .map_err(|e| RuntimeConfigError::Invalid {
+                field: format!("route.{}", e.field),
+                value: e.value,
                 reason: e.reason,
             })?;
         let i = &self.inputs;

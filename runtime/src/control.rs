@@ -9,12 +9,13 @@
 //! the status frame every `status_every` ticks) -> telemetry record.
 
 use crate::faults::Faults;
+use crate::gnss::{GnssFix, GnssFlags, GnssGate, GnssLimits};
 use crate::link::{VehicleInputs, VehicleLink};
 use crate::perception::{compensate_ego_motion, PerceptionResult};
 use crate::rtlog::{self, RtLogger};
 use crate::supervisor::{Actuation, State, Supervisor, SupervisorConfig, SupervisorInput};
 use crate::telemetry::TickRecord;
-use neat_can::{CanError, CanFrame, E2eConfig};
+use neat_can::{CanError, CanFrame, E2eConfig, E2eSender, GnssStatus};
 use neat_control::{ControlInput, ControllerOptions, NeatController};
 use neat_models::ControllerConfig;
 
@@ -83,8 +84,17 @@ pub struct TickInput {
     pub task_failed: bool,
 }
 
-/// Frames produced by one tick (at most an actuation and a status frame).
-pub type TickFrames = heapless::Vec<CanFrame, 2>;
+/// Frames produced by one tick (at most an actuation, a status and a GNSS
+/// status frame).
+pub type TickFrames = heapless::Vec<CanFrame, 3>;
+
+/// The route target from GNSS fixes instead of `NEAT_RouteTarget`.
+struct GnssRoute {
+    gate: GnssGate,
+    status_tx: E2eSender,
+    target_m: [f32; 2],
+    last_flags: GnssFlags,
+}
 
 /// State of the control task.
 pub struct ControlCore {
@@ -96,6 +106,7 @@ pub struct ControlCore {
     last_faults: Faults,
     waypoints: [[f32; 2]; neat_models::MAX_PRED_LEN],
     log_degraded: bool,
+    gnss: Option<GnssRoute>,
 }
 
 impl ControlCore {
@@ -110,7 +121,39 @@ impl ControlCore {
             last_faults: Faults::NONE,
             waypoints: [[0.0; 2]; neat_models::MAX_PRED_LEN],
             log_degraded: false,
+            gnss: None,
         }
+    }
+
+    /// Takes the route target from GNSS fixes ([`Self::set_gnss_fix`])
+    /// instead of `NEAT_RouteTarget`: fix faults replace the route frame's
+    /// (`route_timeout` for no or a stale fix, `route_invalid` off route),
+    /// and `NEAT_GnssStatus` goes out with every status frame.
+    pub fn enable_gnss(&mut self, limits: GnssLimits) {
+        self.gnss = Some(GnssRoute {
+            gate: GnssGate::new(limits),
+            status_tx: E2eSender::default(),
+            target_m: [0.0; 2],
+            last_flags: GnssFlags::default(),
+        });
+    }
+
+    /// The latest fix of the GNSS task (ignored unless GNSS is enabled).
+    pub fn set_gnss_fix(&mut self, fix: GnssFix) {
+        if let Some(g) = self.gnss.as_mut() {
+            g.gate.set_fix(fix);
+        }
+    }
+
+    /// The vehicle inputs as the last tick used them: the link's latest
+    /// values, with the GNSS route target where GNSS is enabled (for the
+    /// network's inputs).
+    pub fn ego_inputs(&self) -> VehicleInputs {
+        let mut v = self.link.last_inputs();
+        if let Some(g) = &self.gnss {
+            v.target_m = g.target_m;
+        }
+        v
     }
 
     /// Whether the recorder has lost records (`STS_LogDegraded` in the
@@ -180,7 +223,32 @@ impl ControlCore {
         }
 
         // 2. Vehicle inputs.
-        let vin: VehicleInputs = self.link.inputs(now);
+        let mut vin: VehicleInputs = self.link.inputs(now);
+        let gnss = self.gnss.as_mut().map(|g| {
+            let v = g.gate.verdict(now);
+            g.target_m = v.target_m;
+            v
+        });
+        if let Some(v) = &gnss {
+            // The route target is the planner's: the route frame's health is not used.
+            vin.faults.0 &= !(Faults::ROUTE_TIMEOUT.0 | Faults::ROUTE_INVALID.0);
+            vin.faults.insert(v.flags.faults());
+            vin.target_m = v.target_m;
+            let g = self.gnss.as_mut().map(|g| &mut g.last_flags);
+            if let Some(last) = g.filter(|last| **last != v.flags) {
+                *last = v.flags;
+                log.log(
+                    now,
+                    rtlog::id::GNSS_FAULT,
+                    &[
+                        u64::from(v.flags.no_fix),
+                        u64::from(v.flags.stale),
+                        u64::from(v.flags.off_route),
+                        u64::from(v.fix_age_ms),
+                    ],
+                );
+            }
+        }
         let mut faults = vin.faults;
         faults.set_if(overrun_tripped, Faults::OVERRUN);
         faults.set_if(input.shutdown, Faults::SHUTDOWN);
@@ -337,6 +405,19 @@ impl ControlCore {
                 self.log_degraded,
             ) {
                 let _ = frames.push(f);
+            }
+            if let (Some(g), Some(v)) = (self.gnss.as_mut(), &gnss) {
+                let m = GnssStatus {
+                    fix_mode: v.mode,
+                    fix_age_ms: v.fix_age_ms,
+                    dist_to_route_m: v.off_route_m,
+                    no_fix: v.flags.no_fix,
+                    fix_stale: v.flags.stale,
+                    off_route: v.flags.off_route,
+                };
+                if let Ok(f) = g.status_tx.protect(&m) {
+                    let _ = frames.push(f);
+                }
             }
         }
         self.last_faults = faults;

@@ -28,6 +28,8 @@ pub mod config;
 pub mod control;
 pub mod faults;
 pub mod framing;
+pub mod gnss;
+pub mod gnss_task;
 pub mod link;
 pub mod lockstep;
 pub mod model;

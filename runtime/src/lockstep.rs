@@ -86,7 +86,7 @@ impl<P: PerceptionSource> Lockstep<P> {
     pub fn step(&mut self, log: &mut RtLogger<'_>) -> (TickFrames, TickRecord) {
         let now = self.next_tick_ns();
         if self.tick.is_multiple_of(self.perception_every) {
-            let vin = self.core.link().last_inputs();
+            let vin = self.core.ego_inputs();
             let ego = EgoState {
                 now_ns: now,
                 speed_mps: vin.speed_mps,

@@ -19,6 +19,8 @@
 use crate::can_io::{can_io, IoTask};
 use crate::cell::{latest_cell, Publisher, Spsc, Subscriber};
 use crate::control::{ControlCore, ControlParams, TickInput};
+use crate::gnss::{GnssFix, GnssLimits};
+use crate::gnss_task::{gnss_task, GnssCounters, GnssTask};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
 use crate::perception_task::perception_task;
 use crate::rt::{
@@ -117,6 +119,31 @@ pub struct RunOptions {
     pub recording: crate::recorder::RecordingOptions,
 }
 
+/// GNSS route planning for a run ([`run_with_gnss`]): the target point
+/// comes from this planner on gpsd's fixes instead of `NEAT_RouteTarget`.
+#[derive(Debug, Clone)]
+pub struct GnssOptions {
+    /// gpsd address, `host:port`.
+    pub gpsd: String,
+    /// The route.
+    pub planner: neat_route::RoutePlanner,
+    /// Fix age and off-route limits.
+    pub limits: GnssLimits,
+}
+
+/// What the GNSS task saw during a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GnssStats {
+    /// TPV reports read.
+    pub tpv: u64,
+    /// Fixes with a planned target.
+    pub fixes: u64,
+    /// Lines that were not valid reports, or over the length bound.
+    pub bad_lines: u64,
+    /// Failed connection attempts and lost connections.
+    pub disconnects: u64,
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default)]
 pub struct RunSummary {
@@ -159,6 +186,8 @@ pub struct RunSummary {
     pub log_dropped: u64,
     /// What the recorder wrote, and its write errors (`log_degraded`).
     pub recorder: crate::recorder::RecorderStats,
+    /// The GNSS task's counts (`None`: the route target came over CAN).
+    pub gnss: Option<GnssStats>,
 }
 
 pub use crate::stats::percentiles;
@@ -261,6 +290,26 @@ where
     P: PerceptionSource + 'static,
     F: FnOnce() -> Result<(T, R), CanError> + Send,
 {
+    run_with_gnss(opts, None, open_bus, perception)
+}
+
+/// [`run`], with the route target planned from GNSS fixes when `gnss` is
+/// given: a `neat-gnss` thread reads gpsd ([`crate::gnss_task`]) and
+/// publishes fixes through a latest-value cell that the control task reads
+/// each tick. The thread is not supervised as a task: when it dies or
+/// hangs, fixes go stale and the vehicle stops on `route_timeout`.
+pub fn run_with_gnss<T, R, P, F>(
+    opts: &RunOptions,
+    gnss: Option<GnssOptions>,
+    open_bus: F,
+    perception: P,
+) -> Result<RunSummary, RuntimeError>
+where
+    T: CanTx + 'static,
+    R: CanRx + 'static,
+    P: PerceptionSource + 'static,
+    F: FnOnce() -> Result<(T, R), CanError> + Send,
+{
     let mut rx_q: Spsc<(RxItem, u64), RX_SLOTS> = Spsc::new();
     let mut tx_q: Spsc<CanFrame, TX_SLOTS> = Spsc::new();
     let mut tel_q: Spsc<TickRecord, TELEMETRY_SLOTS> = Spsc::new();
@@ -268,6 +317,9 @@ where
     let mut plog: LogRing = LogRing::new();
     let (mut pub_perc, mut sub_perc) = latest_cell(PerceptionResult::NONE);
     let (mut pub_ego, mut sub_ego) = latest_cell(EgoState::default());
+    let (pub_gnss, mut sub_gnss) = latest_cell(GnssFix::default());
+    let gnss_counters = GnssCounters::default();
+    let gnss_limits = gnss.as_ref().map(|g| g.limits);
     let c = Counters::default();
     let sup = Supervision::new();
     let (rx_prod, mut rx_cons) = rx_q.split();
@@ -365,6 +417,30 @@ where
         })
         .map_err(abort)?;
 
+        // --- GNSS (gpsd client and route planner).
+        let gnss_thread = match gnss {
+            Some(g) => {
+                let counters = &gnss_counters;
+                let done = &c.done;
+                // Not a supervised task: without it no fix arrives and the
+                // vehicle stays stopped on `route_timeout`.
+                std::thread::Builder::new()
+                    .name("neat-gnss".into())
+                    .spawn_scoped(s, move || {
+                        gnss_task(GnssTask {
+                            addr: g.gpsd,
+                            planner: g.planner,
+                            out: pub_gnss,
+                            counters,
+                            done,
+                        })
+                    })
+                    .map_err(|e| tracing::error!(error = %e, "cannot start the GNSS thread"))
+                    .ok()
+            }
+            None => None,
+        };
+
         // --- Logger (lowest priority).
         let logger = spawn(s, "neat-logger", Task::Logger, move || {
             sup.supervise(Task::Logger, || {
@@ -419,6 +495,7 @@ where
                     c,
                     sup,
                     bell,
+                    gnss_limits.map(|l| (l, &mut sub_gnss)),
                 )
             });
             // Also after a panic: the CAN I/O task, woken, sends the
@@ -439,6 +516,17 @@ where
         let (perception_frames, perception_failures) =
             perc.join().ok().flatten().unwrap_or_default();
         let rec = logger.join().ok().flatten().unwrap_or_default();
+        let gnss = gnss_thread.map(|h| {
+            let _ = h.join();
+            let n = |a: &AtomicU64| a.load(Ordering::SeqCst);
+            let g = &gnss_counters;
+            GnssStats {
+                tpv: n(&g.tpv),
+                fixes: n(&g.fixes),
+                bad_lines: n(&g.bad_lines) + n(&g.long_lines),
+                disconnects: n(&g.disconnects),
+            }
+        });
         if let Some(e) = sup.error() {
             return Err(e);
         }
@@ -463,6 +551,7 @@ where
             log_dropped: c.control_log_dropped.load(Ordering::SeqCst)
                 + c.perception_log_dropped.load(Ordering::SeqCst),
             recorder: rec.stats,
+            gnss,
         })
     });
     drop(latency);
@@ -499,10 +588,14 @@ fn control_task(
     c: &Counters,
     sup: &Supervision,
     bell: Option<&TxDoorbell>,
+    mut gnss: Option<(GnssLimits, &mut Subscriber<GnssFix>)>,
 ) -> ControlOut {
     let p = opts.params;
     let start = monotonic_ns();
     let mut core = ControlCore::new(p, &opts.controller, start);
+    if let Some((limits, _)) = &gnss {
+        core.enable_gnss(*limits);
+    }
     let mut timer = PeriodicTimer::starting_at(p.period_ns, start + p.period_ns);
     log.log(
         start,
@@ -582,6 +675,9 @@ fn control_task(
             task_failed: dead || hung,
         };
         let before = core.state();
+        if let Some((_, fixes)) = gnss.as_mut() {
+            core.set_gnss_fix(fixes.latest());
+        }
         core.set_log_degraded(c.recorder.degraded());
         let (frames, rec) = core.tick(&input, &mut clock, log);
         if core.state() == crate::State::SafeStop && before != crate::State::SafeStop {
@@ -599,7 +695,7 @@ fn control_task(
             b.ring();
         }
         let _ = tel.enqueue(rec);
-        let vin = core.link().last_inputs();
+        let vin = core.ego_inputs();
         ego.publish(EgoState {
             now_ns: wake.woke_ns,
             speed_mps: vin.speed_mps,

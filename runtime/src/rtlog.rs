@@ -127,6 +127,8 @@ pub mod id {
     pub const PERCEPTION_FAILED: u16 = 13;
     /// The perception source is exhausted; the perception task ends.
     pub const PERCEPTION_ENDED: u16 = 14;
+    /// GNSS route fault set changed (no fix, stale fix, off route).
+    pub const GNSS_FAULT: u16 = 15;
 }
 
 /// The callsite table; index = id.
@@ -225,6 +227,16 @@ pub static CALLSITES: &[Callsite] = &[
         level: Level::Warn,
         message: "perception source exhausted",
         fields: &[("results", Kind::U), ("failures", Kind::U)],
+    },
+    Callsite {
+        level: Level::Warn,
+        message: "gnss route fault",
+        fields: &[
+            ("no_fix", Kind::U),
+            ("stale", Kind::U),
+            ("off_route", Kind::U),
+            ("fix_age_ms", Kind::U),
+        ],
     },
 ];
 
@@ -663,7 +675,7 @@ mod tests {
 
     #[test]
     fn table_matches_ids() {
-        assert_eq!(CALLSITES.len(), id::PERCEPTION_ENDED as usize + 1);
+        assert_eq!(CALLSITES.len(), id::GNSS_FAULT as usize + 1);
         assert_eq!(
             CALLSITES[id::PERCEPTION_IMPLAUSIBLE as usize].message,
             "implausible waypoints"
