@@ -9,7 +9,9 @@
 use super::args;
 use anyhow::Context;
 use neat_plant::can::{run_on_socketcan, NodeConfig, NodeControls, VehicleNode};
+use neat_plant::nmea_out::NmeaOut;
 use neat_plant::{Plant, PlantConfig, Route, TrafficLight, VehicleParams};
+use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
@@ -41,6 +43,32 @@ pub struct Args {
     /// Seconds between progress lines on stderr (0: none).
     #[arg(long, default_value_t = 1.0)]
     report_s: f64,
+    /// Write the vehicle's pose as NMEA (GGA, RMC, HDT) to this file (for
+    /// `gpsfake`), or to this FIFO.
+    #[arg(long)]
+    nmea_out: Option<PathBuf>,
+    /// Make a pseudo-terminal for gpsd, link this path to it and write the
+    /// NMEA there (`gpsd -n LINK`).
+    #[arg(long)]
+    nmea_pty: Option<PathBuf>,
+    /// NMEA fixes per second.
+    #[arg(long, default_value_t = 10.0)]
+    nmea_hz: f64,
+    /// Stop the NMEA feed after this many seconds (a lost fix, for HIL).
+    #[arg(long)]
+    nmea_stop_s: Option<f64>,
+    /// Write the route as a GeoJSON LineString (waypoints every
+    /// `target_ahead_m`) for the runtime's `route.file`, then run.
+    #[arg(long)]
+    gnss_route_out: Option<PathBuf>,
+}
+
+/// Seconds on the command line as plant-time nanoseconds (`u64::MAX`: never).
+fn plant_ns(name: &str, s: Option<f64>) -> anyhow::Result<u64> {
+    match s {
+        None => Ok(u64::MAX),
+        Some(s) => Ok(u64::try_from(args::duration_s(name, s)?.as_nanos()).unwrap_or(u64::MAX)),
+    }
 }
 
 /// Runs `neat-rt plant`.
@@ -72,11 +100,44 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .engage_request
         .store(args.engage, Ordering::Relaxed);
     let start = Instant::now();
+    if let Some(path) = &args.gnss_route_out {
+        let text = neat_plant::nmea::route_geojson(plant.route(), plant.config().target_ahead_m);
+        std::fs::write(path, text)
+            .with_context(|| format!("--gnss-route-out {}", path.display()))?;
+    }
+    if !(args.nmea_hz.is_finite() && (0.1..=100.0).contains(&args.nmea_hz)) {
+        anyhow::bail!("--nmea-hz {}: must be in [0.1, 100]", args.nmea_hz);
+    }
+    let nmea_every_ns = (1e9 / args.nmea_hz) as u64;
+    let nmea_stop_ns = plant_ns("--nmea-stop-s", args.nmea_stop_s)?;
+    let mut nmea: Vec<NmeaOut> = Vec::new();
+    if let Some(p) = &args.nmea_out {
+        nmea.push(NmeaOut::file(p).context("--nmea-out")?);
+    }
+    if let Some(link) = &args.nmea_pty {
+        let (out, slave) = NmeaOut::pty(link).context("--nmea-pty")?;
+        tracing::info!(link = %link.display(), device = %slave.display(), "NMEA pseudo-terminal");
+        nmea.push(out);
+    }
+    let mut next_nmea_ns = 0u64;
     let mut node = VehicleNode::new(plant, NodeConfig::default(), 0);
     let (mut max_lat, mut sum_lat, mut n_lat) = (0.0f64, 0.0f64, 0u64);
     let mut next_report_ns = report_every_ns;
     tracing::info!(iface = %args.iface, route_m = node.plant().route().length_m(), "plant running");
     run_on_socketcan(&args.iface, &mut node, &controls, duration, start, |n| {
+        let t_ns = n.plant().time_ns();
+        if !nmea.is_empty() && t_ns >= next_nmea_ns && t_ns < nmea_stop_ns {
+            next_nmea_ns = t_ns.saturating_add(nmea_every_ns);
+            let mut burst = String::new();
+            neat_plant::nmea::write_fix(
+                &mut burst,
+                n.plant().state(),
+                std::time::SystemTime::now(),
+            );
+            for o in &nmea {
+                o.send(burst.clone());
+            }
+        }
         let tr = n.plant().tracking();
         max_lat = max_lat.max(tr.lateral_error_m.abs());
         sum_lat += tr.lateral_error_m.abs();
@@ -114,6 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "actuation_ok": st.actuation_ok,
         "actuation_errors": st.actuation_errors,
         "rx_errors": st.rx_errors,
+        "nmea_dropped": nmea.iter().map(NmeaOut::dropped).sum::<u64>(),
     });
     println!("{summary}");
     Ok(())

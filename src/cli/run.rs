@@ -179,6 +179,31 @@ pub fn perception_from_config(
     Ok((src, controller))
 }
 
+/// The GNSS route planning of `[route]` (`None` with `source = "can"`):
+/// the route file read and checked, the official planner over it.
+pub fn gnss_from_config(cfg: &RuntimeConfig) -> anyhow::Result<Option<realtime::GnssOptions>> {
+    let r = &cfg.route;
+    let Some(path) = r
+        .file
+        .as_ref()
+        .filter(|_| r.source == neat_route::RouteSource::Gnss)
+    else {
+        return Ok(None);
+    };
+    let route = neat_route::read_route_file(path)
+        .map_err(|e| exit::coded(exit::CONFIG, format!("route.file: {e}")))?;
+    let planner = neat_route::RoutePlanner::official(&route)
+        .map_err(|e| exit::coded(exit::CONFIG, format!("route.file {}: {e}", path.display())))?;
+    Ok(Some(realtime::GnssOptions {
+        gpsd: r.gpsd.clone(),
+        planner,
+        limits: neat_runtime::gnss::GnssLimits {
+            max_fix_age_ns: r.max_fix_age_ms.saturating_mul(1_000_000),
+            max_off_route_m: r.max_off_route_m as f32,
+        },
+    }))
+}
+
 /// Run options from a config.
 pub fn options_from_config(
     cfg: &RuntimeConfig,
@@ -269,6 +294,13 @@ pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
     };
     let _ = writeln!(o, "log events dropped {}", s.log_dropped);
     write_recorder(&mut o, &s.recorder);
+    if let Some(g) = &s.gnss {
+        let _ = writeln!(
+            o,
+            "gnss               {} fixes of {} TPV reports (bad lines {}, disconnects {})",
+            g.fixes, g.tpv, g.bad_lines, g.disconnects
+        );
+    }
     o
 }
 
@@ -337,6 +369,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     cfg.check_realtime_required()?;
     neat_runtime::recorder::preflight(&cfg.logging)?;
+    let gnss = gnss_from_config(&cfg)?;
     let (src, controller) = perception_from_config(&cfg)?;
     let opts = options_from_config(&cfg, controller, args.ticks, inject_panic);
     // READY=1 and watchdog keep-alives while the control task ticks (under systemd).
@@ -344,12 +377,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let summary = match cfg.can.transport.as_str() {
         "virtual" => {
             let bus = neat_can::VirtualBus::new(1024);
-            realtime::run(&opts, move || Ok(bus.open(&[], true)), src)
+            realtime::run_with_gnss(&opts, gnss, move || Ok(bus.open(&[], true)), src)
         }
         _ => {
             let iface = cfg.can.interface.clone();
-            realtime::run(
+            realtime::run_with_gnss(
                 &opts,
+                gnss,
                 move || {
                     neat_can::socketcan_bus::open(
                         &neat_can::socketcan_bus::SocketCanConfig::for_node(
