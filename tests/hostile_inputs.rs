@@ -790,6 +790,55 @@ fn configs() -> Vec<Row> {
             "neat.toml",
         ),
         run(
+            "run route from gnss without a route file",
+            "[route]\nsource = \"gnss\"\n",
+            "route.file",
+        ),
+        run(
+            "run route source unknown",
+            "[route]\nsource = \"gps\"\n",
+            "source",
+        ),
+        run(
+            "run route gpsd without a port",
+            "[route]\ngpsd = \"localhost\"\n",
+            "route.gpsd",
+        ),
+        run(
+            "run route fix age zero",
+            "[route]\nmax_fix_age_ms = 0\n",
+            "route.max_fix_age_ms",
+        ),
+        run(
+            "run route off-route limit NaN",
+            "[route]\nmax_off_route_m = nan\n",
+            "route.max_off_route_m",
+        ),
+        row(
+            "run route file holds a point",
+            &["run", "--config", "{d}/neat.toml"],
+            &[
+                (
+                    "neat.toml",
+                    b"[route]\nsource = \"gnss\"\nfile = \"r.geojson\"\n",
+                ),
+                (
+                    "r.geojson",
+                    br#"{"type":"Point","coordinates":[11.0,48.0]}"#,
+                ),
+            ],
+            Refused("route.file: route file r.geojson: geometry is a Point"),
+        ),
+        row(
+            "run route file missing",
+            &["run", "--config", "{d}/neat.toml"],
+            &[(
+                "neat.toml",
+                b"[route]\nsource = \"gnss\"\nfile = \"none.gpx\"\n",
+            )],
+            Refused("cannot read route file none.gpx"),
+        ),
+        run(
             "run duplicate key",
             "[control]\nperiod_ms = 50\nperiod_ms = 60\n",
             "period_ms",

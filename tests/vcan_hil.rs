@@ -348,6 +348,8 @@ fn counter_of(f: &CanFrame) -> u8 {
 struct Snapshot {
     /// Scripted perception from the route geometry (None before the first poll).
     scripted: Option<ScriptedFrame>,
+    /// The vehicle's pose (what the GNSS feed reports).
+    state: Option<neat_plant::VehicleState>,
     /// State carried by the last valid actuation frame the vehicle received.
     runtime_state: Option<RuntimeState>,
     /// Vehicle speed, m/s.
@@ -425,6 +427,7 @@ fn drive_vehicle<T: CanTx, R: CanRx>(
                 });
                 let mut s = snapshot.lock().unwrap_or_else(|e| e.into_inner());
                 s.scripted = Some(n.plant().scripted());
+                s.state = Some(*n.plant().state());
                 s.runtime_state = n.last_command().map(|c| c.state);
                 s.speed_mps = tr.speed_mps;
             },
@@ -522,6 +525,113 @@ fn scripted_perception(
     })
 }
 
+// ------------------------------------------------------------------ gnss
+
+/// The GNSS side of a bench: the plant's route as a route file, a
+/// pseudo-terminal carrying the vehicle's NMEA, and gpsd reading it.
+struct GnssBench {
+    gpsd: Child,
+    port: u16,
+    nmea: neat_plant::nmea_out::NmeaOut,
+    planner: neat_route::RoutePlanner,
+}
+
+/// NMEA fixes per second of the feed.
+const GNSS_FIX_PERIOD: Duration = Duration::from_millis(100);
+
+impl GnssBench {
+    fn start(dir: &Path, route: &Route) -> Self {
+        let route_file = dir.join("route.geojson");
+        let spacing_m = PlantConfig::default().target_ahead_m;
+        std::fs::write(
+            &route_file,
+            neat_plant::nmea::route_geojson(route, spacing_m),
+        )
+        .expect("write route file");
+        let points = neat_route::read_route_file(&route_file).expect("read route file");
+        let planner = neat_route::RoutePlanner::official(&points).expect("planner");
+        let (nmea, device) =
+            neat_plant::nmea_out::NmeaOut::pty(&dir.join("gps0")).expect("NMEA pseudo-terminal");
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("free port")
+            .port();
+        let gpsd_bin = ["gpsd", "/usr/sbin/gpsd"]
+            .into_iter()
+            .find(|b| Command::new(b).arg("-V").output().is_ok())
+            .expect("gpsd (Debian package gpsd) on PATH or in /usr/sbin");
+        // -N foreground, -n read the device without a client, -b read-only
+        // (no probing writes), -S port, -F its control socket.
+        let gpsd = Command::new(gpsd_bin)
+            .args(["-N", "-n", "-b", "-S", &port.to_string(), "-F"])
+            .arg(dir.join("gpsd.sock"))
+            .arg(&device)
+            .stdout(Stdio::null())
+            .stderr(Stdio::from(
+                std::fs::File::create(dir.join("gpsd.err")).expect("gpsd.err"),
+            ))
+            .spawn()
+            .expect("start gpsd");
+        let t0 = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "gpsd does not listen on {port}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        report(&format!(
+            "gnss bench: gpsd on port {port} reading {} ({} route points every {spacing_m} m)",
+            device.display(),
+            points.len()
+        ));
+        Self {
+            gpsd,
+            port,
+            nmea,
+            planner,
+        }
+    }
+
+    fn options(&self) -> realtime::GnssOptions {
+        let r = neat_route::RouteConfig::default();
+        realtime::GnssOptions {
+            gpsd: format!("127.0.0.1:{}", self.port),
+            planner: self.planner.clone(),
+            limits: neat_runtime::gnss::GnssLimits {
+                max_fix_age_ns: r.max_fix_age_ms * 1_000_000,
+                max_off_route_m: r.max_off_route_m as f32,
+            },
+        }
+    }
+
+    /// Writes the vehicle's pose every [`GNSS_FIX_PERIOD`] until the run
+    /// ends or the script stops the feed. Fix times are whole centiseconds
+    /// (NMEA's resolution), so the recorded time is the one gpsd reports.
+    fn feed(&self, ctl: &Ctl) {
+        while !ctl.done.load(Ordering::SeqCst) {
+            if !ctl.gnss_stop.load(Ordering::SeqCst) {
+                if let Some(state) = ctl.snap().state {
+                    let utc_us = realtime_us() / 10_000 * 10_000;
+                    let utc = std::time::UNIX_EPOCH + Duration::from_micros(utc_us);
+                    let mut burst = String::new();
+                    neat_plant::nmea::write_fix(&mut burst, &state, utc);
+                    self.nmea.send(burst);
+                    ctl.gnss_last_fix_us.store(utc_us, Ordering::SeqCst);
+                }
+            }
+            std::thread::sleep(GNSS_FIX_PERIOD);
+        }
+    }
+}
+
+impl Drop for GnssBench {
+    fn drop(&mut self) {
+        let _ = self.gpsd.kill();
+        let _ = self.gpsd.wait();
+    }
+}
+
 // ------------------------------------------------------------------ scenario
 
 /// How the runtime runs in a scenario.
@@ -550,6 +660,10 @@ struct Setup {
     quiet_until: Option<&'static str>,
     /// One environment variable for the child process (`RuntimeMode::Child`).
     child_env: Option<(&'static str, &'static str)>,
+    /// The route target from GNSS (`route.source = "gnss"`): the vehicle's
+    /// pose as NMEA through a pseudo-terminal into gpsd, the runtime's
+    /// planner on gpsd's reports, `NEAT_RouteTarget` muted.
+    gnss: bool,
 }
 
 impl Setup {
@@ -564,6 +678,7 @@ impl Setup {
             stall_ref_id: VEHICLE_SPEED.id,
             quiet_until: Some("fault"),
             child_env: None,
+            gnss: false,
         }
     }
 }
@@ -587,6 +702,10 @@ struct Ctl {
     done: AtomicBool,
     child_pid: AtomicU32,
     child_exit: Mutex<Option<std::process::ExitStatus>>,
+    /// Stop the GNSS feed (a lost fix).
+    gnss_stop: AtomicBool,
+    /// UTC time of the last fix the feed wrote, µs (bus time).
+    gnss_last_fix_us: AtomicU64,
 }
 
 impl Ctl {
@@ -679,6 +798,8 @@ struct Outcome {
     child_output: String,
     vehicle_tx_errors: u64,
     vehicle_actuation_ok: u64,
+    /// UTC time of the last fix the GNSS feed wrote, µs (0: no feed).
+    gnss_last_fix_us: u64,
 }
 
 impl Outcome {
@@ -725,7 +846,10 @@ impl Outcome {
             let t: Vec<u64> = self.log.with_id(id).map(|f| f.t_us).collect();
             // Saturating: the capture clock (CLOCK_REALTIME in candump) may
             // step back in the guest; a report must not panic on it.
-            t.windows(2).map(|w| w[1].saturating_sub(w[0])).max().unwrap_or(0)
+            t.windows(2)
+                .map(|w| w[1].saturating_sub(w[0]))
+                .max()
+                .unwrap_or(0)
         };
         let (a, b) = self.log.span_us();
         report(&format!(
@@ -796,7 +920,9 @@ impl Outcome {
             .map(|f| f.t_us)
             .filter(|t| *t >= from_us && *t <= until_us)
             .collect();
-        t.windows(2).map(|w| (w[1].saturating_sub(w[0]), w[1])).max()
+        t.windows(2)
+            .map(|w| (w[1].saturating_sub(w[0]), w[1]))
+            .max()
     }
 
     /// The first `n` changes of state or fault set in the status frames, relative
@@ -930,13 +1056,15 @@ fn runtime_options(ticks: u64, telemetry: &Path) -> RunOptions {
 fn runtime_in_process(
     bus: &Bus,
     opts: &RunOptions,
+    gnss: Option<realtime::GnssOptions>,
     perception: ScriptedPerception<impl FnMut(&EgoState) -> Perceived + Send + 'static>,
 ) -> RunSummary {
     match bus {
         Bus::Vcan(iface) => {
             let iface = iface.clone();
-            realtime::run(
+            realtime::run_with_gnss(
                 opts,
+                gnss,
                 move || {
                     neat_can::socketcan_bus::open(
                         &neat_can::socketcan_bus::SocketCanConfig::for_node(
@@ -950,7 +1078,7 @@ fn runtime_in_process(
         }
         Bus::Virtual(b) => {
             let b = b.clone();
-            realtime::run(opts, move || Ok(b.open(&[], true)), perception)
+            realtime::run_with_gnss(opts, gnss, move || Ok(b.open(&[], true)), perception)
         }
     }
     .expect("realtime::run")
@@ -1049,6 +1177,9 @@ fn run_attempt(
         st.position_m.x += setup.start_offset_m;
         plant.set_state(st);
     }
+    let gnss = setup
+        .gnss
+        .then(|| GnssBench::start(dir.path(), plant.route()));
     let node = VehicleNode::new(plant, NodeConfig::default(), monotonic_ns() / 1000);
 
     let ctl = Ctl {
@@ -1060,7 +1191,13 @@ fn run_attempt(
         done: AtomicBool::new(false),
         child_pid: AtomicU32::new(0),
         child_exit: Mutex::new(None),
+        gnss_stop: AtomicBool::new(false),
+        gnss_last_fix_us: AtomicU64::new(0),
     };
+    if gnss.is_some() {
+        // The route target comes from GNSS only.
+        NodeControls::set(&ctl.controls.mute, MSG_ROUTE_TARGET, true);
+    }
     let vstop = Arc::new(AtomicBool::new(false));
     let vehicle = {
         let (controls, snapshot, vstop, bus) = (
@@ -1102,6 +1239,9 @@ fn run_attempt(
     let mut child_output = String::new();
     let summary = std::thread::scope(|s| {
         let ctl = &ctl;
+        if let Some(g) = &gnss {
+            s.spawn(move || g.feed(ctl));
+        }
         let script = s.spawn(move || {
             let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| script(ctl)));
             // End an injected perception stall: the runtime joins its
@@ -1115,7 +1255,12 @@ fn run_attempt(
             RuntimeMode::InProcess { ticks } => {
                 let opts = runtime_options(ticks, &telemetry_path);
                 let perception = scripted_perception(ctl.snapshot.clone(), ctl.perception.clone());
-                let sum = runtime_in_process(&bus, &opts, perception);
+                let sum = runtime_in_process(
+                    &bus,
+                    &opts,
+                    gnss.as_ref().map(GnssBench::options),
+                    perception,
+                );
                 ctl.done.store(true, Ordering::SeqCst);
                 ctl.perception.done.store(true, Ordering::SeqCst);
                 Some(sum)
@@ -1181,6 +1326,7 @@ fn run_attempt(
     let (summary, script_result) = summary;
     vstop.store(true, Ordering::SeqCst);
     let vout = vehicle.join().expect("vehicle thread");
+    drop(gnss);
     // Let the last frames reach the recorder.
     std::thread::sleep(Duration::from_millis(100));
     let log = recorder.finish();
@@ -1208,6 +1354,7 @@ fn run_attempt(
         child_output,
         vehicle_tx_errors: vout.tx_errors,
         vehicle_actuation_ok: vout.actuation_ok,
+        gnss_last_fix_us: ctl.gnss_last_fix_us.load(Ordering::SeqCst),
     };
     let failure = script_result.err();
     if failure.is_some() {
@@ -1799,10 +1946,21 @@ fn trace(o: &Outcome) {
 }
 
 fn closed_loop(name: &'static str, route: &'static str, offset_m: f64, ticks: u64) -> Outcome {
+    closed_loop_on(name, route, offset_m, ticks, false)
+}
+
+fn closed_loop_on(
+    name: &'static str,
+    route: &'static str,
+    offset_m: f64,
+    ticks: u64,
+    gnss: bool,
+) -> Outcome {
     run_scenario(
         Setup {
             start_offset_m: offset_m,
             quiet_until: None,
+            gnss,
             ..Setup::new(name, route, ticks)
         },
         |c| {
@@ -1838,8 +1996,13 @@ fn vcan_closed_loop_straight_route() {
     let name = "closed loop straight";
     let start_m = 0.5;
     let o = closed_loop(name, "straight:200", start_m, 320);
-    let (max_all, rms_all, n_all) = lateral_stats(&o, 0.0, 190.0);
-    let (max_late, rms_late, n_late) = lateral_stats(&o, 10.0, 190.0);
+    check_straight_tracking(name, start_m, &o);
+}
+
+/// The straight-route bounds of [`vcan_closed_loop_straight_route`].
+fn check_straight_tracking(name: &str, start_m: f64, o: &Outcome) {
+    let (max_all, rms_all, n_all) = lateral_stats(o, 0.0, 190.0);
+    let (max_late, rms_late, n_late) = lateral_stats(o, 10.0, 190.0);
     let overshoot = o.samples.iter().fold(0.0f64, |m, s| m.max(-s.lateral_m));
     let end = o.samples.last().copied().expect("samples");
     report(&format!(
@@ -1847,7 +2010,7 @@ fn vcan_closed_loop_straight_route() {
         end.progress_m, end.speed_mps
     ));
     o.report_timing();
-    trace(&o);
+    trace(o);
     o.assert_sane(o.mark_us("engaged"));
     assert!(
         n_late >= 200,
@@ -1864,6 +2027,100 @@ fn vcan_closed_loop_straight_route() {
         "{name}: progress {} m",
         end.progress_m
     );
+}
+
+/// The GNSS status frames of a run: (bus time, message).
+fn gnss_statuses(o: &Outcome) -> Vec<(u64, neat_can::GnssStatus)> {
+    o.log
+        .with_id(neat_can::spec::GNSS_STATUS.id)
+        .filter_map(|f| {
+            Some((
+                f.t_us,
+                neat_can::decode::<neat_can::GnssStatus>(&f.frame).ok()?.0,
+            ))
+        })
+        .collect()
+}
+
+/// The straight closed loop with the route target planned from GNSS (the
+/// vehicle's NMEA through gpsd; `NEAT_RouteTarget` muted): the same bounds
+/// as the CAN-target run, no route fault while driving (any fault after
+/// engaging discards the attempt as a guest stall, and a runtime that
+/// faults every attempt fails), and GNSS status frames with a healthy fix.
+#[test]
+#[ignore = "needs vcan and gpsd: tests/vm/run.sh"]
+fn gnss_closed_loop_straight_route() {
+    let name = "gnss closed loop straight";
+    let start_m = 0.5;
+    let o = closed_loop_on(name, "straight:200", start_m, 320, true);
+    check_straight_tracking(name, start_m, &o);
+    let t0 = o.mark_us("engaged");
+    let st = gnss_statuses(&o);
+    let driving: Vec<_> = st.iter().filter(|(t, _)| *t >= t0).collect();
+    let worst_age = driving.iter().map(|(_, s)| s.fix_age_ms).max().unwrap_or(0);
+    let worst_dist = driving
+        .iter()
+        .fold(0.0f32, |m, (_, s)| m.max(s.dist_to_route_m));
+    let g = o.summary.as_ref().and_then(|s| s.gnss).expect("gnss stats");
+    report(&format!(
+        "{name}: {} GNSS status frames after engaging, fix age max {worst_age} ms, distance to route max {worst_dist:.2} m; {} fixes of {} TPV, {} bad lines, {} disconnects",
+        driving.len(), g.fixes, g.tpv, g.bad_lines, g.disconnects
+    ));
+    assert!(
+        driving.len() >= 50,
+        "{name}: {} GNSS status frames",
+        driving.len()
+    );
+    assert!(
+        driving
+            .iter()
+            .all(|(_, s)| !s.no_fix && !s.fix_stale && !s.off_route && s.fix_mode >= 2),
+        "{name}: a GNSS fault while driving"
+    );
+    assert!(
+        o.log.with_id(ROUTE_TARGET.id).next().is_none(),
+        "{name}: route target frames on the bus"
+    );
+}
+
+/// The NMEA feed stops while driving: the last fix goes stale after
+/// `route.max_fix_age_ms` (1000 ms), a `route_timeout` safe stop. Detectable
+/// at the last fix's UTC time plus that age.
+#[test]
+#[ignore = "needs vcan and gpsd: tests/vm/run.sh"]
+fn gnss_fault_lost_fix_stops() {
+    let name = "gnss lost fix";
+    let o = run_scenario(
+        Setup {
+            gnss: true,
+            ..Setup::new(name, "straight:300", FAULT_RUN_TICKS + 40)
+        },
+        |c| {
+            c.engage(3.0);
+            c.hold(Duration::from_millis(300));
+            c.mark("fault");
+            c.gnss_stop.store(true, Ordering::SeqCst);
+            c.hold(Duration::from_millis(2500));
+            assert!(
+                !c.done.load(Ordering::SeqCst),
+                "{name}: the run ended less than 2.5 s after the feed stopped (guest too slow?)"
+            );
+        },
+    );
+    let last_fix_us = o.gnss_last_fix_us;
+    assert!(last_fix_us > 0, "{name}: no fix was fed");
+    let age_us = neat_route::RouteConfig::default().max_fix_age_ms * 1000;
+    let detect = last_fix_us + age_us;
+    o.check_fault(name, detect, Faults::ROUTE_TIMEOUT);
+    let stale = gnss_statuses(&o)
+        .into_iter()
+        .find(|(t, s)| *t >= detect && s.fix_stale)
+        .expect("a GNSS status frame naming the stale fix");
+    report(&format!(
+        "{name}: GNSS status names the stale fix {:.1} ms after detectable (fix age {} ms)",
+        (stale.0 - detect) as f64 / 1e3,
+        stale.1.fix_age_ms
+    ));
 }
 
 /// Arc length of the curved route's turn: from 10 m to 10 + 25 pi / 2 m.

@@ -34,7 +34,7 @@
 #   VM_MEM=4096M         guest memory (a full NEAT model needs >= 2 GiB)
 #   VM_SMP=2             guest CPUs (TCG runs them multi-threaded)
 #   VM_TIMEOUT=2700      seconds before the guest is killed (TCG is slow)
-#   VM_FILTER=vcan_      test name filter passed to every binary
+#   VM_FILTER="vcan_ gnss_"  test name prefixes (space-separated) passed to every binary
 #   VM_CARGO_ARGS="--workspace"  what to build (e.g. "-p neat-can")
 #   VM_WORK=target/vm    work folder; the kernel download is cached in it
 #   VM_KERNEL_REFRESH=1  fetch the kernel package again
@@ -52,7 +52,10 @@ VM_WORK=${VM_WORK:-$ROOT/target/vm}
 ACCEL=${ACCEL:-auto}
 VM_MEM=${VM_MEM:-4096M}
 VM_TIMEOUT=${VM_TIMEOUT:-2700}
-VM_FILTER=${VM_FILTER:-vcan_}
+VM_FILTER=${VM_FILTER:-vcan_ gnss_}
+# One or more name prefixes: each is a libtest filter, together one regex.
+read -r -a FILTERS <<<"$VM_FILTER"
+FILTER_RE="($(IFS='|'; echo "${FILTERS[*]}"))"
 read -r -a CARGO_ARGS <<<"${VM_CARGO_ARGS:---workspace}"
 mkdir -p "$VM_WORK"
 
@@ -72,6 +75,8 @@ need=()
 command -v cargo >/dev/null || die "cargo is not on PATH"
 command -v python3 >/dev/null || need+=(python3)
 command -v candump >/dev/null && command -v log2asc >/dev/null || need+=(can-utils)
+# GNSS tests (gnss_*): gpsd reads the plant's NMEA in the guest.
+[[ -x /usr/sbin/gpsd ]] && command -v gpspipe >/dev/null || need+=(gpsd gpsd-clients)
 if ! ip link show vcan0 >/dev/null 2>&1 || [[ -n "${VM_FORCE:-}" ]]; then
   GUEST=1
   command -v qemu-system-x86_64 >/dev/null || need+=(qemu-system-x86)
@@ -130,7 +135,7 @@ say "TIME build: $T_BUILD s ($(wc -l <"$VM_WORK/all-bins.txt") test binaries)"
 : >"$VM_WORK/bins.txt"
 ntests=0
 while read -r exe dir pkg name; do
-  n=$( (cd "$dir" && "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)${VM_FILTER}[^ ]*: test$" || true)
+  n=$( (cd "$dir" && "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)${FILTER_RE}[^ ]*: test$" || true)
   if ((n > 0)); then
     echo "$exe $dir $pkg $name" >>"$VM_WORK/bins.txt"
     ntests=$((ntests + n))
@@ -166,7 +171,7 @@ if [[ -z "$GUEST" ]]; then
     echo "VM-BIN-BEGIN $pkg/$name" | tee -a "$VM_WORK/direct.log"
     set +e
     (cd "$dir" && env "${test_env[@]}" CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
-      "$exe" --ignored "$VM_FILTER" --test-threads=1) 2>&1 | tee -a "$VM_WORK/direct.log"
+      "$exe" --ignored "${FILTERS[@]}" --test-threads=1) 2>&1 | tee -a "$VM_WORK/direct.log"
     r=${PIPESTATUS[0]}
     set -e
     echo "VM-BIN-END $pkg/$name rc=$r" | tee -a "$VM_WORK/direct.log"
@@ -240,6 +245,9 @@ add_exe() {  # add_exe SRC DEST_IN_ROOT
   done
 }
 for b in candump cansend canplayer log2asc cangen; do add_exe "$(command -v $b)" "usr/bin/$b"; done
+# gpsd for the gnss_* tests (started by the tests themselves), gpspipe to look at it.
+add_exe /usr/sbin/gpsd usr/bin/gpsd
+add_exe "$(command -v gpspipe)" usr/bin/gpspipe
 
 # The workspace tree (fixtures, DBC, ...) at its absolute path, without build outputs.
 mkdir -p "$R$ROOT"
@@ -298,7 +306,7 @@ while read -r exe dir pkg name; do
   t0=$(up)
   cd "$dir"
   CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
-    time -o /tmp/vm-time.txt -v "$exe" --ignored "$VM_FILTER" --test-threads=1
+    time -o /tmp/vm-time.txt -v "$exe" --ignored $VM_FILTER --test-threads=1
   r=$?
   cd /
   rss=$(sed -n 's/.*Maximum resident set size (kbytes): *//p' /tmp/vm-time.txt)
