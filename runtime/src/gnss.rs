@@ -123,6 +123,31 @@ impl GnssGate {
     }
 }
 
+/// GNSS route planning for a run ([`crate::realtime::run_with_gnss`]): the target point
+/// comes from this planner on gpsd's fixes instead of `NEAT_RouteTarget`.
+#[derive(Debug, Clone)]
+pub struct GnssOptions {
+    /// gpsd address, `host:port`.
+    pub gpsd: String,
+    /// The route.
+    pub planner: neat_route::RoutePlanner,
+    /// Fix age and off-route limits.
+    pub limits: GnssLimits,
+}
+
+/// What the GNSS task saw during a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GnssStats {
+    /// TPV reports read.
+    pub tpv: u64,
+    /// Fixes with a planned target.
+    pub fixes: u64,
+    /// Lines that were not valid reports, or over the length bound.
+    pub bad_lines: u64,
+    /// Failed connection attempts and lost connections.
+    pub disconnects: u64,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

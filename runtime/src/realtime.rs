@@ -20,6 +20,7 @@ use crate::can_io::{can_io, IoTask};
 use crate::cell::{latest_cell, Publisher, Spsc, Subscriber};
 use crate::control::{ControlCore, ControlParams, TickInput};
 use crate::gnss::{GnssFix, GnssLimits};
+pub use crate::gnss::{GnssOptions, GnssStats};
 use crate::gnss_task::{gnss_task, GnssCounters, GnssTask};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
 use crate::perception_task::perception_task;
@@ -117,31 +118,6 @@ pub struct RunOptions {
     pub log_path: Option<PathBuf>,
     /// Recorder limits (sync period, rotation).
     pub recording: crate::recorder::RecordingOptions,
-}
-
-/// GNSS route planning for a run ([`run_with_gnss`]): the target point
-/// comes from this planner on gpsd's fixes instead of `NEAT_RouteTarget`.
-#[derive(Debug, Clone)]
-pub struct GnssOptions {
-    /// gpsd address, `host:port`.
-    pub gpsd: String,
-    /// The route.
-    pub planner: neat_route::RoutePlanner,
-    /// Fix age and off-route limits.
-    pub limits: GnssLimits,
-}
-
-/// What the GNSS task saw during a run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct GnssStats {
-    /// TPV reports read.
-    pub tpv: u64,
-    /// Fixes with a planned target.
-    pub fixes: u64,
-    /// Lines that were not valid reports, or over the length bound.
-    pub bad_lines: u64,
-    /// Failed connection attempts and lost connections.
-    pub disconnects: u64,
 }
 
 /// What a run did.
@@ -295,9 +271,7 @@ where
 
 /// [`run`], with the route target planned from GNSS fixes when `gnss` is
 /// given: a `neat-gnss` thread reads gpsd ([`crate::gnss_task`]) and
-/// publishes fixes through a latest-value cell that the control task reads
-/// each tick. The thread is not supervised as a task: when it dies or
-/// hangs, fixes go stale and the vehicle stops on `route_timeout`.
+/// publishes fixes to a latest-value cell the control task reads each tick.
 pub fn run_with_gnss<T, R, P, F>(
     opts: &RunOptions,
     gnss: Option<GnssOptions>,
