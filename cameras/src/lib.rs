@@ -12,6 +12,8 @@
 //! - [`output`]: frames into V4L2 output nodes (vivid's loop-back in HIL).
 //! - [`list`]: devices, formats, sizes and rates for `neat-rt cameras list`.
 
+#![warn(missing_docs)]
+
 pub mod capture;
 pub mod config;
 pub mod convert;

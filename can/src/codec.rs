@@ -9,10 +9,12 @@
 use crate::crc::e2e_crc;
 use crate::frame::{CanFrame, CanId};
 use crate::spec::{
-    message_for_id, MessageSpec, SignalRole, ACTUATION, DRIVER_HEARTBEAT, ROUTE_TARGET,
-    RUNTIME_STATUS, VEHICLE_SPEED,
+    message_for_id, MessageSpec, SignalRole, ACTUATION, DRIVER_HEARTBEAT, GNSS_STATUS,
+    ROUTE_TARGET, RUNTIME_STATUS, VEHICLE_SPEED,
 };
 use crate::CanError;
+
+pub use crate::gnss_status::GnssStatus;
 
 /// Most signals any contract message has (for fixed-size value arrays).
 pub const MAX_SIGNALS: usize = 24;
@@ -355,6 +357,8 @@ pub enum AnyMessage {
     RuntimeStatus(RuntimeStatus),
     /// `NEAT_CameraStatus`.
     CameraStatus(crate::camera_status::CameraStatus),
+    /// `NEAT_GnssStatus`.
+    GnssStatus(GnssStatus),
 }
 
 /// Identifies and decodes any contract frame (no counter check). Returns the
@@ -369,6 +373,7 @@ pub fn decode_any(frame: &CanFrame) -> Result<(AnyMessage, u8), CanError> {
         0x120 => AnyMessage::Actuation(Actuation::read_signals(word)?),
         0x200 => AnyMessage::RouteTarget(RouteTarget::read_signals(word)?),
         0x320 => AnyMessage::CameraStatus(crate::camera_status::CameraStatus::read_signals(word)?),
+        id if id == GNSS_STATUS.id => AnyMessage::GnssStatus(GnssStatus::read_signals(word)?),
         _ => AnyMessage::RuntimeStatus(RuntimeStatus::read_signals(word)?),
     };
     Ok((m, c))

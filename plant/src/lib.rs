@@ -13,6 +13,7 @@
 //!
 //! - [`render`]: pictures of the world for the three NEAT cameras (sky,
 //!   ground, road with its markings, the traffic light in its phase).
+//! - [`nmea`]: the pose as NMEA sentences for gpsd and the route as GeoJSON.
 //!
 //! The model itself is pure Rust without I/O; [`can`] puts it on a CAN bus
 //! like a real vehicle (E2E-protected frames at their DBC rates).
@@ -36,6 +37,8 @@ pub mod can;
 pub mod error;
 pub mod frames;
 pub mod light;
+pub mod nmea;
+pub mod nmea_out;
 pub mod plant;
 pub mod render;
 pub mod route;

@@ -34,8 +34,8 @@
 #   VM_MEM=4096M         guest memory (a full NEAT model needs >= 2 GiB)
 #   VM_SMP=2             guest CPUs (TCG runs them multi-threaded)
 #   VM_TIMEOUT=2700      seconds before the guest is killed (TCG is slow)
-#   VM_FILTER="vcan_|v4l2_"  test name prefixes, `|`-separated; each is passed
-#                        to every binary that has such tests
+#   VM_FILTER="vcan_ v4l2_ gnss_"  test name prefixes (space- or `|`-separated),
+#                        passed to every binary that has such tests
 #   VM_CARGO_ARGS="--workspace"  what to build (e.g. "-p neat-can")
 #   VM_WORK=target/vm    work folder; the kernel download is cached in it
 #   VM_KERNEL_REFRESH=1  fetch the kernel package again
@@ -57,7 +57,11 @@ VM_WORK=${VM_WORK:-$ROOT/target/vm$([[ $VM_ARCH == arm64 ]] && echo -arm64)}
 ACCEL=${ACCEL:-auto}
 VM_MEM=${VM_MEM:-4096M}
 VM_TIMEOUT=${VM_TIMEOUT:-2700}
-VM_FILTER=${VM_FILTER:-vcan_|v4l2_}
+VM_FILTER=${VM_FILTER:-vcan_ v4l2_ gnss_}
+VM_FILTER=${VM_FILTER//|/ }
+# One or more name prefixes: each is a libtest filter, together one regex.
+read -r -a FILTERS <<<"$VM_FILTER"
+FILTER_RE="($(IFS='|'; echo "${FILTERS[*]}"))"
 read -r -a CARGO_ARGS <<<"${VM_CARGO_ARGS:---workspace}"
 mkdir -p "$VM_WORK"
 
@@ -94,6 +98,8 @@ need=()
 command -v cargo >/dev/null || die "cargo is not on PATH"
 command -v python3 >/dev/null || need+=(python3)
 command -v candump >/dev/null && command -v log2asc >/dev/null || need+=(can-utils)
+# GNSS tests (gnss_*): gpsd reads the plant's NMEA in the guest.
+[[ -x /usr/sbin/gpsd ]] && command -v gpspipe >/dev/null || need+=(gpsd gpsd-clients)
 if ! ip link show vcan0 >/dev/null 2>&1 || [[ -n "${VM_FORCE:-}" ]]; then
   GUEST=1
   command -v qemu-system-x86_64 >/dev/null || need+=(qemu-system-x86)
@@ -153,7 +159,7 @@ say "TIME build: $T_BUILD s ($(wc -l <"$VM_WORK/all-bins.txt") test binaries)"
 : >"$VM_WORK/bins.txt"
 ntests=0
 while read -r exe dir pkg name; do
-  n=$( (cd "$dir" && "${RUN_EXE[@]}" "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)(${VM_FILTER})[^ ]*: test$" || true)
+  n=$( (cd "$dir" && "${RUN_EXE[@]}" "$exe" --list --ignored 2>/dev/null) | grep -cE "(^|::)${FILTER_RE}[^ ]*: test$" || true)
   if ((n > 0)); then
     echo "$exe $dir $pkg $name" >>"$VM_WORK/bins.txt"
     ntests=$((ntests + n))
@@ -183,7 +189,8 @@ if [[ -z "$GUEST" ]]; then
   say "host has vcan0: running the tests directly"
   if [[ ! -e /dev/video5 && "$VM_FILTER" == *v4l2_* ]]; then
     say "warning: host has no vivid nodes (/dev/video0..5): v4l2_ tests not run (VM_FORCE=1 runs the guest)"
-    VM_FILTER=$(echo "$VM_FILTER" | tr '|' '\n' | grep -v '^v4l2_' | paste -sd'|')
+    VM_FILTER=$(echo "$VM_FILTER" | tr ' ' '\n' | grep -v '^v4l2_' | paste -sd' ')
+    read -r -a FILTERS <<<"$VM_FILTER"
   fi
   ip link show vcan1 >/dev/null 2>&1 || say "warning: host has no vcan1 (tests needing it will fail)"
   rc=0
@@ -192,12 +199,9 @@ if [[ -z "$GUEST" ]]; then
   while read -r exe dir pkg name; do
     echo "VM-BIN-BEGIN $pkg/$name" | tee -a "$VM_WORK/direct.log"
     set +e
-    r=0
-    for f in ${VM_FILTER//|/ }; do
-      (cd "$dir" && env "${test_env[@]}" CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
-        "$exe" --ignored "$f" --test-threads=1) 2>&1 | tee -a "$VM_WORK/direct.log"
-      ((PIPESTATUS[0] == 0)) || r=1
-    done
+    (cd "$dir" && env "${test_env[@]}" CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
+      "$exe" --ignored "${FILTERS[@]}" --test-threads=1) 2>&1 | tee -a "$VM_WORK/direct.log"
+    r=${PIPESTATUS[0]}
     set -e
     echo "VM-BIN-END $pkg/$name rc=$r" | tee -a "$VM_WORK/direct.log"
     ((r == 0)) || rc=1
@@ -298,6 +302,11 @@ add_exe() {  # add_exe SRC DEST_IN_ROOT
   done
 }
 for b in candump cansend canplayer log2asc cangen; do add_exe "$(guest_tool $b)" "usr/bin/$b"; done
+# gpsd for the gnss_* tests (started by the tests themselves), gpspipe to look at it.
+if [[ $VM_ARCH != arm64 ]]; then
+  add_exe /usr/sbin/gpsd usr/bin/gpsd
+  add_exe "$(command -v gpspipe)" usr/bin/gpspipe
+fi
 
 # The workspace tree (fixtures, DBC, ...) at its absolute path, without build outputs.
 mkdir -p "$R$ROOT"
@@ -382,11 +391,9 @@ while read -r exe dir pkg name; do
   echo "VM-BIN-BEGIN $pkg/$name"
   t0=$(up)
   cd "$dir"
-  r=0
-  for f in $(echo "$VM_FILTER" | tr '|' ' '); do
-    CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
-      time -o /tmp/vm-time.txt -v "$exe" --ignored "$f" --test-threads=1 || r=1
-  done
+  CARGO_MANIFEST_DIR="$dir" CARGO_PKG_NAME="$pkg" \
+    time -o /tmp/vm-time.txt -v "$exe" --ignored $VM_FILTER --test-threads=1
+  r=$?
   cd /
   rss=$(sed -n 's/.*Maximum resident set size (kbytes): *//p' /tmp/vm-time.txt)
   echo "VM-BIN-END $pkg/$name rc=$r seconds=$(awk -v a="$t0" -v b="$(up)" 'BEGIN{printf "%.1f", b-a}') max_rss_kib=${rss:-?}"
