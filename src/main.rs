@@ -5,6 +5,7 @@
 mod cli;
 mod exit;
 mod logexport;
+mod views;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

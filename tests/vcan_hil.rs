@@ -725,7 +725,10 @@ impl Outcome {
             let t: Vec<u64> = self.log.with_id(id).map(|f| f.t_us).collect();
             // Saturating: the capture clock (CLOCK_REALTIME in candump) may
             // step back in the guest; a report must not panic on it.
-            t.windows(2).map(|w| w[1].saturating_sub(w[0])).max().unwrap_or(0)
+            t.windows(2)
+                .map(|w| w[1].saturating_sub(w[0]))
+                .max()
+                .unwrap_or(0)
         };
         let (a, b) = self.log.span_us();
         report(&format!(
@@ -796,7 +799,9 @@ impl Outcome {
             .map(|f| f.t_us)
             .filter(|t| *t >= from_us && *t <= until_us)
             .collect();
-        t.windows(2).map(|w| (w[1].saturating_sub(w[0]), w[1])).max()
+        t.windows(2)
+            .map(|w| (w[1].saturating_sub(w[0]), w[1]))
+            .max()
     }
 
     /// The first `n` changes of state or fault set in the status frames, relative

@@ -6,8 +6,10 @@
 //!
 //! Perception (`--perception`):
 //! - `model` (default): the NEAT network exported from seeded weights (seed 1,
-//!   exported into `--model` when that directory holds no model yet) on
-//!   synthetic camera frames, fed the live speed and route target. Seeded
+//!   exported into `--model` when that directory holds no model yet) on the
+//!   plant's rendered camera views of the vehicle's current pose
+//!   (`neat_plant::render`, through [`crate::views::PlantFrameSource`]), fed
+//!   the live speed and route target. Seeded
 //!   weights have no driving skill: the demo shows the pipeline's rates,
 //!   latencies and supervision, and the car does what the network says (with
 //!   seed 1 most light queries vote red, so it holds at standstill, braking).
@@ -16,11 +18,19 @@
 //!   two warm-up frames; ego-motion compensated).
 //! - `scripted`: waypoints and the red light from the route geometry (no
 //!   network cost), to show route tracking and the red-light stop.
+//!
+//! Every `--strip-every-s` seconds of plant time a PNG strip of the three
+//! views (left, front, right) is written to `--out` as
+//! `strip-t<plant time>s.png`, with the predicted waypoints projected into
+//! the front view and the red-light vote drawn on it, and a JSON side file
+//! with the pose and the result.
 
+use crate::views::{LastPose, PlantFrameSource, SceneSpec, SeenPose, StripPerception, ViewWriter};
 use anyhow::Context;
 use neat_can::CanTx;
 use neat_plant::can::{NodeConfig, NodeControls, VehicleNode};
 use neat_plant::{Plant, PlantConfig, Route, TrafficLight, VehicleParams};
+use neat_plant::{RenderPose, Renderer};
 use neat_runtime::config::RuntimeConfig;
 use neat_runtime::perception::{EgoState, Perceived, PerceptionSource, ScriptedPerception};
 use neat_runtime::realtime;
@@ -54,7 +64,16 @@ pub struct Args {
     /// 250 for `scripted`).
     #[arg(long)]
     pub max_perception_age_ms: Option<f64>,
+    /// Seconds of plant time between PNG strips of the camera views with
+    /// the perception result drawn on them (0: none).
+    #[arg(long, default_value_t = 5.0)]
+    pub strip_every_s: f64,
 }
+
+/// The demo's route.
+pub const DEMO_ROUTE: &str = "straight:60,left:25:90,straight:150";
+/// The demo's traffic light.
+pub const DEMO_LIGHT: &str = "45@red:12,green:1000";
 
 /// The seeded model for the demo: `dir` if it holds a manifest of this
 /// format, else exported there (an export of an older format is replaced).
@@ -92,6 +111,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "scripted" => false,
         other => anyhow::bail!("--perception {other}: expected `model` or `scripted`"),
     };
+    let strip_every_ns = if args.strip_every_s == 0.0 {
+        None
+    } else {
+        let every = super::args::duration_s("--strip-every-s", args.strip_every_s)?;
+        Some(u64::try_from(every.as_nanos()).unwrap_or(u64::MAX).max(1))
+    };
     // The network's executor threads inherit the perception thread's
     // affinity, so it is pinned only when it runs single-threaded.
     let perception_cpu = (!use_model || args.threads <= 1).then_some(1);
@@ -122,14 +147,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|e| e.config().controller)
         .unwrap_or_default();
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
-    let route = Route::parse_spec("straight:60,left:25:90,straight:150")?;
-    let light = TrafficLight::parse_spec("45@red:12,green:1000")?;
+    let route = Route::parse_spec(DEMO_ROUTE)?;
+    let light = TrafficLight::parse_spec(DEMO_LIGHT)?;
     let plant = Plant::new(
         VehicleParams::default(),
         PlantConfig::default(),
         route,
         Some(light),
     )?;
+    let renderer = Arc::new(Renderer::for_plant(&plant)?);
     let start_us = monotonic_ns() / 1000;
     let node = Arc::new(Mutex::new(VehicleNode::new(
         plant,
@@ -237,25 +263,49 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             })?
     };
-    let perception: Box<dyn PerceptionSource> = match engine {
+    // The pose of the frame perception last ran on, for the strips.
+    let last_pose: LastPose = Arc::new(Mutex::new(None));
+    let mut perception: Box<dyn PerceptionSource> = match engine {
         Some(engine) => Box::new(ModelPerception::new(
             engine,
-            Box::new(neat_perception::SyntheticSource::new(400, 300, None)),
+            Box::new(PlantFrameSource::new(
+                node.clone(),
+                renderer.clone(),
+                last_pose.clone(),
+            )),
         )),
         None => {
-            let n2 = node.clone();
+            let (n2, last) = (node.clone(), last_pose.clone());
             Box::new(ScriptedPerception::new(move |_ego: &EgoState| {
-                let s = n2
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .plant()
-                    .scripted();
+                let n = n2.lock().unwrap_or_else(|e| e.into_inner());
+                let s = n.plant().scripted();
+                *last.lock().unwrap_or_else(|e| e.into_inner()) = Some(SeenPose {
+                    time_ns: n.plant().time_ns(),
+                    pose: RenderPose::of(n.plant()),
+                });
                 Perceived::Ok {
                     waypoints: s.waypoints,
                     red_light: s.red_light,
                 }
             }))
         }
+    };
+    let writer = match strip_every_ns {
+        Some(every_ns) => {
+            let scene = SceneSpec {
+                route: DEMO_ROUTE.into(),
+                light: Some(DEMO_LIGHT.into()),
+            };
+            let w = ViewWriter::spawn(renderer, scene, &args.out)?;
+            perception = Box::new(StripPerception::new(
+                perception,
+                last_pose,
+                w.submitter(),
+                every_ns,
+            ));
+            Some(w)
+        }
+        None => None,
     };
     println!(
         "neat-rt demo: {} s on the virtual bus, route 60 m straight + 90 deg turn (r 25 m) + 150 m, red light at 45 m for 12 s, perception {} (max age {} ms)",
@@ -278,6 +328,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     for f in super::report::write_report(&recs, &args.out)? {
         println!("wrote {}", f.display());
+    }
+    if let Some(w) = writer {
+        let dropped = w.dropped();
+        let strips = w.finish().context("writing the view strips")?;
+        println!(
+            "view strips        {} written to {} ({} skipped: writer busy)",
+            strips.len(),
+            args.out.display(),
+            dropped
+        );
     }
     Ok(())
 }

@@ -4,13 +4,17 @@
 //! engaged (or stopping), publishes speed/yaw rate and the driver heartbeat
 //! every 20 ms and the route target every 100 ms, E2E-protected. Prints the
 //! route-following figures every `--report-s` seconds to stderr and a JSON
-//! summary to stdout at the end.
+//! summary to stdout at the end. With `--render-out DIR` it also writes the
+//! three camera views of its world (`neat_plant::render`) as PNGs every
+//! `--every-s` seconds of plant time (`front-t<s>s.png`, `left-...`, `right-...`).
 
 use super::args;
+use crate::views::{SceneSpec, SeenPose, ViewJob, ViewWriter};
 use anyhow::Context;
 use neat_plant::can::{run_on_socketcan, NodeConfig, NodeControls, VehicleNode};
-use neat_plant::{Plant, PlantConfig, Route, TrafficLight, VehicleParams};
+use neat_plant::{Plant, PlantConfig, RenderPose, Renderer, Route, TrafficLight, VehicleParams};
 use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Arguments of `neat-rt plant`.
@@ -41,6 +45,12 @@ pub struct Args {
     /// Seconds between progress lines on stderr (0: none).
     #[arg(long, default_value_t = 1.0)]
     report_s: f64,
+    /// Write the rendered camera views (front, left, right) as PNGs into this directory.
+    #[arg(long)]
+    render_out: Option<std::path::PathBuf>,
+    /// Seconds of plant time between rendered views (with `--render-out`).
+    #[arg(long, default_value_t = 1.0)]
+    every_s: f64,
 }
 
 /// Runs `neat-rt plant`.
@@ -57,6 +67,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..PlantConfig::default()
     };
     let plant = Plant::new(VehicleParams::default(), cfg, route, light).context("plant")?;
+    let writer = match &args.render_out {
+        Some(dir) => {
+            let every = args::duration_s("--every-s", args.every_s)?;
+            let renderer = Arc::new(Renderer::for_plant(&plant).context("camera views")?);
+            let scene = SceneSpec {
+                route: args.route.clone(),
+                light: args.light.clone(),
+            };
+            let w = ViewWriter::spawn(renderer, scene, dir)
+                .with_context(|| format!("--render-out {}", dir.display()))?;
+            Some((
+                w,
+                u64::try_from(every.as_nanos()).unwrap_or(u64::MAX).max(1),
+            ))
+        }
+        None => None,
+    };
+    let submitter = writer.as_ref().map(|(w, every)| (w.submitter(), *every));
+    let mut next_render_ns = 0u64;
     let duration = args
         .duration_s
         .map(|d| args::duration_s("--duration-s", d))
@@ -81,6 +110,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_lat = max_lat.max(tr.lateral_error_m.abs());
         sum_lat += tr.lateral_error_m.abs();
         n_lat += 1;
+        if let Some((sub, every_ns)) = &submitter {
+            let t_ns = n.plant().time_ns();
+            if t_ns >= next_render_ns {
+                next_render_ns = t_ns.saturating_add(*every_ns);
+                sub.submit(ViewJob {
+                    seen: SeenPose {
+                        time_ns: t_ns,
+                        pose: RenderPose::of(n.plant()),
+                    },
+                    vote: None,
+                });
+            }
+        }
         if n.plant().time_ns() >= next_report_ns {
             next_report_ns = next_report_ns.saturating_add(report_every_ns);
             tracing::info!(
@@ -98,7 +140,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     .with_context(|| format!("CAN interface {}", args.iface))?;
     let tr = node.plant().tracking();
     let st = node.stats();
-    let summary = serde_json::json!({
+    let mut summary = serde_json::json!({
         "time_s": tr.time_s,
         "progress_m": tr.progress_m,
         "progress_frac": tr.progress_frac,
@@ -115,6 +157,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "actuation_errors": st.actuation_errors,
         "rx_errors": st.rx_errors,
     });
+    if let Some((w, _)) = writer {
+        let dropped = w.dropped();
+        let files = w.finish().context("--render-out")?;
+        summary["views_written"] = files.len().into();
+        summary["views_skipped_busy"] = dropped.into();
+    }
     println!("{summary}");
     Ok(())
 }

@@ -26,7 +26,8 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/dejavu/DejaVuSans.ttf",
 ];
 
-fn register_font() -> bool {
+/// Registers the system's DejaVu Sans for plotters' text; false when none is found.
+pub(crate) fn register_font() -> bool {
     static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *DONE.get_or_init(|| {
         for p in FONT_PATHS {
