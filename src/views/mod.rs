@@ -77,7 +77,7 @@ impl FrameSource for PlantFrameSource {
             (View::Left, &mut frame.left),
             (View::Right, &mut frame.right),
         ] {
-            let buf: &mut [u8] = &mut **img;
+            let buf: &mut [u8] = img;
             self.renderer
                 .render_view(view, &seen.pose, buf)
                 .map_err(|e| PerceptionError::Unsupported {

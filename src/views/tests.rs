@@ -1,6 +1,6 @@
 //! Unit tests of the plant's views in the binary.
 
-use super::strip::{compose_strip, STRIP_SLOT, WAYPOINT_RGB};
+use super::strip::{compose_strip, WAYPOINT_RGB};
 use super::*;
 use neat_models::bev::EgoPointM;
 use neat_plant::can::NodeConfig;
@@ -87,8 +87,8 @@ fn a_strip_is_the_three_views_with_the_vote_on_the_front() {
     ] {
         let strip = compose_strip(&renderer, &views, &vote, "t 0.0 s").unwrap();
         assert_eq!(strip.dimensions(), (3 * VIEW_WIDTH_PX, VIEW_HEIGHT_PX));
-        for view in [View::Left, View::Right] {
-            let x0 = STRIP_SLOT[view.index()] * VIEW_WIDTH_PX;
+        // Strip order: left | front | right.
+        for (view, x0) in [(View::Left, 0), (View::Right, 2 * VIEW_WIDTH_PX)] {
             for v in (0..VIEW_HEIGHT_PX).step_by(7) {
                 for u in (0..VIEW_WIDTH_PX).step_by(5) {
                     let i = ((v * VIEW_WIDTH_PX + u) * 3) as usize;
@@ -100,7 +100,7 @@ fn a_strip_is_the_three_views_with_the_vote_on_the_front() {
                 }
             }
         }
-        let x0 = STRIP_SLOT[View::Front.index()] * VIEW_WIDTH_PX;
+        let x0 = VIEW_WIDTH_PX;
         assert_eq!(strip.get_pixel(x0 + 18, 18).0, rgb, "{vote:?}");
         // The second waypoint, 6 m ahead of the rear axle on the ground,
         // is drawn where the front camera sees it.
