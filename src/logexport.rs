@@ -2,7 +2,9 @@
 //! telemetry and real-time log, as MCAP (JSON-schema channels that Foxglove
 //! plots without plug-ins), CSV with unit-named columns (PlotJuggler) or
 //! JSON Lines. Timestamps are CLOCK_MONOTONIC as recorded plus UTC from each
-//! file's clock anchor.
+//! file's clock anchor. A candump log of the bus (`logging.can`) joins as
+//! the `/neat/can` topic, its wall-clock times mapped onto CLOCK_MONOTONIC
+//! through the run's clock anchor.
 
 use anyhow::Context;
 use neat_runtime::framing::ClockAnchor;
@@ -40,6 +42,8 @@ pub struct Recording {
     pub ticks: Vec<Tick>,
     /// Log events in file order.
     pub events: Vec<Event>,
+    /// CAN frames of the candump log, in file order.
+    pub can: Vec<neat_can::candump::LogRecord>,
     /// Files read.
     pub files: Vec<PathBuf>,
     /// What was skipped (damage), one line per region.
@@ -79,6 +83,24 @@ pub fn load_log(file: &Path, into: &mut Recording) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Reads the candump log of the run that wrote `file` (every segment). A
+/// line that does not parse (a torn last line after a crash) is skipped
+/// with a warning; the rest of the file is kept.
+pub fn load_can(file: &Path, into: &mut Recording) -> anyhow::Result<()> {
+    for p in run_files(file) {
+        let reader = neat_can::candump::open_log_file(&p)
+            .with_context(|| format!("CAN log {}", p.display()))?;
+        for rec in reader {
+            match rec {
+                Ok(r) => into.can.push(r),
+                Err(e) => into.warnings.push(format!("CAN log {}: {e}", p.display())),
+            }
+        }
+        into.files.push(p);
+    }
+    Ok(())
+}
+
 /// One output channel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {
@@ -92,15 +114,18 @@ pub enum Topic {
     State,
     /// Every log event.
     Events,
+    /// Every CAN frame of the candump log, decoded by the DBC contract.
+    Can,
 }
 
 /// Every topic, in channel order.
-pub const TOPICS: [Topic; 5] = [
+pub const TOPICS: [Topic; 6] = [
     Topic::Telemetry,
     Topic::Actuation,
     Topic::Perception,
     Topic::State,
     Topic::Events,
+    Topic::Can,
 ];
 
 type Fields = &'static [(&'static str, &'static str)];
@@ -114,6 +139,7 @@ impl Topic {
             Topic::Perception => "/neat/perception",
             Topic::State => "/neat/state",
             Topic::Events => "/neat/events",
+            Topic::Can => "/neat/can",
         }
     }
 
@@ -163,6 +189,16 @@ impl Topic {
                 ("text", "string"),
                 ("callsite", "integer"),
                 ("fields", "object"),
+            ],
+            Topic::Can => &[
+                ("iface", "string"),
+                ("id", "integer"),
+                ("name", "string"),
+                ("dlc", "integer"),
+                ("data_hex", "string"),
+                ("valid", "boolean"),
+                ("error", "string"),
+                ("signals", "object"),
             ],
         }
     }
@@ -333,9 +369,69 @@ pub fn messages(r: &Recording) -> Vec<Message> {
             out.push(msg(Topic::State, ev.ts_ns, e.anchor, body));
         }
     }
+    let anchor = r
+        .ticks
+        .iter()
+        .find_map(|t| t.anchor)
+        .or_else(|| r.events.iter().find_map(|e| e.anchor));
+    for c in &r.can {
+        out.push(can_message(c, anchor));
+    }
     let order = |t: Topic| TOPICS.iter().position(|x| *x == t).unwrap_or(0);
     out.sort_by_key(|m| (m.t_mono_ns, order(m.topic)));
     out
+}
+
+/// One candump line as a `/neat/can` message: its wall-clock time on
+/// CLOCK_MONOTONIC through `anchor` (without an anchor `t_mono_ns` is the
+/// wall-clock time itself), the frame, and its signals where it is a valid
+/// contract frame.
+fn can_message(c: &neat_can::candump::LogRecord, anchor: Option<ClockAnchor>) -> Message {
+    let utc_ns = c.t_us.saturating_mul(1000);
+    let mono_ns = anchor.map_or(utc_ns, |a| {
+        utc_ns
+            .saturating_add(a.monotonic_ns)
+            .saturating_sub(a.realtime_ns)
+    });
+    let mut body = Map::new();
+    body.insert("iface".into(), json!(c.iface));
+    match &c.event {
+        neat_can::RxEvent::Frame(f) => {
+            let data = &f.data[..usize::from(f.len.min(8))];
+            body.insert("id".into(), json!(f.id.raw()));
+            body.insert("dlc".into(), json!(f.len));
+            body.insert(
+                "data_hex".into(),
+                json!(data.iter().map(|b| format!("{b:02X}")).collect::<String>()),
+            );
+            let name = neat_can::spec::message_for_id(f.id).map_or("", |m| m.name);
+            body.insert("name".into(), json!(name));
+            match neat_can::codec::SignalValues::decode(f) {
+                Ok(v) => {
+                    let sig: Map<String, Value> = v
+                        .iter()
+                        .map(|(s, x)| (s.name.to_string(), json!(x)))
+                        .collect();
+                    body.insert("valid".into(), json!(true));
+                    body.insert("signals".into(), Value::Object(sig));
+                }
+                Err(e) => {
+                    body.insert("valid".into(), json!(false));
+                    body.insert("error".into(), json!(e.to_string()));
+                }
+            }
+        }
+        other => {
+            body.insert("valid".into(), json!(false));
+            body.insert("error".into(), json!(format!("{other:?}")));
+        }
+    }
+    Message {
+        topic: Topic::Can,
+        t_mono_ns: mono_ns,
+        t_utc_ns: Some(utc_ns),
+        body,
+    }
 }
 
 /// Writes MCAP: one JSON-schema channel per topic, `log_time` UTC where
@@ -416,7 +512,8 @@ desired_speed_mps,ctrl_steer_norm,ctrl_throttle_norm,ctrl_brake_norm,steer_norm,
 brake_norm,limited,state,fault_bits,faults,overruns";
 
 /// Writes CSV: one row per tick to `out`; with log events, one row per
-/// event to `<out stem>.events.csv` next to it (or to `out` without ticks).
+/// event to `<out stem>.events.csv` next to it (or to `out` without ticks);
+/// with a CAN log, one row per frame to `<out stem>.can.csv`.
 pub fn write_csv(r: &Recording, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let events_path = if r.ticks.is_empty() {
@@ -487,6 +584,33 @@ pub fn write_csv(r: &Recording, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
         }
         w.flush()?;
         written.push(events_path);
+    }
+    if !r.can.is_empty() {
+        let can_path = out.with_extension("can.csv");
+        let mut w = std::io::BufWriter::new(
+            std::fs::File::create(&can_path)
+                .with_context(|| format!("CAN CSV {}", can_path.display()))?,
+        );
+        writeln!(w, "t_utc_s,iface,id,name,dlc,data_hex")?;
+        for c in &r.can {
+            if let neat_can::RxEvent::Frame(f) = &c.event {
+                let name = neat_can::spec::message_for_id(f.id).map_or("", |m| m.name);
+                let data: String = f.data[..usize::from(f.len.min(8))]
+                    .iter()
+                    .map(|b| format!("{b:02X}"))
+                    .collect();
+                writeln!(
+                    w,
+                    "{:.6},{},{},{name},{},{data}",
+                    c.t_us as f64 * 1e-6,
+                    csv_text(&c.iface),
+                    f.id.raw(),
+                    f.len
+                )?;
+            }
+        }
+        w.flush()?;
+        written.push(can_path);
     }
     Ok(written)
 }

@@ -411,6 +411,57 @@ fn can_log_decodes_with_cantools_and_the_dbc() {
             neat_can::RxEvent::Error(e) => panic!("error frame {e:?}"),
         })
         .collect();
+
+    // `log export` joins the CAN log as /neat/can: every frame, decoded by
+    // the contract, on the telemetry's monotonic clock.
+    let json = dir.path().join("export.jsonl");
+    let ex = neat_rt()
+        .args(["log", "export", "--format", "json", "--telemetry"])
+        .arg(dir.path().join("telemetry.bin"))
+        .arg("--can")
+        .arg(&log)
+        .arg("--out")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        ex.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ex.stderr)
+    );
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&json)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let can: Vec<&serde_json::Value> = lines.iter().filter(|v| v["topic"] == "/neat/can").collect();
+    let ticks: Vec<u64> = lines
+        .iter()
+        .filter(|v| v["topic"] == "/neat/telemetry")
+        .map(|v| v["t_mono_ns"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        can.len(),
+        recs.len(),
+        "one /neat/can message per CAN log frame"
+    );
+    let exported: Vec<&str> = can.iter().map(|v| v["name"].as_str().unwrap()).collect();
+    assert_eq!(exported, names, "exported frames in CAN log order");
+    assert!(
+        can.iter().all(|v| v["valid"] == true),
+        "every frame passes the contract"
+    );
+    let (t0, t1) = (ticks[0], *ticks.last().unwrap());
+    for v in &can {
+        let t = v["t_mono_ns"].as_u64().unwrap();
+        // Sent from ticks: on the ticks' clock, within the run (plus the
+        // anchor's and the wall clock's microsecond resolution).
+        assert!(
+            t + 1_000_000 >= t0 && t <= t1 + 200_000_000,
+            "CAN frame at {t} ns outside the run's ticks {t0}..{t1}"
+        );
+    }
+
     if Command::new("python3")
         .args(["-c", "import cantools"])
         .output()

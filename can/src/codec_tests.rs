@@ -72,8 +72,7 @@ fn speed_route_heartbeat_round_trip() {
     };
     let (d, _) = decode::<VehicleSpeed>(&encode(&v, 1).unwrap()).unwrap();
     assert!(
-        close(d.speed_mps, v.speed_mps, 0.01)
-            && close(d.yaw_rate_radps, v.yaw_rate_radps, 1e-4)
+        close(d.speed_mps, v.speed_mps, 0.01) && close(d.yaw_rate_radps, v.yaw_rate_radps, 1e-4)
     );
     let r = RouteTarget {
         x_m: -300.0,

@@ -516,7 +516,7 @@ pub const GNSS_STATUS: MessageSpec = MessageSpec {
 };
 
 /// Every message of the contract, ordered by identifier.
-pub const MESSAGES: [&MessageSpec; 6] = [
+pub const MESSAGES: [&MessageSpec; 7] = [
     &DRIVER_HEARTBEAT,
     &VEHICLE_SPEED,
     &ACTUATION,

@@ -137,11 +137,9 @@ fn bad_config_is_reported_or_refused() {
     cfg.speed.n = 0;
     let e = NeatController::try_new(&cfg, ControllerOptions::default()).unwrap_err();
     assert!(e.to_string().contains("controller.speed.n"), "{e}");
-    assert!(NeatController::try_new(
-        &ControllerConfig::default(),
-        ControllerOptions::default()
-    )
-    .is_ok());
+    assert!(
+        NeatController::try_new(&ControllerConfig::default(), ControllerOptions::default()).is_ok()
+    );
 }
 
 #[test]

@@ -30,7 +30,6 @@
 //! assert!(t.lateral_error_m.abs() < 1e-6);
 //! ```
 
-#![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod can;

@@ -71,13 +71,8 @@ impl Rig {
                 link.on_event(Ok(RxEvent::Frame(self.route.protect(&r).unwrap())), t);
             }
             if t.is_multiple_of(50 * MS) {
-                let p = PerceptionResult::new(
-                    self.tick + 1,
-                    t - 10 * MS,
-                    t - 5 * MS,
-                    &self.wps,
-                    false,
-                );
+                let p =
+                    PerceptionResult::new(self.tick + 1, t - 10 * MS, t - 5 * MS, &self.wps, false);
                 let input = TickInput {
                     tick: self.tick,
                     deadline_ns: t,

@@ -38,6 +38,7 @@ pub mod canlog;
 pub mod cell;
 pub mod config;
 pub mod control;
+mod control_task;
 pub mod faults;
 pub mod framing;
 pub mod gnss;

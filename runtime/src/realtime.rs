@@ -17,17 +17,16 @@
 //! one that died) and [`run`] returns the [`RuntimeError`].
 
 use crate::can_io::{can_io, IoTask};
-use crate::cell::{latest_cell, Publisher, Spsc, Subscriber};
-use crate::control::{ControlCore, ControlParams, TickInput};
-use crate::gnss::{GnssFix, GnssLimits};
+use crate::cell::{latest_cell, Spsc};
+use crate::control::ControlParams;
+use crate::control_task::control_task;
+use crate::gnss::GnssFix;
 pub use crate::gnss::{GnssOptions, GnssStats};
 use crate::gnss_task::{gnss_task, GnssCounters, GnssTask};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
 use crate::perception_task::perception_task;
-use crate::rt::{
-    apply_realtime, monotonic_ns, CpuLatencyRequest, PeriodicTimer, RtGranted, RtPolicy,
-};
-use crate::rtlog::{self, LogRing, RtLogger};
+use crate::rt::{apply_realtime, CpuLatencyRequest, RtGranted, RtPolicy};
+use crate::rtlog::{LogRing, RtLogger};
 use crate::supervise::{inject, Fallback, PanicInjection, Supervision, Task, TaskEnd};
 use crate::telemetry::TickRecord;
 use neat_can::{BusErrorFrame, CanError, CanFrame, CanRx, CanTx, RxEvent};
@@ -75,7 +74,7 @@ impl RxItem {
         }
     }
 
-    fn into_result(self) -> Result<RxEvent, CanError> {
+    pub(crate) fn into_result(self) -> Result<RxEvent, CanError> {
         match self {
             RxItem::Frame(f) => Ok(RxEvent::Frame(f)),
             RxItem::Error(e) => Ok(RxEvent::Error(e)),
@@ -230,17 +229,6 @@ pub(crate) struct Counters {
     pub(crate) can_log_dropped: AtomicU64,
     /// The CAN I/O task has ended (its last frames are in the CAN log ring).
     pub(crate) can_io_done: AtomicBool,
-}
-
-/// What the control task hands back.
-#[derive(Debug, Default)]
-struct ControlOut {
-    ticks: u64,
-    rx_events: u64,
-    overruns: u64,
-    granted: RtGranted,
-    elapsed_ns: u64,
-    ended_in_fault: Option<crate::Faults>,
 }
 
 /// Sets its flag when dropped (also when the thread unwinds).
@@ -576,154 +564,6 @@ pub fn can_io_policy(control: &RtPolicy) -> RtPolicy {
         },
         cpu: None,
         mlockall: false,
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn control_task(
-    opts: &RunOptions,
-    rx: &mut heapless::spsc::Consumer<'_, (RxItem, u64), RX_SLOTS>,
-    tx: &mut heapless::spsc::Producer<'_, CanFrame, TX_SLOTS>,
-    tel: &mut heapless::spsc::Producer<'_, TickRecord, TELEMETRY_SLOTS>,
-    perception: &mut Subscriber<PerceptionResult>,
-    ego: &mut Publisher<EgoState>,
-    log: &mut RtLogger<'_>,
-    granted: RtGranted,
-    c: &Counters,
-    sup: &Supervision,
-    bell: Option<&TxDoorbell>,
-    camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
-    mut gnss: Option<(GnssLimits, &mut Subscriber<GnssFix>)>,
-) -> ControlOut {
-    let p = opts.params;
-    let start = monotonic_ns();
-    let mut core = ControlCore::new(p, &opts.controller, start);
-    core.set_camera_status(camera_status);
-    if let Some((limits, _)) = &gnss {
-        core.enable_gnss(*limits);
-    }
-    let mut timer = PeriodicTimer::starting_at(p.period_ns, start + p.period_ns);
-    log.log(
-        start,
-        rtlog::id::START,
-        &[p.period_ns, granted.fifo as u64, granted.mlocked as u64],
-    );
-    let mut rx_events = 0u64;
-    // Ticks since the run's end began (a shutdown request, `max_ticks`, a dead task).
-    let mut ending_ticks: Option<u32> = None;
-    let mut shutdown = false;
-    let mut failure_logged = false;
-    let mut watchdog_tripped = false;
-    let mut ended_in_fault = None;
-    let mut safe_stop_cause = crate::Faults::NONE;
-    let mut tick = 0u64;
-    let mut tx_overflow = false;
-    let mut clock = monotonic_ns;
-    loop {
-        let wake = timer.wait();
-        inject(opts.inject_panic.as_ref(), Task::Control, tick);
-        while let Some((item, t)) = rx.dequeue() {
-            core.link_mut().on_event(item.into_result(), t);
-            rx_events += 1;
-        }
-        let result = perception.latest();
-        let read_ns = monotonic_ns();
-        // Watchdog: a live perception task that publishes nothing (a hung
-        // frame source or inference) is a failed task, not only a stale result.
-        let last_result_ns = if result.seq != 0 {
-            result.done_ns
-        } else {
-            start
-        };
-        let hung = sup.end(Task::Perception) == TaskEnd::Running
-            && read_ns.saturating_sub(last_result_ns) > opts.perception_watchdog_ns;
-        if hung != watchdog_tripped {
-            watchdog_tripped = hung;
-            if hung {
-                log.log(
-                    wake.woke_ns,
-                    rtlog::id::TASK_FAILED,
-                    &[Task::Perception as u64, TASK_FAILED_WATCHDOG],
-                );
-            }
-        }
-        let dead = sup.failed();
-        if dead && !failure_logged {
-            failure_logged = true;
-            if let Some((task, end)) = sup.first_failed() {
-                log.log(
-                    wake.woke_ns,
-                    rtlog::id::TASK_FAILED,
-                    &[task as u64, end as u64],
-                );
-            }
-        }
-        if !shutdown && (stop_requested() || opts.max_ticks.is_some_and(|m| tick >= m)) {
-            shutdown = true;
-            log.log(wake.woke_ns, rtlog::id::SHUTDOWN, &[tick]);
-        }
-        if (shutdown || dead) && ending_ticks.is_none() {
-            ending_ticks = Some(0);
-            if core.state() == crate::State::SafeStop {
-                ended_in_fault = Some(safe_stop_cause);
-            }
-        }
-        let input = TickInput {
-            tick,
-            deadline_ns: wake.deadline_ns,
-            woke_ns: wake.woke_ns,
-            // Late past a whole period (deadlines skipped) is a miss too.
-            overran: wake.overran || wake.skipped > 0,
-            perception: result,
-            perception_read_ns: read_ns,
-            shutdown,
-            tx_overflow,
-            task_failed: dead || hung,
-        };
-        let before = core.state();
-        if let Some((_, fixes)) = gnss.as_mut() {
-            core.set_gnss_fix(fixes.latest());
-        }
-        core.set_log_degraded(c.recorder.degraded());
-        let (frames, rec) = core.tick(&input, &mut clock, log);
-        if core.state() == crate::State::SafeStop && before != crate::State::SafeStop {
-            safe_stop_cause = rec.faults;
-        }
-        tx_overflow = false;
-        for f in &frames {
-            if tx.enqueue(*f).is_err() {
-                c.tx_dropped.fetch_add(1, Ordering::Relaxed);
-                // Reported to the supervisor on the next tick (TX_OVERFLOW).
-                tx_overflow = true;
-            }
-        }
-        if let (false, Some(b)) = (frames.is_empty(), bell) {
-            b.ring();
-        }
-        let _ = tel.enqueue(rec);
-        let vin = core.ego_inputs();
-        ego.publish(EgoState {
-            now_ns: wake.woke_ns,
-            speed_mps: vin.speed_mps,
-            target_m: vin.target_m,
-        });
-        tick += 1;
-        sup.set_ticks(tick);
-        crate::notify::control_tick_done();
-        if let Some(n) = ending_ticks.as_mut() {
-            *n += 1;
-            if *n >= opts.exit_safe_stop_periods.max(3) {
-                break;
-            }
-        }
-    }
-    ControlOut {
-        ticks: tick,
-        rx_events,
-        overruns: core.overruns().count,
-        granted,
-        elapsed_ns: monotonic_ns().saturating_sub(start),
-        ended_in_fault,
     }
 }
 

@@ -30,8 +30,8 @@ enum LogCommand {
         /// The log file (or the configured path linking to the newest).
         file: PathBuf,
     },
-    /// Export a run's telemetry and log: topics /neat/telemetry,
-    /// /neat/actuation, /neat/perception, /neat/state, /neat/events.
+    /// Export a run's telemetry, log and CAN log: topics /neat/telemetry,
+    /// /neat/actuation, /neat/perception, /neat/state, /neat/events, /neat/can.
     Export {
         /// Output format.
         #[arg(long, value_enum)]
@@ -42,6 +42,9 @@ enum LogCommand {
         /// Log file (`[logging] log`); every file of its run is read.
         #[arg(long)]
         log: Option<PathBuf>,
+        /// CAN log (`logging.can`, candump format); every file of its run is read.
+        #[arg(long)]
+        can: Option<PathBuf>,
         /// Output file.
         #[arg(long)]
         out: PathBuf,
@@ -77,10 +80,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             format,
             telemetry,
             log,
+            can,
             out,
         } => {
-            if telemetry.is_none() && log.is_none() {
-                anyhow::bail!("log export needs --telemetry FILE, --log FILE or both");
+            if telemetry.is_none() && log.is_none() && can.is_none() {
+                anyhow::bail!(
+                    "log export needs --telemetry FILE, --log FILE, --can FILE or several"
+                );
             }
             let mut rec = logexport::Recording::default();
             if let Some(t) = &telemetry {
@@ -88,6 +94,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             if let Some(l) = &log {
                 logexport::load_log(l, &mut rec)?;
+            }
+            if let Some(c) = &can {
+                logexport::load_can(c, &mut rec)?;
             }
             warn_damage(&rec.warnings);
             match format {
@@ -106,9 +115,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
             println!(
-                "{} ticks, {} log events from {} files",
+                "{} ticks, {} log events, {} CAN frames from {} files",
                 rec.ticks.len(),
                 rec.events.len(),
+                rec.can.len(),
                 rec.files.len()
             );
             Ok(())
