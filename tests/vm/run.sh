@@ -53,7 +53,7 @@ set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$ROOT"
 VM_ARCH=${VM_ARCH:-x86_64}
-VM_WORK=${VM_WORK:-$ROOT/target/vm$([[ $VM_ARCH == arm64 ]] && echo -arm64)}
+VM_WORK=${VM_WORK:-$ROOT/target/vm$(if [[ $VM_ARCH == arm64 ]]; then echo -arm64; fi)}
 ACCEL=${ACCEL:-auto}
 VM_MEM=${VM_MEM:-4096M}
 VM_TIMEOUT=${VM_TIMEOUT:-2700}
