@@ -34,7 +34,8 @@
 #   VM_MEM=4096M         guest memory (a full NEAT model needs >= 2 GiB)
 #   VM_SMP=2             guest CPUs (TCG runs them multi-threaded)
 #   VM_TIMEOUT=2700      seconds before the guest is killed (TCG is slow)
-#   VM_FILTER="vcan_ v4l2_ gnss_"  test name prefixes (space- or `|`-separated),
+#   VM_FILTER="vcan_ v4l2_"  test name prefixes (space- or `|`-separated; `gnss_`
+#                        runs the GNSS tests by hand: they need devpts and gpsd in the guest),
 #                        passed to every binary that has such tests
 #   VM_CARGO_ARGS="--workspace"  what to build (e.g. "-p neat-can")
 #   VM_WORK=target/vm    work folder; the kernel download is cached in it
@@ -57,7 +58,7 @@ VM_WORK=${VM_WORK:-$ROOT/target/vm$(if [[ $VM_ARCH == arm64 ]]; then echo -arm64
 ACCEL=${ACCEL:-auto}
 VM_MEM=${VM_MEM:-4096M}
 VM_TIMEOUT=${VM_TIMEOUT:-2700}
-VM_FILTER=${VM_FILTER:-vcan_ v4l2_ gnss_}
+VM_FILTER=${VM_FILTER:-vcan_ v4l2_}
 VM_FILTER=${VM_FILTER//|/ }
 # One or more name prefixes: each is a libtest filter, together one regex.
 read -r -a FILTERS <<<"$VM_FILTER"
