@@ -35,7 +35,7 @@
 #   VM_SMP=2             guest CPUs (TCG runs them multi-threaded)
 #   VM_TIMEOUT=2700      seconds before the guest is killed (TCG is slow)
 #   VM_FILTER="vcan_ v4l2_"  test name prefixes (space- or `|`-separated; `gnss_`
-#                        runs the GNSS tests by hand: they need devpts and gpsd in the guest),
+#                        runs the GNSS tests by hand, see tests/vm/README.md),
 #                        passed to every binary that has such tests
 #   VM_CARGO_ARGS="--workspace"  what to build (e.g. "-p neat-can")
 #   VM_WORK=target/vm    work folder; the kernel download is cached in it
@@ -370,6 +370,8 @@ mount -t sysfs sysfs /sys
 mount -t devtmpfs devtmpfs /dev
 chmod 1777 /tmp   # rootfs is RAM already; a tmpfs here would hide packed files under /tmp
 mkdir -p /dev/shm && mount -t tmpfs tmpfs /dev/shm
+# Pseudo-terminals (the gnss_* tests carry NMEA to gpsd over one).
+mkdir -p /dev/pts && mount -t devpts -o ptmxmode=0666 devpts /dev/pts && ln -sf pts/ptmx /dev/ptmx 2>/dev/null
 exec </dev/console >/dev/console 2>&1
 up() { cut -d' ' -f1 /proc/uptime; }
 echo "VM-BOOTED uptime=$(up) kernel=$(uname -r) cpus=$(nproc)"
