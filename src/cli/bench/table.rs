@@ -1,0 +1,75 @@
+//! `neat-rt bench`: the human-readable summary table.
+
+#[allow(unused_imports)]
+use super::*;
+
+pub(super) fn print_table(report: &Report) {
+    println!(
+        "{} frames, {} thread(s), encoder {} ({} workers), {} (load {} -> {})",
+        report.frames,
+        report.threads,
+        report.encoder_mode,
+        report.encoder_workers,
+        report.cpu,
+        report.machine.load_average_start,
+        report.machine.load_average_end
+    );
+    println!(
+        "{:<16} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "stage", "min", "p50", "p99", "p99.9", "max"
+    );
+    let mut rows = vec![
+        ("frame ms", report.frame_ms),
+        ("preprocess ms", report.preprocess_ms),
+        ("encoder ms", report.encoder_ms),
+        ("field ms", report.field_ms),
+        ("decode ms", report.decode_ms),
+        ("control us", report.control_us),
+    ];
+    if let Some(b) = &report.baseline {
+        rows.push(("base field ms", b.field_ms));
+        rows.push(("base frame ms", b.frame_ms));
+    }
+    if let Some(s) = &report.control_steps {
+        rows.push(("step us (1e6)", s.step_us));
+        rows.push(("step fastest us", s.step_fastest_run_us));
+    }
+    if let Some(l) = &report.control_loop {
+        rows.push(("wake-up us", l.wakeup_us));
+        rows.push(("tick step us", l.step_us));
+        if l.load.kind == LoadKind::Model {
+            rows.push(("load frame ms", l.load.frame_ms));
+        }
+    }
+    for (name, s) in rows {
+        println!(
+            "{name:<16} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+            s.min, s.p50, s.p99, s.p999, s.max
+        );
+    }
+    if let Some(s) = &report.control_steps {
+        println!(
+            "control steps: {} over 5 us ({} with the fastest of {} runs; the {} slowest re-timed {}x: max {:.3} us), {} allocations, rt {:?}",
+            s.steps_over_5us,
+            s.steps_fastest_run_over_5us,
+            s.runs_per_step,
+            s.slowest_steps_retimed.len(),
+            RETIMES,
+            s.retimed_fastest_max_us,
+            s.allocations,
+            (s.rt.fifo, s.rt.mlocked, s.rt.pinned)
+        );
+    }
+    if let Some(l) = &report.control_loop {
+        println!(
+            "control loop: {} periods of {} us, {} overruns, {} allocations (max {} per tick), load {:?} ({} frames)",
+            l.periods,
+            l.period_us,
+            l.overruns,
+            l.allocations_total,
+            l.allocations_max_per_tick,
+            l.load.kind,
+            l.load.frames
+        );
+    }
+}
