@@ -3,34 +3,6 @@
 #[allow(unused_imports)]
 use super::*;
 
-pub(super) const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-];
-
-pub(super) fn register_font() -> bool {
-    static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *DONE.get_or_init(|| {
-        for p in FONT_PATHS {
-            if let Ok(bytes) = std::fs::read(p) {
-                // The font must live for the process: leaked once.
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font(
-                    "sans-serif",
-                    plotters::style::FontStyle::Normal,
-                    bytes,
-                )
-                .is_ok()
-                {
-                    return true;
-                }
-            }
-        }
-        tracing::warn!("no TrueType font found; the histogram is drawn without labels");
-        false
-    })
-}
-
 /// Counts per bin of `bins` equal bins over `[0, max]` (values above go to the last).
 pub(super) fn histogram(v: &[f64], max: f64, bins: usize) -> Vec<u32> {
     let bw = max / bins as f64;
@@ -48,7 +20,7 @@ pub(super) fn latency_png(lat_us: &[f64], cl: &ControlLoop, path: &Path) -> anyh
     const W: u32 = 1000;
     const H: u32 = 600;
     let err = |e: &dyn std::fmt::Debug| anyhow::anyhow!("plotting {}: {e:?}", path.display());
-    let text = register_font();
+    let text = crate::cli::report::register_font();
     let max = lat_us.iter().copied().fold(1.0, f64::max);
     let bins = 100usize;
     let bw = max / bins as f64;
