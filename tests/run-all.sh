@@ -9,6 +9,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# A clean clone builds everything under target/ (test binaries and guest
+# images take several GB); incremental caches only pay off for repeated local builds.
+export CARGO_INCREMENTAL=${CARGO_INCREMENTAL:-0}
+free_gb=$(df -Pk . | awk 'NR == 2 { printf "%d", $4 / 1048576 }')
+echo "== disk: ${free_gb} GB free under $PWD"
+if ((free_gb < 12)); then
+  echo "== warning: less than 12 GB free; the build and the guest images may not fit"
+fi
+
 need_pkgs=()
 # libclang-dev and linux-libc-dev: the `v4l` crate generates its V4L2
 # bindings from <linux/videodev2.h> with bindgen at build time.
