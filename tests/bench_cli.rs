@@ -73,6 +73,26 @@ fn bench_json_has_every_stage_control_phases_and_baseline() {
     assert_eq!(v["threads"], 1);
     assert!(v["cpu"].as_str().is_some_and(|s| !s.is_empty()));
     assert!(v["machine"]["logical_cpus"].as_u64().unwrap() >= 1);
+    assert_eq!(v["machine"]["arch"], std::env::consts::ARCH);
+    assert!(v["machine"]["tract"]["isa"]
+        .as_str()
+        .is_some_and(|s| !s.is_empty()));
+    // Every graph the frame runs names the kernels of its matrix products.
+    let kernels = v["kernels"].as_array().expect("kernels");
+    for graph in ["field.onnx"] {
+        assert!(
+            kernels.iter().any(|k| k["graph"] == graph
+                && k["macs"].as_u64().unwrap_or(0) > 0
+                && k["kernel"].as_str().is_some_and(|s| !s.is_empty())),
+            "no kernel of {graph}: {kernels:?}"
+        );
+    }
+    assert!(
+        kernels.iter().any(|k| k["graph"]
+            .as_str()
+            .is_some_and(|g| g.starts_with("encoder"))),
+        "no encoder kernel: {kernels:?}"
+    );
 
     let steps = &v["control_steps"];
     assert_eq!(steps["steps"], 20000);

@@ -40,6 +40,7 @@
 
 use crate::error::PerceptionError;
 use crate::graph::Plan;
+use neat_models::contract::{ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::Arc;
@@ -200,6 +201,8 @@ pub(crate) struct ParallelEncoder {
     mids: Vec<Option<Arc<Tensor>>>,
     tokens: Vec<Option<Arc<Tensor>>>,
     fusion: TypedSimpleState,
+    /// The trunk plans the workers run (kept for [`Self::kernel_uses`]).
+    trunk_plans: [Plan; 2],
 }
 
 impl ParallelEncoder {
@@ -246,6 +249,7 @@ impl ParallelEncoder {
             mids: vec![None; slots],
             tokens: vec![None; slots],
             fusion,
+            trunk_plans: [head.clone(), tail.clone()],
         };
         // Each worker reports whether its states could be built.
         for w in &mut enc.workers {
@@ -256,6 +260,18 @@ impl ParallelEncoder {
             }
         }
         Ok(enc)
+    }
+
+    /// The matrix-product kernels of the trunk head, tail and fusion plans.
+    pub(crate) fn kernel_uses(&self) -> Vec<crate::kernels::KernelUse> {
+        let [head, tail] = &self.trunk_plans;
+        let mut uses = crate::kernels::kernel_uses(ENCODER_HEAD_FILE, head.model());
+        uses.extend(crate::kernels::kernel_uses(ENCODER_TAIL_FILE, tail.model()));
+        uses.extend(crate::kernels::kernel_uses(
+            ENCODER_FUSION_FILE,
+            self.fusion.model(),
+        ));
+        uses
     }
 
     /// Number of worker threads.

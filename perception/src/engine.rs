@@ -353,6 +353,24 @@ impl Perception {
         }
     }
 
+    /// The matrix-product kernels tract runs in each per-frame plan (encoder
+    /// graphs, then the field at every query count), for reports that name
+    /// the machine.
+    pub fn kernel_uses(&self) -> Vec<crate::kernels::KernelUse> {
+        let mut uses = match &self.encoder {
+            Encoder::Whole(g) => crate::kernels::kernel_uses(ENCODER_FILE, g.model()),
+            Encoder::Split(enc) => enc.kernel_uses(),
+        };
+        uses.extend(crate::kernels::kernel_uses(
+            FIELD_FILE,
+            self.field_full.model(),
+        ));
+        if let Some(g) = &self.field_plan {
+            uses.extend(crate::kernels::kernel_uses(FIELD_FILE, g.model()));
+        }
+        uses
+    }
+
     /// Changes the plan-start policy (takes effect on the next frame).
     pub fn set_plan_start(&mut self, plan_start: PlanStart) {
         self.options.plan_start = plan_start;

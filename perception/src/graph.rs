@@ -28,6 +28,11 @@ pub(crate) struct Graph {
 }
 
 impl Graph {
+    /// The optimised model this graph runs.
+    pub(crate) fn model(&self) -> &TypedModel {
+        self.state.model()
+    }
+
     pub(crate) fn run(
         &mut self,
         name: &'static str,

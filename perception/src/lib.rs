@@ -5,6 +5,7 @@
 //! - [`preprocess`]: the official centre crop, channels first, 0..255.
 //! - [`engine`]: [`Perception`], plans built once, states reused per frame.
 //! - [`encoder_par`]: the encoder as per-camera trunks on worker threads.
+//! - [`kernels`]: the instruction set and matrix-product kernels tract runs here.
 //! - [`source`]: [`FrameSource`] with a recorded-drive and a synthetic source.
 //! - [`viz`]: BEV semantic map, offset flow colours, attention over the cameras.
 //!
@@ -26,6 +27,7 @@ pub mod encoder_par;
 pub mod engine;
 pub mod error;
 mod graph;
+pub mod kernels;
 pub mod output;
 pub mod preprocess;
 pub mod source;
@@ -38,4 +40,5 @@ pub use engine::{
 pub use error::PerceptionError;
 /// The `image` crate, re-exported so callers use the same `RgbImage` type.
 pub use image;
+pub use kernels::{KernelUse, TractMachine};
 pub use source::{CameraFrame, DatasetSource, FrameSource, Measurement, SyntheticSource};

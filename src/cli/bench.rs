@@ -150,7 +150,13 @@ impl Stats {
 
 #[derive(Serialize)]
 struct Machine {
+    arch: &'static str,
+    vendor: String,
     cpu: String,
+    /// Vector and matrix extensions (`/proc/cpuinfo`).
+    cpu_flags: Vec<String>,
+    /// tract's view: its release, the instruction set it detected, its kernel tiers.
+    tract: neat_perception::TractMachine,
     logical_cpus: usize,
     kernel: String,
     load_average_start: String,
@@ -285,6 +291,8 @@ struct Report {
     cpu: String,
     model: String,
     machine: Machine,
+    /// The matrix-product kernels tract chose in each plan of the model.
+    kernels: Vec<neat_perception::KernelUse>,
     frame_ms: Stats,
     preprocess_ms: Stats,
     encoder_ms: Stats,
@@ -518,10 +526,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         threads: args.threads,
         encoder_mode: format!("{:?}", perception.encoder_mode()).to_lowercase(),
         encoder_workers: perception.encoder_workers(),
+        kernels: perception.kernel_uses(),
         cpu: cpu_model(),
         model: args.model.display().to_string(),
         machine: Machine {
+            arch: std::env::consts::ARCH,
+            vendor: cpu_vendor(),
             cpu: cpu_model(),
+            cpu_flags: cpu_vector_flags(),
+            tract: neat_perception::TractMachine::detect(),
             logical_cpus: cpus,
             kernel: kernel(),
             load_average_start: load_start,

@@ -15,6 +15,47 @@ pub(super) fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".to_string())
 }
 
+/// The first `/proc/cpuinfo` value of `key` (`None` where absent).
+fn cpuinfo_value(cpuinfo: &str, key: &str) -> Option<String> {
+    cpuinfo
+        .lines()
+        .filter_map(|l| l.split_once(':'))
+        .find(|(k, _)| k.trim() == key)
+        .map(|(_, v)| v.trim().to_string())
+}
+
+/// The CPU vendor (`vendor_id` on x86, `CPU implementer` on Arm).
+pub(super) fn cpu_vendor() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    cpuinfo_value(&info, "vendor_id")
+        .or_else(|| cpuinfo_value(&info, "CPU implementer"))
+        .unwrap_or_else(|| "unknown".to_string())
+}
+
+/// The CPU's vector and matrix extensions that decide kernel choice (x86
+/// `flags`, Arm `Features`), sorted.
+pub(super) fn cpu_vector_flags() -> Vec<String> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    vector_flags(&info)
+}
+
+pub(super) fn vector_flags(cpuinfo: &str) -> Vec<String> {
+    const PREFIXES: &[&str] = &[
+        "avx", "fma", "f16c", "sse4", "amx", "asimd", "fphp", "sve", "sme", "i8mm", "bf16",
+    ];
+    let all = cpuinfo_value(cpuinfo, "flags")
+        .or_else(|| cpuinfo_value(cpuinfo, "Features"))
+        .unwrap_or_default();
+    let mut flags: Vec<String> = all
+        .split_whitespace()
+        .filter(|f| PREFIXES.iter().any(|p| f.starts_with(p)))
+        .map(str::to_string)
+        .collect();
+    flags.sort();
+    flags.dedup();
+    flags
+}
+
 pub(super) fn load_average() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))

@@ -14,6 +14,25 @@ pub(super) fn print_table(report: &Report) {
         report.machine.load_average_start,
         report.machine.load_average_end
     );
+    let m = &report.machine;
+    println!(
+        "{} {} [{}]; tract {} isa {} tiers {}",
+        m.arch,
+        m.vendor,
+        m.cpu_flags.join(" "),
+        m.tract.tract_version,
+        m.tract.isa,
+        m.tract.mmm_tiers.join(" > ")
+    );
+    for k in &report.kernels {
+        println!(
+            "  {:<28} {:<40} {:>3} products {:>8.3} GMAC",
+            k.graph,
+            k.kernel,
+            k.products,
+            k.macs as f64 / 1e9
+        );
+    }
     println!(
         "{:<16} {:>10} {:>10} {:>10} {:>10} {:>10}",
         "stage", "min", "p50", "p99", "p99.9", "max"

@@ -150,3 +150,18 @@ fn histogram_bins_cover_the_range() {
     assert_eq!(c[0], 2);
     assert_eq!(c[9], 3);
 }
+
+#[test]
+fn vector_flags_of_x86_and_arm_cpuinfo() {
+    let x86 = "processor\t: 0\nflags\t\t: fpu sse4_2 avx2 fma avx512f amx_bf16 popcnt\n";
+    assert_eq!(
+        vector_flags(x86),
+        ["amx_bf16", "avx2", "avx512f", "fma", "sse4_2"]
+    );
+    let arm = "processor\t: 0\nFeatures\t: fp asimd evtstrm asimdhp asimddp sve i8mm bf16\n";
+    assert_eq!(
+        vector_flags(arm),
+        ["asimd", "asimddp", "asimdhp", "bf16", "i8mm", "sve"]
+    );
+    assert!(vector_flags("no flags here").is_empty());
+}
