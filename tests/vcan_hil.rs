@@ -22,82 +22,122 @@ use std::time::{Duration, Instant};
 
 // ------------------------------------------------------------------ fault tests
 
+/// The simple faults: one row each (fault, injection, expected bit,
+/// reaction bound), run by the thin tests below.
+const FAULT_CASES: &[FaultCase] = &[
+    FaultCase {
+        name: "speed frames stop",
+        injection: Injection::FramesStop {
+            msg: MSG_SPEED,
+            id: VEHICLE_SPEED.id,
+            cycle_ms: VEHICLE_SPEED.cycle_ms,
+        },
+        fault: Faults::SPEED_TIMEOUT,
+        bound_us: CONTRACT_US,
+    },
+    FaultCase {
+        name: "route target stops",
+        injection: Injection::FramesStop {
+            msg: MSG_ROUTE_TARGET,
+            id: ROUTE_TARGET.id,
+            cycle_ms: ROUTE_TARGET.cycle_ms,
+        },
+        fault: Faults::ROUTE_TIMEOUT,
+        bound_us: CONTRACT_US,
+    },
+    FaultCase {
+        name: "heartbeat stops",
+        injection: Injection::FramesStop {
+            msg: MSG_HEARTBEAT,
+            id: DRIVER_HEARTBEAT.id,
+            cycle_ms: DRIVER_HEARTBEAT.cycle_ms,
+        },
+        fault: Faults::HEARTBEAT_TIMEOUT,
+        bound_us: CONTRACT_US,
+    },
+    FaultCase {
+        name: "speed CRC corrupted",
+        injection: Injection::BadFrames {
+            id: VEHICLE_SPEED.id,
+            inject: |c| NodeControls::set(&c.controls.corrupt_crc, MSG_SPEED, true),
+            is_bad: |_, f| {
+                matches!(
+                    neat_can::decode::<neat_can::VehicleSpeed>(f),
+                    Err(CanError::CrcMismatch { .. })
+                )
+            },
+        },
+        fault: Faults::SPEED_INVALID,
+        bound_us: CONTRACT_US,
+    },
+    FaultCase {
+        name: "heartbeat counter frozen",
+        injection: Injection::BadFrames {
+            id: DRIVER_HEARTBEAT.id,
+            inject: |c| NodeControls::set(&c.controls.freeze_counter, MSG_HEARTBEAT, true),
+            is_bad: |prev, f| counter_of(prev) == counter_of(f),
+        },
+        fault: Faults::HEARTBEAT_INVALID,
+        bound_us: CONTRACT_US,
+    },
+    FaultCase {
+        name: "route target counter jumps",
+        injection: Injection::BadFrames {
+            id: ROUTE_TARGET.id,
+            inject: |c| NodeControls::set(&c.controls.jump_counter, MSG_ROUTE_TARGET, true),
+            is_bad: |prev, f| {
+                (counter_of(f).wrapping_sub(counter_of(prev)) & 0x0F)
+                    > neat_can::E2eConfig::default().max_delta_counter
+            },
+        },
+        fault: Faults::ROUTE_INVALID,
+        bound_us: CONTRACT_US,
+    },
+];
+
+/// Runs the row of [`FAULT_CASES`] named `name`.
+fn fault_case(name: &str) {
+    let case = FAULT_CASES
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no fault case {name:?}"));
+    run_fault_case(case);
+}
+
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_speed_frames_stop() {
-    frames_stop(
-        "speed frames stop",
-        MSG_SPEED,
-        VEHICLE_SPEED.id,
-        VEHICLE_SPEED.cycle_ms,
-        Faults::SPEED_TIMEOUT,
-    );
+    fault_case("speed frames stop");
 }
 
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_route_target_stops() {
-    frames_stop(
-        "route target stops",
-        MSG_ROUTE_TARGET,
-        ROUTE_TARGET.id,
-        ROUTE_TARGET.cycle_ms,
-        Faults::ROUTE_TIMEOUT,
-    );
+    fault_case("route target stops");
 }
 
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_heartbeat_stops() {
-    frames_stop(
-        "heartbeat stops",
-        MSG_HEARTBEAT,
-        DRIVER_HEARTBEAT.id,
-        DRIVER_HEARTBEAT.cycle_ms,
-        Faults::HEARTBEAT_TIMEOUT,
-    );
+    fault_case("heartbeat stops");
 }
 
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_speed_crc_corrupted() {
-    bad_frames(
-        "speed CRC corrupted",
-        VEHICLE_SPEED.id,
-        |c| NodeControls::set(&c.controls.corrupt_crc, MSG_SPEED, true),
-        |_, f| {
-            matches!(
-                neat_can::decode::<neat_can::VehicleSpeed>(f),
-                Err(CanError::CrcMismatch { .. })
-            )
-        },
-        Faults::SPEED_INVALID,
-    );
+    fault_case("speed CRC corrupted");
 }
 
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_heartbeat_counter_frozen() {
-    bad_frames(
-        "heartbeat counter frozen",
-        DRIVER_HEARTBEAT.id,
-        |c| NodeControls::set(&c.controls.freeze_counter, MSG_HEARTBEAT, true),
-        |prev, f| counter_of(prev) == counter_of(f),
-        Faults::HEARTBEAT_INVALID,
-    );
+    fault_case("heartbeat counter frozen");
 }
 
 #[test]
 #[ignore = "needs vcan: tests/vm/run.sh"]
 fn vcan_fault_route_target_counter_jumps() {
-    let max_delta = neat_can::E2eConfig::default().max_delta_counter;
-    bad_frames(
-        "route target counter jumps",
-        ROUTE_TARGET.id,
-        |c| NodeControls::set(&c.controls.jump_counter, MSG_ROUTE_TARGET, true),
-        move |prev, f| (counter_of(f).wrapping_sub(counter_of(prev)) & 0x0F) > max_delta,
-        Faults::ROUTE_INVALID,
-    );
+    fault_case("route target counter jumps");
 }
 
 #[test]

@@ -6,10 +6,12 @@
 //! route-following figures every `--report-s` seconds to stderr and a JSON
 //! summary to stdout at the end. With `--render-out DIR` it also writes the
 //! three camera views of its world (`neat_plant::render`) as PNGs every
-//! `--every-s` seconds of plant time (`front-t<s>s.png`, `left-...`, `right-...`).
+//! `--every-s` seconds of plant time (`front-t<s>s.png`, `left-...`, `right-...`);
+//! with `--v4l2-out FRONT,LEFT,RIGHT` it writes them into three V4L2 output
+//! nodes, the newest pose as fast as the nodes take frames.
 
 use super::args;
-use crate::views::{SceneSpec, SeenPose, ViewJob, ViewWriter};
+use crate::views::{SceneSpec, SeenPose, V4l2Out, ViewJob, ViewWriter};
 use anyhow::Context;
 use neat_plant::can::{run_on_socketcan, NodeConfig, NodeControls, VehicleNode};
 use neat_plant::nmea_out::NmeaOut;
@@ -71,6 +73,56 @@ pub struct Args {
     /// Seconds of plant time between rendered views (with `--render-out`).
     #[arg(long, default_value_t = 1.0)]
     every_s: f64,
+    /// Write the rendered views into these three V4L2 output nodes, front,
+    /// left, right (vivid: `/dev/video1,/dev/video3,/dev/video5`).
+    #[arg(long, value_delimiter = ',')]
+    v4l2_out: Option<Vec<String>>,
+    /// Size of the views written with `--v4l2-out`, WIDTHxHEIGHT px (the
+    /// output nodes' format), at the NEAT rig's field of view.
+    #[arg(long, default_value = "400x300")]
+    v4l2_size: String,
+}
+
+/// The largest side of a view written with `--v4l2-out`, px.
+pub const MAX_V4L2_SIDE_PX: u32 = 4096;
+
+/// Parses `--v4l2-size` (`WIDTHxHEIGHT`, each in `1..=MAX_V4L2_SIDE_PX`).
+fn view_size(s: &str) -> anyhow::Result<(u32, u32)> {
+    let bad = || {
+        anyhow::anyhow!(
+            "--v4l2-size {s:?}: must be WIDTHxHEIGHT px, each in 1..={MAX_V4L2_SIDE_PX} (MAX_V4L2_SIDE_PX)"
+        )
+    };
+    let (w, h) = s.split_once('x').ok_or_else(bad)?;
+    let side = |v: &str| {
+        v.parse::<u32>()
+            .ok()
+            .filter(|v| (1..=MAX_V4L2_SIDE_PX).contains(v))
+    };
+    Ok((side(w).ok_or_else(bad)?, side(h).ok_or_else(bad)?))
+}
+
+/// Opens the `--v4l2-out` nodes with a renderer of the plant's world at
+/// `--v4l2-size`.
+fn v4l2_out(args: &Args, plant: &Plant) -> anyhow::Result<Option<V4l2Out>> {
+    let Some(devices) = &args.v4l2_out else {
+        return Ok(None);
+    };
+    let devices: [String; 3] = devices.clone().try_into().map_err(|d: Vec<String>| {
+        anyhow::anyhow!(
+            "--v4l2-out: {} devices given, expected three (front,left,right)",
+            d.len()
+        )
+    })?;
+    let (width_px, height_px) = view_size(&args.v4l2_size)?;
+    let rig = neat_plant::render::CameraRig {
+        width_px,
+        height_px,
+        ..neat_plant::render::CameraRig::neat(plant.params())
+    };
+    let renderer =
+        Renderer::new(plant.route(), plant.light(), rig).context("--v4l2-size camera views")?;
+    Ok(Some(V4l2Out::spawn(renderer, &devices)?))
 }
 
 /// Seconds on the command line as plant-time nanoseconds (`u64::MAX`: never).
@@ -113,6 +165,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => None,
     };
     let submitter = writer.as_ref().map(|(w, every)| (w.submitter(), *every));
+    let v4l2 = v4l2_out(&args, &plant)?;
     let mut next_render_ns = 0u64;
     let duration = args
         .duration_s
@@ -171,6 +224,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_lat = max_lat.max(tr.lateral_error_m.abs());
         sum_lat += tr.lateral_error_m.abs();
         n_lat += 1;
+        if let Some(out) = &v4l2 {
+            out.submit(RenderPose::of(n.plant()));
+        }
         if let Some((sub, every_ns)) = &submitter {
             let t_ns = n.plant().time_ns();
             if t_ns >= next_render_ns {
@@ -219,6 +275,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "rx_errors": st.rx_errors,
         "nmea_dropped": nmea.iter().map(NmeaOut::dropped).sum::<u64>(),
     });
+    if let Some(out) = v4l2 {
+        summary["v4l2_frames_written"] = out.finish().context("--v4l2-out")?.into();
+    }
     if let Some((w, _)) = writer {
         let dropped = w.dropped();
         let files = w.finish().context("--render-out")?;
@@ -227,4 +286,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     println!("{summary}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn v4l2_size_is_width_x_height_within_the_side_limit() {
+        assert_eq!(view_size("400x300").unwrap(), (400, 300));
+        assert_eq!(view_size("1280x720").unwrap(), (1280, 720));
+        for bad in [
+            "400",
+            "0x300",
+            "400x0",
+            "4097x300",
+            "x",
+            "400x300x2",
+            "-1x3",
+            "1e3x2",
+        ] {
+            let e = view_size(bad).unwrap_err().to_string();
+            assert!(
+                e.contains("--v4l2-size") && e.contains("MAX_V4L2_SIDE_PX"),
+                "{bad}: {e}"
+            );
+        }
+    }
 }

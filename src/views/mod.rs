@@ -8,8 +8,10 @@
 //! perception crate and `neat-perception` no plant.
 
 mod strip;
+mod v4l2_out;
 mod writer;
 
+pub use v4l2_out::V4l2Out;
 pub use writer::{SceneSpec, ViewJob, ViewSubmitter, ViewWriter};
 
 use neat_models::Waypoints;

@@ -30,7 +30,14 @@ pub fn fault_run(name: &'static str, stall_ref_id: u16, inject: impl Fn(&Ctl) + 
 
 /// "Frames stop" faults: mute `msg`, detectable at the last good frame plus
 /// the configured timeout.
-pub fn frames_stop(name: &'static str, msg: u8, id: u16, cycle_ms: u32, fault: Faults) {
+pub fn frames_stop(
+    name: &'static str,
+    msg: u8,
+    id: u16,
+    cycle_ms: u32,
+    fault: Faults,
+    bound_us: u64,
+) {
     let stall_ref = if id == VEHICLE_SPEED.id {
         DRIVER_HEARTBEAT.id
     } else {
@@ -50,7 +57,7 @@ pub fn frames_stop(name: &'static str, msg: u8, id: u16, cycle_ms: u32, fault: F
     );
     let timeout_us =
         u64::from(neat_can::E2eConfig::default().timeout_cycles) * u64::from(cycle_ms) * 1000;
-    o.check_fault(name, last + timeout_us, fault);
+    o.check_fault_within(name, last + timeout_us, fault, bound_us);
 }
 
 /// Bad-frame faults: the first frame with `id` after the injection that
@@ -61,6 +68,7 @@ pub fn bad_frames(
     inject: impl Fn(&Ctl) + Sync,
     is_bad: impl Fn(&CanFrame, &CanFrame) -> bool,
     fault: Faults,
+    bound_us: u64,
 ) {
     let stall_ref = if id == VEHICLE_SPEED.id {
         DRIVER_HEARTBEAT.id
@@ -75,5 +83,42 @@ pub fn bad_frames(
         .find(|w| w[1].t_us >= t_fault && is_bad(&w[0].frame, &w[1].frame))
         .map(|w| w[1].t_us)
         .unwrap_or_else(|| panic!("{name}: no bad frame {id:#x} on the bus after the injection"));
-    o.check_fault(name, first_bad, fault);
+    o.check_fault_within(name, first_bad, fault, bound_us);
+}
+
+/// How a table-driven fault is made, and when it becomes detectable.
+#[derive(Clone, Copy)]
+pub enum Injection {
+    /// Message `msg` muted (frames `id`, DBC cycle `cycle_ms`): detectable
+    /// at its last frame plus the E2E timeout.
+    FramesStop { msg: u8, id: u16, cycle_ms: u32 },
+    /// Frames `id` made bad by `inject`: detectable at the first frame
+    /// `is_bad` flags (given the previous frame of that id).
+    BadFrames {
+        id: u16,
+        inject: fn(&Ctl),
+        is_bad: fn(&CanFrame, &CanFrame) -> bool,
+    },
+}
+
+/// One row of a fault table: the fault, its injection, the bit the status
+/// frame must name, and the reaction bound.
+pub struct FaultCase {
+    pub name: &'static str,
+    pub injection: Injection,
+    pub fault: Faults,
+    /// Detectable -> first safe-stop frame, µs.
+    pub bound_us: u64,
+}
+
+/// Runs one row of a fault table.
+pub fn run_fault_case(case: &FaultCase) {
+    match case.injection {
+        Injection::FramesStop { msg, id, cycle_ms } => {
+            frames_stop(case.name, msg, id, cycle_ms, case.fault, case.bound_us)
+        }
+        Injection::BadFrames { id, inject, is_bad } => {
+            bad_frames(case.name, id, inject, is_bad, case.fault, case.bound_us)
+        }
+    }
 }

@@ -71,6 +71,7 @@
 #![allow(dead_code)]
 
 mod bus;
+mod cameras;
 mod faults;
 mod gnss;
 mod outcome;
@@ -80,6 +81,7 @@ mod scenario;
 mod vehicle;
 
 pub use bus::*;
+pub use cameras::*;
 pub use faults::*;
 pub use gnss::*;
 pub use outcome::*;
@@ -98,7 +100,7 @@ use neat_plant::{
 use neat_runtime::config::RuntimeConfig;
 use neat_runtime::realtime::{self, RunOptions, RunSummary};
 use neat_runtime::rt::monotonic_ns;
-use neat_runtime::{EgoState, Faults, Perceived, ScriptedPerception, TickRecord};
+use neat_runtime::{EgoState, Faults, Perceived, PerceptionSource, ScriptedPerception, TickRecord};
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -14,6 +14,8 @@ pub struct Outcome {
     pub offset_us: i64,
     pub perc_last_good_capture_ns: u64,
     pub perc_first_bad_ns: u64,
+    /// Good results stamped with a camera exposure time.
+    pub perc_exposures: u64,
     pub child_exit: Option<std::process::ExitStatus>,
     pub child_output: String,
     pub vehicle_tx_errors: u64,
@@ -200,6 +202,18 @@ impl Outcome {
     /// Checks one fault: safe stop within the contract of `detect_us` and
     /// `fault` named in the next status frame. Returns the reaction, µs.
     pub fn check_fault(&self, what: &str, detect_us: u64, fault: Faults) -> u64 {
+        self.check_fault_within(what, detect_us, fault, CONTRACT_US)
+    }
+
+    /// [`check_fault`](Self::check_fault) with the reaction bound
+    /// `bound_us` (at most the contract's two periods).
+    pub fn check_fault_within(
+        &self,
+        what: &str,
+        detect_us: u64,
+        fault: Faults,
+        bound_us: u64,
+    ) -> u64 {
         self.assert_sane(detect_us);
         let (t_ss, a) = self
             .log
@@ -224,9 +238,10 @@ impl Outcome {
         ));
         self.report_timing();
         assert!(
-            reaction <= CONTRACT_US,
-            "{what}: reaction {:.1} ms exceeds 2 control periods",
-            reaction as f64 / 1e3
+            reaction <= bound_us.min(CONTRACT_US),
+            "{what}: reaction {:.1} ms exceeds {:.1} ms",
+            reaction as f64 / 1e3,
+            bound_us.min(CONTRACT_US) as f64 / 1e3
         );
         assert!(
             named.contains(fault),

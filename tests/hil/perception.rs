@@ -21,6 +21,11 @@ pub struct PerceptionCtl {
     pub last_good_before_fault_ns: AtomicU64,
     /// The run is over: end any stall.
     pub done: AtomicBool,
+    /// Failures of a watched source count from here on (the injection);
+    /// see [`super::cameras::CameraScript`].
+    pub armed: AtomicBool,
+    /// Good results stamped with a camera exposure time.
+    pub exposures: AtomicU64,
 }
 
 impl PerceptionCtl {
@@ -45,7 +50,16 @@ pub fn scripted_perception(
     snapshot: Arc<Mutex<Snapshot>>,
     ctl: Arc<PerceptionCtl>,
 ) -> ScriptedPerception<impl FnMut(&EgoState) -> Perceived + Send> {
-    ScriptedPerception::new(move |ego: &EgoState| {
+    ScriptedPerception::new(scripted_results(snapshot, ctl))
+}
+
+/// The script behind [`scripted_perception`]: waypoints and red light from
+/// the plant's route geometry, with the injected fault modes.
+pub fn scripted_results(
+    snapshot: Arc<Mutex<Snapshot>>,
+    ctl: Arc<PerceptionCtl>,
+) -> impl FnMut(&EgoState) -> Perceived + Send {
+    move |ego: &EgoState| {
         let mode = ctl.mode.load(Ordering::SeqCst);
         match mode {
             PERC_NAN => {
@@ -83,5 +97,5 @@ pub fn scripted_perception(
             }
             None => Perceived::Failed,
         }
-    })
+    }
 }

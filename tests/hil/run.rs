@@ -43,7 +43,7 @@ pub fn runtime_in_process(
     bus: &Bus,
     opts: &RunOptions,
     gnss: Option<realtime::GnssOptions>,
-    perception: ScriptedPerception<impl FnMut(&EgoState) -> Perceived + Send + 'static>,
+    perception: impl PerceptionSource + 'static,
 ) -> RunSummary {
     match bus {
         Bus::Vcan(iface) => {
@@ -240,13 +240,21 @@ pub fn run_attempt(
         let summary = match setup.runtime {
             RuntimeMode::InProcess { ticks } => {
                 let opts = runtime_options(ticks, &telemetry_path);
-                let perception = scripted_perception(ctl.snapshot.clone(), ctl.perception.clone());
-                let sum = runtime_in_process(
-                    &bus,
-                    &opts,
-                    gnss.as_ref().map(GnssBench::options),
-                    perception,
-                );
+                let gnss = gnss.as_ref().map(GnssBench::options);
+                let sum = match setup.cameras {
+                    None => runtime_in_process(
+                        &bus,
+                        &opts,
+                        gnss,
+                        scripted_perception(ctl.snapshot.clone(), ctl.perception.clone()),
+                    ),
+                    Some(cameras) => runtime_in_process(
+                        &bus,
+                        &opts,
+                        gnss,
+                        camera_perception(&cameras(), ctl.snapshot.clone(), ctl.perception.clone()),
+                    ),
+                };
                 ctl.done.store(true, Ordering::SeqCst);
                 ctl.perception.done.store(true, Ordering::SeqCst);
                 Some(sum)
@@ -336,6 +344,7 @@ pub fn run_attempt(
             .last_good_before_fault_ns
             .load(Ordering::SeqCst),
         perc_first_bad_ns: ctl.perception.first_bad_ns.load(Ordering::SeqCst),
+        perc_exposures: ctl.perception.exposures.load(Ordering::SeqCst),
         child_exit,
         child_output,
         vehicle_tx_errors: vout.tx_errors,

@@ -34,6 +34,11 @@ pub struct Setup {
     /// pose as NMEA through a pseudo-terminal into gpsd, the runtime's
     /// planner on gpsd's reports, `NEAT_RouteTarget` muted.
     pub gnss: bool,
+    /// Perception reads these V4L2 cameras (`perception.source = "v4l2"`
+    /// with `mode = "scripted"`): every result waits for a frame set, is
+    /// stamped with its exposure time, and a camera fault is a perception
+    /// error; the waypoints stay scripted.
+    pub cameras: Option<fn() -> neat_cameras::CamerasConfig>,
 }
 
 impl Setup {
@@ -49,6 +54,7 @@ impl Setup {
             quiet_until: Some("fault"),
             child_env: None,
             gnss: false,
+            cameras: None,
         }
     }
 }
