@@ -176,6 +176,39 @@ fn select(device: &str, ioctl: v4l::v4l2::vidioc::_IOC_TYPE, index: i32) -> std:
     unsafe { v4l::v4l2::ioctl(d.handle().fd(), ioctl, (&mut i as *mut i32).cast()) }
 }
 
+/// `VIDIOC_S_DV_TIMINGS`: `_IOWR('V', 87, struct v4l2_dv_timings)`, a
+/// packed struct of 132 bytes (not among the `v4l` crate's requests).
+const VIDIOC_S_DV_TIMINGS: v4l::v4l2::vidioc::_IOC_TYPE = 0xC084_5657;
+
+/// Sets the DMT 640x480p60 timings (pixel clock 25.175 MHz, porches and
+/// syncs of the standard) on the selected HDMI input or output of `device`:
+/// a third of the pixels of vivid's default 1280x720, so that rendering the
+/// views stays short under emulation. A refusal leaves the timings as they
+/// were (reported).
+fn hdmi_640x480(device: &str) {
+    let mut t = [0u8; 132];
+    let mut put = |at: usize, v: &[u8]| t[at..at + v.len()].copy_from_slice(v);
+    // type V4L2_DV_BT_656_1120 (0); bt: width, height, progressive, no
+    // polarities, pixel clock, h front porch / sync / back porch, v ditto,
+    // standards V4L2_DV_BT_STD_DMT.
+    put(4, &640u32.to_ne_bytes());
+    put(8, &480u32.to_ne_bytes());
+    put(20, &25_175_000u64.to_ne_bytes());
+    for (i, v) in [16u32, 96, 48, 10, 2, 33].into_iter().enumerate() {
+        put(28 + 4 * i, &v.to_ne_bytes());
+    }
+    put(64, &(1u32 << 1).to_ne_bytes());
+    let r = Device::with_path(device).and_then(|d| {
+        // SAFETY: VIDIOC_S_DV_TIMINGS with a buffer of the struct's size.
+        unsafe { v4l::v4l2::ioctl(d.handle().fd(), VIDIOC_S_DV_TIMINGS, t.as_mut_ptr().cast()) }
+    });
+    if let Err(e) = r {
+        report(&format!(
+            "{device}: 640x480 HDMI timings refused ({e}); the current ones stay"
+        ));
+    }
+}
+
 impl HdmiLoop {
     /// Loops each `(capture, output)` pair; returns the capture size, px
     /// (the HDMI timings' size, which the output must match).
@@ -189,6 +222,8 @@ impl HdmiLoop {
                 .unwrap_or_else(|e| panic!("{cap}: select the HDMI input: {e}"));
             select(out, v4l::v4l2::vidioc::VIDIOC_S_OUTPUT, 1)
                 .unwrap_or_else(|e| panic!("{out}: select the HDMI output: {e}"));
+            hdmi_640x480(cap);
+            hdmi_640x480(out);
             set_control(cap, "Loop Video", Value::Boolean(true));
             set_control(cap, "OSD Text Mode", Value::Integer(2));
             let fmt = {
