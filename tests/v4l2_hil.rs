@@ -202,6 +202,27 @@ fn camera_fault(case: &'static CameraCase) {
         s.perception_age.count()
     ));
     assert!(s.perception_age.count() > 0, "{name}: no perception age");
+    // Every tick that drove on a camera result measured its age from that
+    // set's exposure: tick time minus age is the exposure, to the ns.
+    let exposure: std::collections::HashMap<u64, u64> =
+        o.perc_exposure_log.iter().copied().collect();
+    let mut checked = 0;
+    for r in &o.telemetry {
+        if let Some(&e) = exposure.get(&r.perception_seq) {
+            if r.perception_age_ns > 0 {
+                assert_eq!(
+                    r.woke_ns - r.perception_age_ns,
+                    e,
+                    "{name}: tick at {} ns: perception age {} ns not from the exposure {e} ns of result {}",
+                    r.woke_ns,
+                    r.perception_age_ns,
+                    r.perception_seq
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 20, "{name}: {checked} ticks on camera results");
 
     assert!(
         o.perc_first_bad_ns > 0,

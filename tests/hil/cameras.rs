@@ -27,11 +27,15 @@ pub struct CameraScript<F> {
     ctl: Arc<PerceptionCtl>,
     capture_ns: Option<u64>,
     last_error: Option<String>,
+    /// Calls so far: the sequence number the perception task gives this
+    /// call's result (one result per call).
+    calls: u64,
 }
 
 impl<F: FnMut(&EgoState) -> Perceived + Send> PerceptionSource for CameraScript<F> {
     fn perceive(&mut self, ego: &EgoState) -> Perceived {
         self.capture_ns = None;
+        self.calls += 1;
         match self.cams.grab_set() {
             Ok(set) => {
                 let exposure_ns = set.ts_ns.iter().copied().min().unwrap_or(ego.now_ns);
@@ -42,6 +46,11 @@ impl<F: FnMut(&EgoState) -> Perceived + Send> PerceptionSource for CameraScript<
                         .last_good_capture_ns
                         .store(exposure_ns, Ordering::SeqCst);
                     self.ctl.exposures.fetch_add(1, Ordering::SeqCst);
+                    self.ctl
+                        .exposure_log
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push((self.calls, exposure_ns));
                 }
                 r
             }
@@ -83,6 +92,7 @@ pub fn camera_perception(
         ctl,
         capture_ns: None,
         last_error: None,
+        calls: 0,
     }
 }
 

@@ -16,6 +16,8 @@ pub struct Outcome {
     pub perc_first_bad_ns: u64,
     /// Good results stamped with a camera exposure time.
     pub perc_exposures: u64,
+    /// (result sequence number, exposure time ns) of those results.
+    pub perc_exposure_log: Vec<(u64, u64)>,
     pub child_exit: Option<std::process::ExitStatus>,
     pub child_output: String,
     pub vehicle_tx_errors: u64,

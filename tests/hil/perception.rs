@@ -26,6 +26,8 @@ pub struct PerceptionCtl {
     pub armed: AtomicBool,
     /// Good results stamped with a camera exposure time.
     pub exposures: AtomicU64,
+    /// (result sequence number, exposure time ns) of each such result.
+    pub exposure_log: Mutex<Vec<(u64, u64)>>,
 }
 
 impl PerceptionCtl {

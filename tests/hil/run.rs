@@ -345,6 +345,13 @@ pub fn run_attempt(
             .load(Ordering::SeqCst),
         perc_first_bad_ns: ctl.perception.first_bad_ns.load(Ordering::SeqCst),
         perc_exposures: ctl.perception.exposures.load(Ordering::SeqCst),
+        perc_exposure_log: std::mem::take(
+            &mut *ctl
+                .perception
+                .exposure_log
+                .lock()
+                .unwrap_or_else(|e| e.into_inner()),
+        ),
         child_exit,
         child_output,
         vehicle_tx_errors: vout.tx_errors,
