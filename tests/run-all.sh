@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Runs every test of neat-rt: the cargo workspace tests here, then the vcan
 # hardware-in-the-loop tests (inside a QEMU guest when this kernel has no vcan).
-# Opt in: NEAT_TEST_ARM=ci|all adds the aarch64 suite under qemu-user
-# (tests/arm/run.sh), NEAT_TEST_VM_ARM64=1 the vcan tests in the arm64 guest,
+# Then the aarch64 CI subset under qemu-user (tests/arm/run.sh; NEAT_TEST_ARM=all
+# for everything, =0 for nothing). Opt in: NEAT_TEST_VM_ARM64=1 the vcan tests in the arm64 guest,
 # NEAT_TEST_DEB=1 the Debian package test (deploy/test-deb.sh); each is also
 # runnable by itself.
 # Installs what it needs (Debian packages) on a fresh machine.
@@ -79,18 +79,26 @@ if [[ -x tests/vm/power-cut.sh ]]; then
   tests/vm/power-cut.sh
 fi
 
-# aarch64 under qemu-user (tests/arm/run.sh): NEAT_TEST_ARM=ci its CI subset,
-# =all everything; it compares the lockstep CAN log's hash and the control
-# law's output byte for byte with this x86_64 build. Opt-in until the suite
-# has passed end to end on a clean CI machine within its time.
-case "${NEAT_TEST_ARM:-0}" in
-  0) echo "== aarch64 suite: not run (NEAT_TEST_ARM=ci, =all, or tests/arm/run.sh)" ;;
+# aarch64 under qemu-user (tests/arm/run.sh): by default its CI subset (the
+# tract-free crates cross-built, their tests under qemu-user, the lockstep CAN
+# log byte-identical to this x86_64 build); NEAT_TEST_ARM=all everything
+# (the whole workspace, golden numerics on four kernel families), =0 nothing.
+# It runs while the RSS run (which needs little CPU) finishes. CI has 90
+# minutes: when fewer than NEAT_ARM_CI_MIN (20) minutes are left of
+# NEAT_CI_BUDGET_MIN (85) the subset is skipped, and says so.
+elapsed_min=$(((SECONDS + 59) / 60))
+case "${NEAT_TEST_ARM:-ci}" in
+  0) echo "== aarch64 suite: not run (NEAT_TEST_ARM=0)" ;;
   all)
     echo "== aarch64: everything (tests/arm/run.sh --all)"
     tests/arm/run.sh --all ;;
   *)
-    echo "== aarch64: cross build, CI subset under qemu-user, cross-architecture comparison"
-    tests/arm/run.sh ;;
+    if ((elapsed_min + ${NEAT_ARM_CI_MIN:-20} > ${NEAT_CI_BUDGET_MIN:-85})); then
+      echo "== aarch64 CI subset: SKIPPED, ${elapsed_min} min used of the ${NEAT_CI_BUDGET_MIN:-85}-min budget"
+    else
+      echo "== aarch64: cross build of the tract-free crates, their tests under qemu-user, lockstep CAN log against x86_64 (${elapsed_min} min used)"
+      tests/arm/run.sh
+    fi ;;
 esac
 
 # The arm64 vcan guest (VM_ARCH=arm64 tests/vm/run.sh) on the aarch64 build:

@@ -136,6 +136,7 @@ impl CameraError {
     }
 }
 
+#[cfg(feature = "v4l2")]
 impl From<CameraError> for neat_perception::PerceptionError {
     fn from(e: CameraError) -> Self {
         neat_perception::PerceptionError::Camera {

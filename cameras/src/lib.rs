@@ -11,20 +11,31 @@
 //! - [`health`]: fault bits, counts, and the status the CAN message reports.
 //! - [`output`]: frames into V4L2 output nodes (vivid's loop-back in HIL).
 //! - [`list`]: devices, formats, sizes and rates for `neat-rt cameras list`.
+//!
+//! Without the default `v4l2` feature only [`config`], [`health`] and
+//! [`error`] are built (no V4L2 bindings, no tract): the runtime's control
+//! path and its status frame need no more.
 
 #![warn(missing_docs)]
 
+#[cfg(feature = "v4l2")]
 pub mod capture;
 pub mod config;
+#[cfg(feature = "v4l2")]
 pub mod convert;
 pub mod error;
 pub mod health;
+#[cfg(feature = "v4l2")]
 pub mod list;
+#[cfg(feature = "v4l2")]
 pub mod output;
+#[cfg(feature = "v4l2")]
 pub mod source;
 
 pub use config::{CamerasConfig, PixelFormat, CAMERAS};
 pub use error::CameraError;
 pub use health::{CamFaults, Health, SharedStatus, StatusSnapshot};
+#[cfg(feature = "v4l2")]
 pub use output::OutputNode;
+#[cfg(feature = "v4l2")]
 pub use source::{FrameSet, V4l2Source};

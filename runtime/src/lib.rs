@@ -45,6 +45,7 @@ pub mod gnss;
 pub mod gnss_task;
 pub mod link;
 pub mod lockstep;
+#[cfg(feature = "model")]
 pub mod model;
 pub mod notify;
 pub mod perception;
@@ -62,6 +63,7 @@ pub mod telemetry;
 pub use control::{ControlCore, ControlParams, TickInput};
 pub use faults::Faults;
 pub use lockstep::Lockstep;
+#[cfg(feature = "model")]
 pub use model::{ModelPerception, ScriptedOnFrames};
 pub use perception::{EgoState, Perceived, PerceptionResult, PerceptionSource, ScriptedPerception};
 pub use supervise::{PanicInjection, RuntimeError, Task};

@@ -9,14 +9,16 @@
 #   tests/arm/run.sh --all    also the parts named under "by hand" below
 #
 # CI subset, under qemu-user (TCG; -cpu and tract's kernel choice set per part):
-#   the cross build of the test targets it runs (the whole dependency tree)
+#   the cross build of the crates without tract: control, can, models, route,
+#   plant, and runtime without its `model` feature (no tract, no V4L2)
+#   the lockstep CAN log: byte-identical to x86_64
+#   control (its bit-exactness vectors included), can, models, route, plant,
+#   runtime: every test of those crates
+# By hand (--all): the whole workspace cross-built, and
 #   `neat-rt export` and `neat-rt infer` (a53 and generic NEON kernels) as
 #   processes; the ONNX files and the network outputs against x86_64
-#   the lockstep CAN log and `neat-rt control` output: byte-identical to x86_64
-#   control, can, models, plant, runtime: every test of those crates
-#   export/tests/golden.rs golden_factored on the generic NEON kernels
-# By hand (--all):
-#   golden_factored on a53, A55 and SVE2; golden_naive on generic and a53
+#   `neat-rt control` output: byte-identical to x86_64
+#   golden_factored on generic, a53, A55 and SVE2; golden_naive on generic and a53
 #   perception, export (other than golden), root tests that run no child
 #   process (infer_engine, vcan_lockstep_model on the virtual bus)
 # Not under qemu-user: the root tests that start `neat-rt` as a child process
@@ -106,39 +108,32 @@ in_family() {
 }
 
 # --- builds
-# One build of every test target; the test executables are then run under
+# One build of the test targets; the test executables are then run under
 # qemu-user directly (from their package's directory, as cargo does), so that
 # no part below rebuilds with another feature set.
-# The CI subset builds the test targets it runs (every test file of the
-# packages in CI_PACKAGES, export's golden, and one root test so that cargo
-# builds the neat-rt binary); the dependencies are the same either way:
-# `cargo test` resolves features with the dev-dependencies of the whole
-# workspace, so deploy/build-deb.sh and VM_ARCH=arm64 tests/vm/run.sh reuse
-# its dependencies. The binary is the one `cargo test` builds (not `cargo build`,
-# whose feature set differs and would rebuild half the dependencies).
-CI_PACKAGES=(neat-control neat-can neat-models neat-plant neat-runtime)
+# --all builds the whole workspace as `cargo test --workspace` does (so
+# deploy/build-deb.sh and VM_ARCH=arm64 tests/vm/run.sh reuse its
+# dependencies; the binary is the one `cargo test` builds, not `cargo build`,
+# whose feature set differs). The CI subset builds the tract-free crates: the
+# runtime without `model` in one invocation, the rest with their defaults in
+# another (a feature set per invocation).
+CORE_PACKAGES=(neat-control neat-can neat-models neat-route neat-plant)
+: >"$ARM_OUT/build.jsonl"
 if ((ALL)); then
-  build_targets=()
+  begin "cross build: workspace tests for $TRIPLE"
+  xcargo test --workspace --no-run --message-format=json-render-diagnostics >>"$ARM_OUT/build.jsonl"
+  end
+  ARM_BIN=$ARM_TARGET_DIR/$TRIPLE/debug/neat-rt
+  file "$ARM_BIN" | grep -q 'ARM aarch64' || { echo "not an aarch64 binary: $ARM_BIN" >&2; exit 1; }
 else
-  mapfile -t build_targets < <(cargo metadata --format-version 1 --no-deps --locked |
-    python3 -c '
-import json, sys
-pkgs = set(sys.argv[1:])
-out = ["--lib", "--test", "golden", "--test", "cross_arch"]
-for p in json.load(sys.stdin)["packages"]:
-    if p["name"] in pkgs:
-        for t in p["targets"]:
-            if "test" in t["kind"]:
-                out += ["--test", t["name"]]
-print("\n".join(out))
-' "${CI_PACKAGES[@]}")
+  begin "cross build: ${CORE_PACKAGES[*]} and neat-runtime (no model) tests for $TRIPLE"
+  pkg_args=()
+  for p in "${CORE_PACKAGES[@]}"; do pkg_args+=(-p "$p"); done
+  xcargo test --no-run "${pkg_args[@]}" --message-format=json-render-diagnostics >>"$ARM_OUT/build.jsonl"
+  xcargo test --no-run -p neat-runtime --no-default-features --message-format=json-render-diagnostics \
+    >>"$ARM_OUT/build.jsonl"
+  end
 fi
-begin "cross build: ${build_targets[*]:-workspace} tests for $TRIPLE"
-xcargo test --workspace --no-run "${build_targets[@]}" --message-format=json-render-diagnostics \
-  >"$ARM_OUT/build.jsonl"
-end
-ARM_BIN=$ARM_TARGET_DIR/$TRIPLE/debug/neat-rt
-file "$ARM_BIN" | grep -q 'ARM aarch64' || { echo "not an aarch64 binary: $ARM_BIN" >&2; exit 1; }
 # "package:target:kind<TAB>directory<TAB>executable" of every test executable.
 python3 - "$ARM_OUT/build.jsonl" >"$ARM_OUT/tests.tsv" <<'PY'
 import json, os, sys
@@ -186,17 +181,53 @@ qemu_packages() {
   done
 }
 
-begin "host build: neat-rt and the comparison tests (x86_64)"
+begin "host build: the comparison tests and neat-rt (x86_64)"
 # `cargo test` builds the neat-rt binary for the root package's tests, with
 # the feature set of `cargo test --workspace` (nothing new after it in CI).
 cargo test --workspace --locked --no-run --test cross_arch --test lockstep_log 2>/dev/null
 end
 X86_BIN=target/debug/neat-rt
+CMP=$ARM_OUT/compare
+rm -rf "$CMP" && mkdir -p "$CMP"
+
+# --- the lockstep stack: scripted drive, every frame on the bus, both arches
+begin "compare: lockstep CAN log"
+NEAT_LOCKSTEP_LOG=$CMP/lockstep-x86_64.log cargo test --workspace --locked --test lockstep_log -q >/dev/null
+NEAT_LOCKSTEP_LOG=$CMP/lockstep-aarch64.log qemu_test generic neat-runtime:lockstep_log:test -q >/dev/null
+status=0
+# same_bytes NAME EXT: the x86_64 and aarch64 files of NAME are identical.
+same_bytes() {
+  local name=$1 ext=$2 a b
+  a=$(sha256sum <"$CMP/$name-x86_64.$ext" | cut -d' ' -f1)
+  b=$(sha256sum <"$CMP/$name-aarch64.$ext" | cut -d' ' -f1)
+  printf '%s-x86_64.%s  %s\n%s-aarch64.%s %s\n' "$name" "$ext" "$a" "$name" "$ext" "$b" | tee -a "$CMP/hashes.txt"
+  if [[ "$a" != "$b" ]]; then
+    echo "$name: x86_64 and aarch64 differ" >&2
+    diff <(head -c 200000 "$CMP/$name-x86_64.$ext") <(head -c 200000 "$CMP/$name-aarch64.$ext") | head -5 >&2 || true
+    status=1
+  fi
+}
+same_bytes lockstep log
+((status == 0)) && echo "lockstep CAN log ($(wc -l <"$CMP/lockstep-x86_64.log") lines): byte-identical on x86_64 and aarch64"
+end
+
+# --- tests under qemu-user
+begin "qemu: control, can, models, route, plant tests"
+qemu_packages generic "${CORE_PACKAGES[@]}"
+end
+
+begin "qemu: runtime tests (unit, lockstep, faults, realtime, alloc)"
+qemu_packages generic neat-runtime
+end
+
+if ((!ALL)); then
+  echo "== arm: timings"
+  cat "$TIMINGS"
+  exit $status
+fi
 
 # --- neat-rt as a process, and the comparison with x86_64
 begin "qemu: neat-rt export + infer as processes; x86_64 the same"
-CMP=$ARM_OUT/compare
-rm -rf "$CMP" && mkdir -p "$CMP"
 # The golden fixture's inputs (tests/fixtures/inputs.json).
 mapfile -t fixture < <(python3 - <<'PY'
 import json
@@ -224,7 +255,7 @@ done
 "$X86_BIN" infer --model "$CMP/model-x86_64" "${infer_args[@]}" >"$CMP/infer-x86_64.json"
 end
 
-begin "compare: network outputs, lockstep CAN log, control law"
+begin "compare: network outputs, control law"
 # Both exports are the same bytes (the exporter is deterministic across hosts).
 (cd "$CMP/model-x86_64" && sha256sum -- *.onnx) >"$CMP/model-x86_64.sha256"
 (cd "$CMP/model-aarch64" && sha256sum -- *.onnx) >"$CMP/model-aarch64.sha256"
@@ -239,9 +270,6 @@ NEAT_CROSS_DIR=$CMP cargo test --workspace --locked --test cross_arch -- --ignor
   tee "$CMP/report.txt" | grep -vE '^ *(Compiling|Finished|Running)'
 grep -q 'test result: ok. 1 passed' "$CMP/report.txt"
 
-# The lockstep stack: scripted drive, every frame on the bus, both arches.
-NEAT_LOCKSTEP_LOG=$CMP/lockstep-x86_64.log cargo test --workspace --locked --test lockstep_log -q >/dev/null
-NEAT_LOCKSTEP_LOG=$CMP/lockstep-aarch64.log qemu_test generic neat-runtime:lockstep_log:test -q >/dev/null
 # The fixed-point control law over the inputs of its bit-exactness vectors,
 # one controller state for the whole file.
 python3 - control/tests/data/control_vectors.jsonl >"$CMP/control-steps.jsonl" <<'PY'
@@ -252,27 +280,8 @@ for line in open(sys.argv[1]):
 PY
 "$X86_BIN" control --input "$CMP/control-steps.jsonl" --raw >"$CMP/control-x86_64.jsonl"
 in_family generic "${QEMU[@]}" "$ARM_BIN" control --input "$CMP/control-steps.jsonl" --raw >"$CMP/control-aarch64.jsonl"
-status=0
-for what in lockstep:log control:jsonl; do
-  name=${what%%:*} ext=${what#*:}
-  a=$(sha256sum <"$CMP/$name-x86_64.$ext" | cut -d' ' -f1)
-  b=$(sha256sum <"$CMP/$name-aarch64.$ext" | cut -d' ' -f1)
-  printf '%s-x86_64.%s  %s\n%s-aarch64.%s %s\n' "$name" "$ext" "$a" "$name" "$ext" "$b" | tee -a "$CMP/hashes.txt"
-  if [[ "$a" != "$b" ]]; then
-    echo "$name: x86_64 and aarch64 differ" >&2
-    diff <(head -c 200000 "$CMP/$name-x86_64.$ext") <(head -c 200000 "$CMP/$name-aarch64.$ext") | head -5 >&2 || true
-    status=1
-  fi
-done
-((status == 0)) && echo "lockstep CAN log ($(wc -l <"$CMP/lockstep-x86_64.log") lines) and control law output: byte-identical on x86_64 and aarch64"
-end
-# --- tests under qemu-user
-begin "qemu: control, can, models, plant tests"
-qemu_packages generic neat-control neat-can neat-models neat-plant
-end
-
-begin "qemu: runtime tests (unit, lockstep, faults, realtime, alloc)"
-qemu_packages generic neat-runtime
+same_bytes control jsonl
+((status == 0)) && echo "control law output: byte-identical on x86_64 and aarch64"
 end
 
 golden() {
@@ -284,20 +293,18 @@ golden() {
   end
 }
 golden generic golden_factored
-if ((ALL)); then
-  golden a53 golden_factored
-  golden generic golden_naive
-  golden a53 golden_naive
-  golden a55 golden_factored
-  golden sve golden_factored
-  begin "qemu: perception and export tests (all)"
-  qemu_packages generic neat-perception neat-export
-  end
-  begin "qemu: root tests without child processes"
-  qemu_test generic neat-rt:infer_engine:test
-  qemu_test generic neat-rt:vcan_lockstep_model:test
-  end
-fi
+golden a53 golden_factored
+golden generic golden_naive
+golden a53 golden_naive
+golden a55 golden_factored
+golden sve golden_factored
+begin "qemu: perception and export tests (all)"
+qemu_packages generic neat-perception neat-export
+end
+begin "qemu: root tests without child processes"
+qemu_test generic neat-rt:infer_engine:test
+qemu_test generic neat-rt:vcan_lockstep_model:test
+end
 
 echo "== arm: timings"
 cat "$TIMINGS"
