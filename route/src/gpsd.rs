@@ -1,8 +1,11 @@
 //! Reports of gpsd's JSON protocol (one JSON object a line, `class` names
 //! the report): TPV (time, position, velocity) and ATT (attitude). Parsing
-//! only; the connection lives with the runtime's GNSS task.
+//! only; the connection lives with the runtime's GNSS task. A TPV, ATT or
+//! SKY report is parsed without allocating (its strings are borrowed from
+//! the line).
 
 use serde::Deserialize;
+use std::borrow::Cow;
 use std::time::SystemTime;
 
 /// The request that makes gpsd stream JSON reports.
@@ -59,12 +62,14 @@ pub enum GpsdError {
 }
 
 #[derive(Deserialize)]
-struct Raw {
-    class: String,
+struct Raw<'a> {
+    #[serde(borrow)]
+    class: Cow<'a, str>,
     #[serde(default)]
     mode: Option<u8>,
-    #[serde(default)]
-    time: Option<String>,
+    // RFC 3339 has nothing to escape: borrowed (an escaped time is a JSON error).
+    #[serde(default, borrow)]
+    time: Option<&'a str>,
     #[serde(default)]
     lat: Option<f64>,
     #[serde(default)]
@@ -75,16 +80,47 @@ struct Raw {
     speed: Option<f64>,
     #[serde(default)]
     heading: Option<f64>,
+    /// SKY's satellite list, skipped element by element.
+    #[serde(default)]
+    #[allow(dead_code)]
+    satellites: Option<SkipSeq>,
+}
+
+/// A JSON array read and dropped one element at a time. serde_json skips an
+/// unknown value with a nesting stack that allocates from the second level
+/// on (an array of objects); this keeps each skipped element at one level.
+struct SkipSeq;
+
+impl<'de> Deserialize<'de> for SkipSeq {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = SkipSeq;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an array")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<SkipSeq, A::Error> {
+                while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {}
+                Ok(SkipSeq)
+            }
+        }
+        d.deserialize_seq(V)
+    }
 }
 
 /// Parses one report line. Non-finite numbers are dropped (as absent).
 pub fn parse_report(line: &str) -> Result<Report, GpsdError> {
     let raw: Raw = serde_json::from_str(line).map_err(|e| GpsdError::Json(e.to_string()))?;
     let finite = |v: Option<f64>| v.filter(|x| x.is_finite());
-    Ok(match raw.class.as_str() {
+    Ok(match raw.class.as_ref() {
         "TPV" => {
             let time = match raw.time {
-                Some(t) => Some(humantime::parse_rfc3339_weak(&t).map_err(|_| GpsdError::Time(t))?),
+                Some(t) => {
+                    Some(humantime::parse_rfc3339_weak(t).map_err(|_| GpsdError::Time(t.into()))?)
+                }
                 None => None,
             };
             Report::Tpv(Tpv {

@@ -119,11 +119,12 @@ impl RoutePlanner {
     }
 
     /// Distance from `pos` to the route ahead, m: the nearest point on the
-    /// segments from the last reached waypoint onwards, within the planner's
-    /// look-ahead (`max_distance`). A single remaining waypoint is measured
-    /// directly.
+    /// segments from the one leading to the last reached waypoint onwards
+    /// (a waypoint counts as reached up to `min_distance` before the vehicle
+    /// gets there), within the planner's look-ahead (`max_distance`). A
+    /// route of one waypoint is measured directly.
     pub fn distance_to_route_m(&self, pos: LocalPoint) -> f64 {
-        let live = self.remaining();
+        let live = &self.route[self.head.saturating_sub(1)..];
         if live.len() == 1 {
             return dist(pos, live[0]);
         }
@@ -182,6 +183,14 @@ mod tests {
         let p = RoutePlanner::official(&route).unwrap();
         assert!((p.distance_to_route_m([50.0, 7.0]) - 7.0).abs() < 1e-6);
         assert!((p.distance_to_route_m([-3.0, 4.0]) - 5.0).abs() < 1e-6);
+        // A waypoint reached before the vehicle is there: the vehicle, 0.5 m
+        // beside the route, is on the segment leading to it.
+        let route = line(&[[0.0, 0.0], [8.0, 0.0], [16.0, 0.0], [24.0, 0.0]]);
+        let mut p = RoutePlanner::official(&route).unwrap();
+        p.run_step([4.5, 0.5]);
+        assert_eq!(p.dropped(), 1);
+        let d = p.distance_to_route_m([4.5, 0.5]);
+        assert!((d - 0.5).abs() < 1e-6, "{d}");
     }
 
     #[test]

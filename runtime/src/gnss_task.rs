@@ -13,7 +13,7 @@ use crate::cell::Publisher;
 use crate::gnss::GnssFix;
 use crate::rt::monotonic_ns;
 use neat_route::gpsd::{parse_report, Report, MAX_GPSD_LINE_BYTES, WATCH_REQUEST};
-use neat_route::{target_point, GeoPoint, RoutePlanner};
+use neat_route::{target_point, GeoPoint, LocalPoint, RoutePlanner};
 use std::io::{Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -57,14 +57,38 @@ pub struct GnssTask<'a> {
     pub done: &'a AtomicBool,
 }
 
-/// Turns reports into fixes (the planner and the last heading).
+/// The last TPV with a position: what a later heading re-plans.
+#[derive(Clone, Copy)]
+struct LastPosition {
+    pos: LocalPoint,
+    next: LocalPoint,
+    read_ns: u64,
+    fix: GnssFix,
+}
+
+/// Turns reports into fixes: the planner, the newest heading and the newest
+/// position. gpsd reports one epoch's position (TPV) and heading (ATT, from
+/// a true-heading sentence such as HDT) as separate reports in the order
+/// the receiver's sentences came, so the target is planned from the newest
+/// of each: a TPV takes the newest heading, and an ATT after it re-plans
+/// that TPV's target with the new heading.
 struct Planning {
     planner: RoutePlanner,
     heading: Option<(f64, u64)>,
+    last: Option<LastPosition>,
     seq: u64,
 }
 
 impl Planning {
+    fn new(planner: RoutePlanner) -> Self {
+        Self {
+            planner,
+            heading: None,
+            last: None,
+            seq: 0,
+        }
+    }
+
     /// A fix from a TPV read at `read_ns` (monotonic) / `read_utc`.
     fn on_tpv(&mut self, t: &neat_route::gpsd::Tpv, read_ns: u64, read_utc: SystemTime) -> GnssFix {
         // The fix time in the monotonic clock: its UTC age when it reached us.
@@ -79,11 +103,8 @@ impl Planning {
             mode: t.mode,
             ..Default::default()
         };
-        let heading_deg = match self.heading {
-            Some((h, at)) if read_ns.saturating_sub(at) <= ATT_MAX_AGE_NS => Some(h),
-            _ => t.track_deg,
-        };
-        let (Some(lat), Some(lon), Some(h)) = (t.lat_deg, t.lon_deg, heading_deg) else {
+        self.last = None;
+        let (Some(lat), Some(lon)) = (t.lat_deg, t.lon_deg) else {
             return fix;
         };
         let geo = GeoPoint {
@@ -95,11 +116,106 @@ impl Planning {
         }
         let pos = geo.to_local();
         let next = self.planner.run_step(pos);
-        let tp = target_point(pos, h.to_radians(), next);
-        fix.target_m = [tp[0] as f32, tp[1] as f32];
         fix.off_route_m = self.planner.distance_to_route_m(pos) as f32;
-        fix.usable = fix.target_m.iter().all(|v| v.is_finite());
+        let heading_deg = match self.heading {
+            Some((h, at)) if read_ns.saturating_sub(at) <= ATT_MAX_AGE_NS => Some(h),
+            _ => t.track_deg,
+        };
+        if let Some(h) = heading_deg {
+            plan(&mut fix, pos, h, next);
+        }
+        self.last = Some(LastPosition {
+            pos,
+            next,
+            read_ns,
+            fix,
+        });
         fix
+    }
+
+    /// Takes an ATT heading read at `read_ns`; returns the last TPV's fix
+    /// re-planned with it (when that TPV is at most [`ATT_MAX_AGE_NS`] old).
+    fn on_heading(&mut self, heading_deg: f64, read_ns: u64) -> Option<GnssFix> {
+        self.heading = Some((heading_deg, read_ns));
+        let last = self.last.as_mut()?;
+        if read_ns.saturating_sub(last.read_ns) > ATT_MAX_AGE_NS {
+            return None;
+        }
+        self.seq += 1;
+        last.fix.seq = self.seq;
+        plan(&mut last.fix, last.pos, heading_deg, last.next);
+        Some(last.fix)
+    }
+}
+
+/// Plans `fix`'s target: waypoint `next` seen from `pos` with compass
+/// heading `heading_deg`.
+fn plan(fix: &mut GnssFix, pos: LocalPoint, heading_deg: f64, next: LocalPoint) {
+    let tp = target_point(pos, heading_deg.to_radians(), next);
+    fix.target_m = [tp[0] as f32, tp[1] as f32];
+    fix.usable = fix.target_m.iter().all(|v| v.is_finite());
+}
+
+/// The GNSS task's per-report path: bytes from gpsd in, fixes out. Lines
+/// are bounded ([`MAX_GPSD_LINE_BYTES`]), reports parsed and planned, every
+/// TPV (and every ATT that re-plans one) published. Allocates nothing per
+/// report once built (a bad line's error text aside, which is counted and
+/// dropped).
+pub struct GnssReports {
+    lines: LineReader,
+    planning: Planning,
+}
+
+impl GnssReports {
+    /// Reports planned on `planner`'s route.
+    pub fn new(planner: RoutePlanner) -> Self {
+        Self {
+            lines: LineReader::new(),
+            planning: Planning::new(planner),
+        }
+    }
+
+    /// Starts over on a new connection: forgets an unfinished line and the
+    /// last position (the route's progress is kept).
+    pub fn reset(&mut self) {
+        self.lines.reset();
+        self.planning.last = None;
+    }
+
+    /// Handles `data` read from gpsd at `read_ns` (monotonic) / `read_utc`.
+    pub fn feed(
+        &mut self,
+        data: &[u8],
+        read_ns: u64,
+        read_utc: SystemTime,
+        out: &mut Publisher<GnssFix>,
+        counters: &GnssCounters,
+    ) {
+        let planning = &mut self.planning;
+        self.lines.feed(data, &counters.long_lines, |line| {
+            let report = std::str::from_utf8(line)
+                .ok()
+                .map(|s| parse_report(s.trim_end_matches('\r')));
+            match report {
+                Some(Ok(Report::Tpv(t))) => {
+                    counters.tpv.fetch_add(1, Ordering::Relaxed);
+                    let fix = planning.on_tpv(&t, read_ns, read_utc);
+                    if fix.usable {
+                        counters.fixes.fetch_add(1, Ordering::Relaxed);
+                    }
+                    out.publish(fix);
+                }
+                Some(Ok(Report::Att(a))) => {
+                    if let Some(fix) = a.heading_deg.and_then(|h| planning.on_heading(h, read_ns)) {
+                        out.publish(fix);
+                    }
+                }
+                Some(Ok(Report::Other)) => {}
+                Some(Err(_)) | None => {
+                    counters.bad_lines.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        });
     }
 }
 
@@ -173,12 +289,7 @@ pub fn gnss_task(task: GnssTask<'_>) {
         counters,
         done,
     } = task;
-    let mut planning = Planning {
-        planner,
-        heading: None,
-        seq: 0,
-    };
-    let mut lines = LineReader::new();
+    let mut reports = GnssReports::new(planner);
     let mut chunk = [0u8; 4096];
     let mut warned = false;
     while !done.load(Ordering::SeqCst) {
@@ -204,7 +315,7 @@ pub fn gnss_task(task: GnssTask<'_>) {
                 continue;
             }
         };
-        lines.reset();
+        reports.reset();
         while !done.load(Ordering::SeqCst) {
             let n = match stream.read(&mut chunk) {
                 Ok(0) => break,
@@ -223,30 +334,7 @@ pub fn gnss_task(task: GnssTask<'_>) {
             };
             let read_ns = monotonic_ns();
             let read_utc = SystemTime::now();
-            lines.feed(&chunk[..n], &counters.long_lines, |line| {
-                let report = std::str::from_utf8(line)
-                    .ok()
-                    .map(|s| parse_report(s.trim_end_matches('\r')));
-                match report {
-                    Some(Ok(Report::Tpv(t))) => {
-                        counters.tpv.fetch_add(1, Ordering::Relaxed);
-                        let fix = planning.on_tpv(&t, read_ns, read_utc);
-                        if fix.usable {
-                            counters.fixes.fetch_add(1, Ordering::Relaxed);
-                        }
-                        out.publish(fix);
-                    }
-                    Some(Ok(Report::Att(a))) => {
-                        if let Some(h) = a.heading_deg {
-                            planning.heading = Some((h, read_ns));
-                        }
-                    }
-                    Some(Ok(Report::Other)) => {}
-                    Some(Err(_)) | None => {
-                        counters.bad_lines.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-            });
+            reports.feed(&chunk[..n], read_ns, read_utc, &mut out, counters);
         }
         if !done.load(Ordering::SeqCst) {
             counters.disconnects.fetch_add(1, Ordering::Relaxed);

@@ -34,8 +34,7 @@
 #   VM_MEM=4096M         guest memory (a full NEAT model needs >= 2 GiB)
 #   VM_SMP=2             guest CPUs (TCG runs them multi-threaded)
 #   VM_TIMEOUT=2700      seconds before the guest is killed (TCG is slow)
-#   VM_FILTER="vcan_ v4l2_"  test name prefixes (space- or `|`-separated; `gnss_`
-#                        runs the GNSS tests by hand, see tests/vm/README.md),
+#   VM_FILTER="vcan_ v4l2_ gnss_"  test name prefixes (space- or `|`-separated),
 #                        passed to every binary that has such tests
 #   VM_CARGO_ARGS="--workspace"  what to build (e.g. "-p neat-can")
 #   VM_WORK=target/vm    work folder; the kernel download is cached in it
@@ -58,8 +57,14 @@ VM_WORK=${VM_WORK:-$ROOT/target/vm$(if [[ $VM_ARCH == arm64 ]]; then echo -arm64
 ACCEL=${ACCEL:-auto}
 VM_MEM=${VM_MEM:-4096M}
 VM_TIMEOUT=${VM_TIMEOUT:-2700}
-VM_FILTER=${VM_FILTER:-vcan_ v4l2_}
+VM_FILTER=${VM_FILTER:-vcan_ v4l2_ gnss_}
 VM_FILTER=${VM_FILTER//|/ }
+# GNSS tests need gpsd in the guest, which only the x86_64 guest has.
+if [[ $VM_ARCH == arm64 && " $VM_FILTER " == *" gnss_"* ]]; then
+  echo "vm: warning: the arm64 guest has no gpsd: gnss_ tests not run"
+  VM_FILTER=$(echo "$VM_FILTER" | tr ' ' '\n' | grep -v '^gnss_' | paste -sd' ' || true)
+  [[ -n "$VM_FILTER" ]] || { echo "vm: error: no test prefix left in VM_FILTER" >&2; exit 2; }
+fi
 # One or more name prefixes: each is a libtest filter, together one regex.
 read -r -a FILTERS <<<"$VM_FILTER"
 FILTER_RE="($(IFS='|'; echo "${FILTERS[*]}"))"
