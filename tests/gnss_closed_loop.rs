@@ -35,7 +35,11 @@ enum Target {
     Can,
     /// Planned from GNSS on a route file with points every `spacing_m`;
     /// `att_first`: the heading report comes before the position report.
-    Gnss { spacing_m: f64, att_first: bool },
+    Gnss {
+        spacing_m: f64,
+        att_first: bool,
+        delay_ns: u64,
+    },
 }
 
 /// Degrees of an NMEA `ddmm.mmmmm` / `dddmm.mmmmm` field.
@@ -130,7 +134,13 @@ fn drive(target: Target, start_m: f64) -> Tracking {
             let points = neat_route::read_route_file(&p).expect("read route");
             let planner = RoutePlanner::official(&points).expect("planner");
             let (out, sub) = latest_cell(GnssFix::default());
-            Some((GnssReports::new(planner), out, sub, GnssCounters::default()))
+            Some((
+                GnssReports::new(planner),
+                out,
+                sub,
+                GnssCounters::default(),
+                std::collections::VecDeque::new(),
+            ))
         }
         Target::Can => None,
     };
@@ -178,8 +188,14 @@ fn drive(target: Target, start_m: f64) -> Tracking {
         {
             engaged_at = Some(t);
         }
-        if let (Some((reports, out, sub, counters)), Target::Gnss { att_first, .. }) =
-            (gnss.as_mut(), target)
+        if let (
+            Some((reports, out, sub, counters, delayed)),
+            Target::Gnss {
+                att_first,
+                delay_ns,
+                ..
+            },
+        ) = (gnss.as_mut(), target)
         {
             if (t - start_ns).is_multiple_of(FIX_NS) {
                 let utc = UNIX_EPOCH + Duration::from_nanos(t);
@@ -187,7 +203,11 @@ fn drive(target: Target, start_m: f64) -> Tracking {
                 neat_plant::nmea::write_fix(&mut burst, node.plant().state(), utc);
                 let lines = gpsd_reports(&burst, utc, att_first);
                 reports.feed(lines.as_bytes(), t, utc, out, counters);
-                core.set_gnss_fix(sub.latest());
+                delayed.push_back((t + delay_ns, sub.latest()));
+            }
+            while let Some((_, fix)) = delayed.front().filter(|(at, _)| *at <= t) {
+                core.set_gnss_fix(*fix);
+                delayed.pop_front();
             }
         }
         if (t - start_ns).is_multiple_of(TICK_NS) {
@@ -266,31 +286,37 @@ fn check_straight_tracking(what: &str, start_m: f64, o: &Tracking) {
 }
 
 /// The heading of an epoch reaches the planner with its position, whatever
-/// the order of gpsd's reports: the GNSS run holds the CAN-target run's
-/// bounds, and both orders drive the same.
+/// the order of gpsd's reports, and the GNSS run holds the CAN-target run's
+/// bounds: on a route file with a point every 8 m (the target 4 to 12 m
+/// ahead, where the CAN target is always 8 m ahead) with fixes on time, and
+/// on the route as the official agent gets it (points up to 50 m apart)
+/// also with fixes 200 ms late.
 #[test]
 fn gnss_target_holds_the_can_target_bounds() {
     let start_m = 0.5;
     let can = drive(Target::Can, start_m);
     check_straight_tracking("CAN target", start_m, &can);
-    let spacing_m = PlantConfig::default().target_ahead_m;
-    let gpsd_order = drive(
-        Target::Gnss {
-            spacing_m,
-            att_first: false,
-        },
-        start_m,
-    );
-    check_straight_tracking("GNSS target (TPV, then ATT)", start_m, &gpsd_order);
-    let att_first = drive(
-        Target::Gnss {
-            spacing_m,
-            att_first: true,
-        },
-        start_m,
-    );
+    let gnss = |spacing_m, att_first, delay_ms: u64| {
+        drive(
+            Target::Gnss {
+                spacing_m,
+                att_first,
+                delay_ns: delay_ms * MS,
+            },
+            start_m,
+        )
+    };
+    let dense = gnss(8.0, false, 0);
+    check_straight_tracking("GNSS target, a point every 8 m", start_m, &dense);
     assert_eq!(
-        gpsd_order, att_first,
+        dense,
+        gnss(8.0, true, 0),
         "the order of gpsd's position and heading reports changes the drive"
     );
+    let official = neat_plant::nmea::OFFICIAL_ROUTE_SPACING_M;
+    for delay_ms in [0, 200] {
+        let o = gnss(official, false, delay_ms);
+        let what = format!("GNSS target, points {official} m apart, fixes {delay_ms} ms late");
+        check_straight_tracking(&what, start_m, &o);
+    }
 }

@@ -542,7 +542,8 @@ const GNSS_FIX_PERIOD: Duration = Duration::from_millis(100);
 impl GnssBench {
     fn start(dir: &Path, route: &Route) -> Self {
         let route_file = dir.join("route.geojson");
-        let spacing_m = PlantConfig::default().target_ahead_m;
+        // The route as the official agent gets it (points up to 50 m apart).
+        let spacing_m = neat_plant::nmea::OFFICIAL_ROUTE_SPACING_M;
         std::fs::write(
             &route_file,
             neat_plant::nmea::route_geojson(route, spacing_m),

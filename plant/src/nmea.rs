@@ -20,6 +20,13 @@ pub const GEO_ORIGIN: GeoPoint = GeoPoint {
     lon_deg: 11.0,
 };
 
+/// Longest distance between the route points the official agent's planner
+/// is given, m: the CARLA leaderboard downsamples each route to a point at
+/// most this far from the last (`downsample_route(route, 50)`), besides the
+/// points where the road option changes. On a straight route the target
+/// point then lies between 4 m and this far ahead.
+pub const OFFICIAL_ROUTE_SPACING_M: f64 = 50.0;
+
 /// Metres per second in a knot.
 const MPS_PER_KNOT: f64 = 1852.0 / 3600.0;
 
