@@ -134,17 +134,19 @@ impl Planning {
     }
 
     /// Takes an ATT heading read at `read_ns`; returns the last TPV's fix
-    /// re-planned with it (when that TPV is at most [`ATT_MAX_AGE_NS`] old).
-    fn on_heading(&mut self, heading_deg: f64, read_ns: u64) -> Option<GnssFix> {
+    /// re-planned with it (when that TPV is at most [`ATT_MAX_AGE_NS`] old),
+    /// and whether that fix had no planned target before.
+    fn on_heading(&mut self, heading_deg: f64, read_ns: u64) -> Option<(GnssFix, bool)> {
         self.heading = Some((heading_deg, read_ns));
         let last = self.last.as_mut()?;
         if read_ns.saturating_sub(last.read_ns) > ATT_MAX_AGE_NS {
             return None;
         }
+        let was_usable = last.fix.usable;
         self.seq += 1;
         last.fix.seq = self.seq;
         plan(&mut last.fix, last.pos, heading_deg, last.next);
-        Some(last.fix)
+        Some((last.fix, last.fix.usable && !was_usable))
     }
 }
 
@@ -206,7 +208,12 @@ impl GnssReports {
                     out.publish(fix);
                 }
                 Some(Ok(Report::Att(a))) => {
-                    if let Some(fix) = a.heading_deg.and_then(|h| planning.on_heading(h, read_ns)) {
+                    if let Some((fix, planned_now)) =
+                        a.heading_deg.and_then(|h| planning.on_heading(h, read_ns))
+                    {
+                        if planned_now {
+                            counters.fixes.fetch_add(1, Ordering::Relaxed);
+                        }
                         out.publish(fix);
                     }
                 }
