@@ -2086,7 +2086,13 @@ fn gnss_closed_loop_straight_route() {
 
 /// The NMEA feed stops while driving: the last fix goes stale after
 /// `route.max_fix_age_ms` (1000 ms), a `route_timeout` safe stop. Detectable
-/// at the last fix's UTC time plus that age.
+/// at the last fix's UTC time plus that age. The last fix is the one the
+/// runtime got: gpsd may hold back the report of the feed's last epoch (it
+/// can close an epoch only when the next one starts), so it is read off the
+/// stale GNSS status frames (bus time minus the fix age they carry, the
+/// earliest of them: each lies at most the frame's send delay plus the age's
+/// 1 ms resolution after the fix), and the feed's last write is reported
+/// beside it.
 #[test]
 #[ignore = "needs vcan and gpsd: tests/vm/run.sh"]
 fn gnss_fault_lost_fix_stops() {
@@ -2108,12 +2114,28 @@ fn gnss_fault_lost_fix_stops() {
             );
         },
     );
-    let last_fix_us = o.gnss_last_fix_us;
-    assert!(last_fix_us > 0, "{name}: no fix was fed");
+    let fed_us = o.gnss_last_fix_us;
+    assert!(fed_us > 0, "{name}: no fix was fed");
+    let statuses = gnss_statuses(&o);
+    let got_us = statuses
+        .iter()
+        .filter(|(_, s)| s.fix_stale)
+        .map(|(t, s)| t - u64::from(s.fix_age_ms) * 1000)
+        .min()
+        .expect("a GNSS status frame naming the stale fix")
+        .saturating_sub(1000);
+    assert!(
+        got_us <= fed_us + 5000,
+        "{name}: the runtime's last fix {got_us} is later than the feed's last write {fed_us}"
+    );
+    report(&format!(
+        "{name}: the runtime's last fix {:.1} ms before the feed's last write",
+        (fed_us as f64 - got_us as f64) / 1e3
+    ));
     let age_us = neat_route::RouteConfig::default().max_fix_age_ms * 1000;
-    let detect = last_fix_us + age_us;
+    let detect = got_us + age_us;
     o.check_fault(name, detect, Faults::ROUTE_TIMEOUT);
-    let stale = gnss_statuses(&o)
+    let stale = statuses
         .into_iter()
         .find(|(t, s)| *t >= detect && s.fix_stale)
         .expect("a GNSS status frame naming the stale fix");
