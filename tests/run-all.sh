@@ -36,6 +36,12 @@ cargo fmt --all --check
 echo "== cargo clippy (warnings are errors)"
 cargo clippy --workspace --all-targets --locked -- -D warnings 2>&1
 
+# The safety core alone: the control law and the CAN contract built no_std
+# for thumbv7em-none-eabihf (own target dir), and its dependency tree free of
+# tract, tokio, serde_json, nalgebra and socketcan.
+echo "== safety core: no_std build for a microcontroller, dependency check (tests/core/run.sh)"
+tests/core/run.sh
+
 # The long RSS run (tests/recorder_rss.rs, ignored by default) costs little
 # CPU: build the tests once here, start it in the background, collect it at
 # the end. NEAT_RSS_MINUTES (default 30) sets its length; samples in

@@ -179,17 +179,17 @@ pub fn read_log_file(path: &Path) -> Result<Vec<LogRecord>, CanError> {
     open_log_file(path)?.collect()
 }
 
-/// Writes records as a candump log, atomically (temp file, then rename).
+/// Writes records as a candump log, atomically (temp file, then rename,
+/// through [`CandumpWriter`]).
 pub fn write_log_file(path: &Path, records: &[LogRecord]) -> Result<(), CanError> {
-    let mut text = String::new();
+    let mut w = CandumpWriter::create(path)?;
     for r in records {
-        text.push_str(&r.to_line()?);
-        text.push('\n');
+        if let Err(e) = w.write(r) {
+            w.abandon();
+            return Err(e);
+        }
     }
-    neat_models::manifest::write_atomic(path, text.as_bytes()).map_err(|e| CanError::LogIo {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })
+    w.finish()
 }
 
 /// Streams records into a candump log: lines go to a temp file next to the
@@ -234,16 +234,38 @@ impl CandumpWriter {
         writeln!(self.out, "{line}").map_err(|e| self.io(e))
     }
 
-    /// Flushes, syncs and renames the log into place.
+    /// Flushes, syncs and renames the log into place, then syncs the
+    /// folder so that the rename is durable. On failure the temp file is
+    /// removed.
     pub fn finish(self) -> Result<(), CanError> {
         let Self { out, tmp, path } = self;
         let io = |e: std::io::Error| CanError::LogIo {
             path: path.display().to_string(),
             reason: e.to_string(),
         };
-        let f = out.into_inner().map_err(|e| io(e.into_error()))?;
-        f.sync_all().map_err(io)?;
-        std::fs::rename(&tmp, &path).map_err(io)
+        let placed = out
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .and_then(|f| f.sync_all())
+            .and_then(|()| std::fs::rename(&tmp, &path));
+        if let Err(e) = placed {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(io(e));
+        }
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        std::fs::File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(io)
+    }
+
+    /// Drops the unfinished log and its temp file.
+    pub fn abandon(self) {
+        let Self { out, tmp, .. } = self;
+        drop(out);
+        let _ = std::fs::remove_file(&tmp);
     }
 }
 

@@ -1,23 +1,16 @@
-//! The NEAT CAN bus contract.
+//! The NEAT CAN bus: the contract and its transports.
 //!
-//! `can/neat.dbc` is the single source of truth; [`spec`] mirrors it as
-//! constant tables (checked against the DBC by `tests/dbc_contract.rs`).
+//! The contract (`can/neat.dbc` mirrored as constant tables, codec, E2E
+//! protection, CRC, frame types, input limits) is the I/O-free, `no_std`
+//! crate `neat-can-contract`, re-exported here module by module, so
+//! `neat_can::spec`, `neat_can::codec`, `neat_can::e2e` and the rest name
+//! the same items. Its constant tables are checked against the DBC by
+//! `tests/dbc_contract.rs`; the message table is on the contract crate's
+//! front page.
 //!
-//! | ID | message | sender | cycle | content |
-//! |---|---|---|---|---|
-//! | 0x0A0 | `NEAT_DriverHeartbeat` | VEHICLE | 20 ms | engage request, brake/steering/accelerator override |
-//! | 0x0B0 | `NEAT_VehicleSpeed` | VEHICLE | 20 ms | speed m/s, yaw rate rad/s |
-//! | 0x120 | `NEAT_Actuation` | NEAT | 50 ms | steer, throttle, brake, runtime state |
-//! | 0x200 | `NEAT_RouteTarget` | VEHICLE | 100 ms | target point x, y m (NEAT ego frame) |
-//! | 0x310 | `NEAT_RuntimeStatus` | NEAT | 100 ms | state, fault bits, deadline misses, log degraded, perception age/latency |
-//! | 0x320 | `NEAT_CameraStatus` | NEAT | 100 ms | per-camera fault bits, frame-set skew, dropped buffers (V4L2 cameras only) |
-//! | 0x330 | `NEAT_GnssStatus` | NEAT | 100 ms (only with `route.source = "gnss"`) | fix mode, fix age ms, distance to route m, no fix / stale / off route |
-//!
-//! Every message carries an E2E CRC (byte 0) and a 4-bit alive counter
-//! (byte 1, low nibble): [`e2e`]. Encoding, decoding and E2E checks
-//! ([`codec`], [`e2e`]) are allocation-free and never format, for the control
-//! tick. Transports: [`bus::VirtualBus`] (in-process), [`socketcan_bus`]
-//! (Linux SocketCAN on tokio), and candump logs ([`candump`]).
+//! This crate adds the transports: [`bus::VirtualBus`] (in-process),
+//! [`socketcan_bus`] (Linux SocketCAN on tokio), and candump logs
+//! ([`candump`]).
 //!
 //! ```
 //! use neat_can::codec::{decode, encode, VehicleSpeed};
@@ -35,26 +28,15 @@
 #![warn(missing_docs)]
 
 pub mod bus;
-pub mod camera_status;
 pub mod candump;
-pub mod codec;
-pub mod crc;
-pub mod e2e;
-pub mod error;
-pub mod frame;
-mod gnss_status;
 pub mod socketcan_bus;
-pub mod spec;
+
+pub use neat_can_contract::{camera_status, codec, crc, e2e, error, frame, spec};
 
 pub use bus::{CanRx, CanTx, VirtualBus, VirtualRx, VirtualTx};
-pub use camera_status::CameraStatus;
-pub use codec::{
-    decode, decode_any, encode, Actuation, AnyMessage, DriverHeartbeat, GnssStatus, Message,
-    RouteTarget, RuntimeState, RuntimeStatus, SignalValues, VehicleSpeed,
+pub use neat_can_contract::{
+    decode, decode_any, encode, Actuation, AnyMessage, BusErrorFrame, CameraStatus, CanError,
+    CanFrame, CanId, CheckStatus, DriverHeartbeat, E2eConfig, E2eCounters, E2eReceiver, E2eSender,
+    FaultCause, GnssStatus, Health, IdFilter, Inbox, Message, MessageSpec, Node, RouteTarget,
+    RuntimeState, RuntimeStatus, RxEvent, SignalSpec, SignalValues, VehicleSpeed, MESSAGES,
 };
-pub use e2e::{
-    CheckStatus, E2eConfig, E2eCounters, E2eReceiver, E2eSender, FaultCause, Health, Inbox,
-};
-pub use error::CanError;
-pub use frame::{BusErrorFrame, CanFrame, CanId, IdFilter, RxEvent};
-pub use spec::{MessageSpec, Node, SignalSpec, MESSAGES};

@@ -6,7 +6,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use neat_control::{ControlInput, ControllerOptions, NeatController};
-use neat_models::{ControllerConfig, Waypoints};
+use neat_control::{ControllerConfig, Waypoints};
 use std::hint::black_box;
 
 /// Realistic inputs: curving 4-waypoint plans, varied speed and targets.

@@ -11,8 +11,8 @@
 //! Regenerate only when the arithmetic is changed on purpose, and say so in
 //! the commit.
 
+use neat_control::ControllerConfig;
 use neat_control::{ControlInput, ControlOutput, ControllerOptions, NeatController};
-use neat_models::ControllerConfig;
 use serde_json::json;
 
 /// Deterministic generator (SplitMix64), so the file is reproducible.
@@ -170,7 +170,6 @@ fn main() {
     if let Some(dir) = std::path::Path::new(&path).parent() {
         std::fs::create_dir_all(dir).expect("create output folder");
     }
-    neat_models::manifest::write_atomic(std::path::Path::new(&path), text.as_bytes())
-        .expect("write vector file");
+    std::fs::write(&path, text.as_bytes()).expect("write vector file");
     eprintln!("wrote {} lines to {path}", text.lines().count());
 }

@@ -41,9 +41,9 @@
 //! the Q16 values; they can differ from a float implementation only for
 //! inputs within the above bounds of a threshold.
 
+use crate::config::{ControllerConfig, MAX_PRED_LEN};
 use crate::fx::{self, Conv, Q16};
 use crate::pid::{PidConfigIssue, PidController, PidOptions};
-use neat_models::{ControllerConfig, MAX_PRED_LEN};
 
 /// Coordinate axis of a 2-D input, for error messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -167,7 +167,7 @@ impl ControllerOptions {
 #[derive(Debug, Clone, Copy)]
 pub struct ControlInput<'a> {
     /// Future waypoints (`plan` output after `seq_len`), 2..=8 points.
-    /// `neat_models::Waypoints` derefs to this slice.
+    /// [`crate::Waypoints`] derefs to this slice.
     pub waypoints_m: &'a [[f32; 2]],
     /// Measured vehicle speed, m/s.
     pub speed_mps: f32,
@@ -290,8 +290,9 @@ fn fine_const(
     let q16 = law_const(field, v, issue);
     if matches!(fx::conv_f32(v), Conv::Exact(_)) {
         // Construction time only. f32 -> f64 and the power-of-two scaling are
-        // exact; |v| < 2^15 and frac_bits <= 40 fit i64.
-        (v as f64 * (1u64 << frac_bits) as f64).round() as i64
+        // exact; |v| < 2^15 and frac_bits <= 40 fit i64. Rounding half away
+        // from zero is exact, so `libm::round` equals `f64::round`.
+        libm::round(v as f64 * (1u64 << frac_bits) as f64) as i64
     } else {
         q16 << (frac_bits - 16)
     }

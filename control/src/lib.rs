@@ -7,6 +7,11 @@
 //! - [`pid`]: [`PidController`], official semantics plus optional output
 //!   clamp with anti-windup and integrator freeze (off by default).
 //! - [`law`]: [`NeatController`], the control law on [`ControlInput`]s.
+//! - [`config`]: the law's constants ([`ControllerConfig`], [`PidGains`])
+//!   and [`MAX_PRED_LEN`]; `serde` support behind the `serde` feature.
+//!
+//! The crate is `no_std` and uses no heap: it builds for microcontrollers
+//! (CI builds it for `thumbv7em-none-eabihf`).
 //!
 //! Bad input: a NaN or infinite input is refused with a
 //! [`ControlError::NonFinite`] naming the field (the state is untouched);
@@ -15,7 +20,7 @@
 //!
 //! ```
 //! use neat_control::{ControlInput, ControllerOptions, NeatController};
-//! let cfg = neat_models::ControllerConfig::default();
+//! let cfg = neat_control::ControllerConfig::default();
 //! let mut ctl = NeatController::new(&cfg, ControllerOptions::default());
 //! // Standing still, waypoints straight ahead (y forward negative), 2 m apart.
 //! let waypoints = [[0.0, -2.0], [0.0, -4.0]];
@@ -29,13 +34,16 @@
 //! assert!(ctl.step(&bad).is_err());
 //! ```
 
+#![cfg_attr(not(test), no_std)]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod config;
 pub mod fx;
 pub mod law;
 pub mod pid;
 
+pub use config::{ControllerConfig, PidGains, Waypoints, MAX_PRED_LEN};
 pub use fx::Q16;
 pub use law::{
     Axis, ControlError, ControlFlags, ControlInput, ControlMetadata, ControlOutput, ControlRaw,

@@ -13,8 +13,8 @@
 //! and errors: `<= 0.5 LSB * (1 + |ki|) ≈ 7.6e-6 * (1 + |ki|)`; the gains
 //! themselves are quantised to Q16 (e.g. `0.3 -> 0.300003`).
 
+use crate::config::PidGains;
 use crate::fx::{self, Conv, Q16};
-use neat_models::PidGains;
 
 /// Largest error window supported (fixed capacity, no allocation).
 pub const MAX_WINDOW: usize = 256;

@@ -2,8 +2,8 @@
 //! Q16 integers, written by `examples/gen_control_vectors.rs`; the command is
 //! in that file) and requires every raw value and flag to match exactly.
 
+use neat_control::ControllerConfig;
 use neat_control::{ControlInput, ControllerOptions, NeatController};
-use neat_models::ControllerConfig;
 use serde::Deserialize;
 
 const VECTORS: &str = include_str!("data/control_vectors.jsonl");

@@ -25,7 +25,7 @@ mod common;
 
 use common::{away_from_thresholds, FloatLaw};
 use neat_control::{ControlInput, ControllerOptions, NeatController};
-use neat_models::{ControllerConfig, PidGains};
+use neat_control::{ControllerConfig, PidGains};
 use proptest::prelude::*;
 use std::sync::atomic::{AtomicU64, Ordering};
 

@@ -5,7 +5,7 @@
 //! counted, so the test harness's own threads cannot disturb the result.
 
 use neat_control::{ControlInput, ControllerOptions, NeatController};
-use neat_models::{ControllerConfig, Waypoints};
+use neat_control::{ControllerConfig, Waypoints};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 

@@ -7,13 +7,12 @@ use crate::bev::{bev_px_to_ego_m, BevPointPx};
 use crate::grid::Query;
 use crate::NeatConfig;
 
-/// Upper bound on `seq_len + pred_len`, so waypoints fit fixed-capacity storage.
-pub const MAX_PRED_LEN: usize = 8;
+/// The waypoint bound and the fixed-capacity waypoint storage are the
+/// control law's ([`neat_control::MAX_PRED_LEN`]): every decoded plan fits
+/// its input.
+pub use neat_control::{Waypoints, MAX_PRED_LEN};
 /// Upper bound on time steps of the plan grid.
 pub const MAX_TOT_LEN: usize = MAX_PRED_LEN + 4;
-
-/// Future waypoints `[x, y]` in metres, ego frame (official `plan` convention).
-pub type Waypoints = heapless::Vec<[f32; 2], MAX_PRED_LEN>;
 
 /// Errors from decoding network outputs.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -5,7 +5,10 @@
 //! the official query grids ([`grid`]), the decoding of network outputs into
 //! waypoints and a red-light count ([`decode`]), the ONNX input/output contract
 //! ([`contract`]), the manifest written next to exported graphs ([`manifest`])
-//! and the plausibility limits of the physical inputs ([`limits`]).
+//! and the plausibility limits of the physical inputs ([`limits`], the bus
+//! contract's `neat_can_contract::limits`). The controller constants
+//! ([`ControllerConfig`], [`PidGains`]) and [`MAX_PRED_LEN`] belong to the
+//! control law (`neat-control`) and are re-exported here.
 //!
 //! ```
 //! use neat_models::NeatConfig;
@@ -25,8 +28,9 @@ pub mod config;
 pub mod contract;
 pub mod decode;
 pub mod grid;
-pub mod limits;
 pub mod manifest;
+
+pub use neat_can_contract::limits;
 
 pub use config::{ConfigError, ControllerConfig, NeatConfig, PidGains};
 pub use contract::{ModelContract, TensorSpec};

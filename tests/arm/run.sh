@@ -268,7 +268,7 @@ done
 end
 # --- tests under qemu-user
 begin "qemu: control, can, models, plant tests"
-qemu_packages generic neat-control neat-can neat-models neat-plant
+qemu_packages generic neat-control neat-can-contract neat-can neat-models neat-plant
 end
 
 begin "qemu: runtime tests (unit, lockstep, faults, realtime, alloc)"

@@ -5,7 +5,7 @@
 
 #![allow(dead_code)]
 
-use neat_models::ControllerConfig;
+use neat_control::ControllerConfig;
 use std::collections::VecDeque;
 
 /// Official `PIDController`: window of `n` zeros, mean integral, last difference.

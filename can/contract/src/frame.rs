@@ -49,9 +49,9 @@ impl CanId {
     }
 }
 
-impl std::fmt::Display for CanId {
+impl core::fmt::Display for CanId {
     /// candump spelling: 3 hex digits standard, 8 hex digits extended.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             CanId::Standard(v) => write!(f, "{v:03X}"),
             CanId::Extended(v) => write!(f, "{v:08X}"),
@@ -91,9 +91,9 @@ impl CanFrame {
     }
 }
 
-impl std::fmt::Display for CanFrame {
+impl core::fmt::Display for CanFrame {
     /// candump/cansend spelling `ID#DATA`.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(f, "{}#", self.id)?;
         for b in self.payload() {
             write!(f, "{b:02X}")?;
@@ -190,8 +190,8 @@ impl BusErrorFrame {
     }
 }
 
-impl std::fmt::Display for BusErrorFrame {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl core::fmt::Display for BusErrorFrame {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         const NAMES: [&str; 10] = [
             "tx-timeout",
             "lost-arbitration",

@@ -3,7 +3,8 @@
 //! Every variant that can arise on the control path (codec, E2E checks, bus
 //! events) carries only `Copy` data (`&'static str` names and numbers), so
 //! creating it neither allocates nor formats. Variants holding a `String`
-//! only come from tooling paths (log files, name look-ups, opening a socket).
+//! or an `std::io::ErrorKind` only come from tooling and transport paths (log
+//! files, name look-ups, sockets); they exist with the `std` feature.
 
 use crate::frame::{BusErrorFrame, CanId};
 
@@ -143,6 +144,7 @@ pub enum CanError {
         lost: u64,
     },
     /// Another I/O failure on the socket.
+    #[cfg(feature = "std")]
     #[error("CAN socket {op}: {kind}")]
     Io {
         /// What was being done (`"read"`, `"write"`, `"open"`).
@@ -151,6 +153,7 @@ pub enum CanError {
         kind: std::io::ErrorKind,
     },
     /// Opening an interface failed (tooling path, allocates).
+    #[cfg(feature = "std")]
     #[error("cannot open CAN interface {iface}: {reason}")]
     Open {
         /// Interface name.
@@ -159,6 +162,7 @@ pub enum CanError {
         reason: String,
     },
     /// A line of a candump log did not parse (tooling path, allocates).
+    #[cfg(feature = "std")]
     #[error("candump log line {line}: {reason}")]
     LogParse {
         /// 1-based line number.
@@ -167,6 +171,7 @@ pub enum CanError {
         reason: String,
     },
     /// Reading or writing a log file failed (tooling path, allocates).
+    #[cfg(feature = "std")]
     #[error("candump log {path}: {reason}")]
     LogIo {
         /// The file.
@@ -175,9 +180,11 @@ pub enum CanError {
         reason: String,
     },
     /// No message of that name in the DBC (tooling path, allocates).
+    #[cfg(feature = "std")]
     #[error("no message named `{0}` in the DBC")]
     UnknownMessage(String),
     /// No signal of that name in the message (tooling path, allocates).
+    #[cfg(feature = "std")]
     #[error("message {message} has no signal named `{signal}`")]
     UnknownSignal {
         /// Message name.

@@ -2,19 +2,19 @@
 //!
 //! The DBC file is the single source of truth; these tables exist so that the
 //! control path can encode and decode without parsing text or allocating. The
-//! test `tests/dbc_contract.rs` parses the DBC with the `can-dbc` crate and
+//! test `can/tests/dbc_contract.rs` parses the DBC with the `can-dbc` crate and
 //! proves every message and signal here matches it (ID, DLC, sender, cycle
 //! time, send type, data ID, start bit, length, byte order, signedness,
 //! scale, offset, range, unit, value tables), so the two cannot drift apart.
 //! The physical ranges of speed, yaw rate and route target are the shared
-//! plausibility limits of `neat_models::limits`, so that test also proves
+//! plausibility limits of [`crate::limits`], so that test also proves
 //! those limits equal the DBC.
 
+use crate::limits::{MAX_SPEED_MPS, MAX_TARGET_M, MAX_YAW_RATE_RADPS, MIN_SPEED_MPS};
 use crate::{frame::CanId, CanError};
-use neat_models::limits::{MAX_SPEED_MPS, MAX_TARGET_M, MAX_YAW_RATE_RADPS, MIN_SPEED_MPS};
 
 /// The DBC text, embedded so tools can print or re-parse it.
-pub const DBC_TEXT: &str = include_str!("../neat.dbc");
+pub const DBC_TEXT: &str = include_str!("../../neat.dbc");
 
 /// A node of the DBC (`BU_`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -169,7 +169,7 @@ impl SignalSpec {
     /// Physical to raw, range-checked against the DBC range.
     pub fn to_raw(&self, value: f64) -> Result<i64, CanError> {
         self.check_range(value)?;
-        let raw = ((value - self.offset) / self.scale).round();
+        let raw = libm::round((value - self.offset) / self.scale);
         let (lo, hi) = self.raw_limits();
         // The DBC ranges fit their bit fields (proved by the DBC test); this
         // clamp only guards against a future table edit.
@@ -229,6 +229,7 @@ impl MessageSpec {
     }
 
     /// Looks a signal up by name (tooling path).
+    #[cfg(feature = "std")]
     pub fn signal(&'static self, name: &str) -> Result<&'static SignalSpec, CanError> {
         self.signals
             .iter()
@@ -547,6 +548,7 @@ pub fn message_for_id(id: CanId) -> Result<&'static MessageSpec, CanError> {
 
 /// Finds a message by DBC name, case-insensitive, with or without the
 /// `NEAT_` prefix (tooling path).
+#[cfg(feature = "std")]
 pub fn message_by_name(name: &str) -> Result<&'static MessageSpec, CanError> {
     MESSAGES
         .iter()

@@ -1,12 +1,14 @@
 //! Plausibility limits of the physical inputs (ego speed, route target,
-//! waypoints), shared by the CLI, the runtime, the bus contract and the plant.
+//! waypoints), shared by the CLI, the runtime, the bus contract and the plant
+//! (`neat_models::limits` re-exports this module).
 //!
 //! The speed and target limits are the DBC signal ranges of `can/neat.dbc`
-//! (`VSP_Speed`, `VSP_YawRate`, `RTG_TargetX`/`RTG_TargetY`): `neat-can`'s
-//! signal tables are built from these constants and its DBC test proves they
-//! equal the DBC, so a value the CLI accepts is one the bus can carry. The
-//! checks format nothing and allocate nothing; the error carries the limit's
-//! name so that a refusal says which bound was broken.
+//! (`VSP_Speed`, `VSP_YawRate`, `RTG_TargetX`/`RTG_TargetY`): the
+//! [`crate::spec`] signal tables are built from these constants and the DBC
+//! test of `neat-can` proves they equal the DBC, so a value the CLI accepts
+//! is one the bus can carry. The checks format nothing and allocate nothing;
+//! the error carries the limit's name so that a refusal says which bound was
+//! broken.
 
 /// Lowest plausible ego speed, m/s (the DBC's `VSP_Speed` minimum: NEAT
 /// drives forward only, and the bus carries no reverse speed).
@@ -91,7 +93,7 @@ pub fn check_target_m(target_m: [f64; 2]) -> Result<(), LimitError> {
 /// `control.max_waypoint_range_m` instead, whose default this is.)
 pub fn check_waypoints_m(waypoints_m: &[[f32; 2]]) -> Result<(), LimitError> {
     for w in waypoints_m {
-        let d = f64::from(w[0]).hypot(f64::from(w[1]));
+        let d = libm::hypot(f64::from(w[0]), f64::from(w[1]));
         within(
             "waypoint distance",
             d,

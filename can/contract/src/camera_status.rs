@@ -49,7 +49,7 @@ impl Message for CameraStatus {
         let n = FIRST + 3 * CAMERA_FAULT_BITS;
         Ok(Self {
             faults,
-            skew_01ms: (get(Self::SPEC, n, w)? * 10.0).round() as u16,
+            skew_01ms: libm::round(get(Self::SPEC, n, w)? * 10.0) as u16,
             dropped_frames: get(Self::SPEC, n + 1, w)? as u8,
         })
     }
