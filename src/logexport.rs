@@ -397,14 +397,14 @@ fn can_message(c: &neat_can::candump::LogRecord, anchor: Option<ClockAnchor>) ->
     body.insert("iface".into(), json!(c.iface));
     match &c.event {
         neat_can::RxEvent::Frame(f) => {
-            let data = &f.data[..usize::from(f.len.min(8))];
-            body.insert("id".into(), json!(f.id.raw()));
-            body.insert("dlc".into(), json!(f.len));
+            let data = &f.data()[..usize::from(f.len())];
+            body.insert("id".into(), json!(f.id().raw()));
+            body.insert("dlc".into(), json!(f.len()));
             body.insert(
                 "data_hex".into(),
                 json!(data.iter().map(|b| format!("{b:02X}")).collect::<String>()),
             );
-            let name = neat_can::spec::message_for_id(f.id).map_or("", |m| m.name);
+            let name = neat_can::spec::message_for_id(f.id()).map_or("", |m| m.name);
             body.insert("name".into(), json!(name));
             match neat_can::codec::SignalValues::decode(f) {
                 Ok(v) => {
@@ -594,8 +594,8 @@ pub fn write_csv(r: &Recording, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
         writeln!(w, "t_utc_s,iface,id,name,dlc,data_hex")?;
         for c in &r.can {
             if let neat_can::RxEvent::Frame(f) = &c.event {
-                let name = neat_can::spec::message_for_id(f.id).map_or("", |m| m.name);
-                let data: String = f.data[..usize::from(f.len.min(8))]
+                let name = neat_can::spec::message_for_id(f.id()).map_or("", |m| m.name);
+                let data: String = f.data()[..usize::from(f.len())]
                     .iter()
                     .map(|b| format!("{b:02X}"))
                     .collect();
@@ -604,8 +604,8 @@ pub fn write_csv(r: &Recording, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
                     "{:.6},{},{},{name},{},{data}",
                     c.t_us as f64 * 1e-6,
                     csv_text(&c.iface),
-                    f.id.raw(),
-                    f.len
+                    f.id().raw(),
+                    f.len()
                 )?;
             }
         }

@@ -407,7 +407,7 @@ fn can_log_decodes_with_cantools_and_the_dbc() {
     let names: Vec<&str> = recs
         .iter()
         .map(|r| match r.event {
-            neat_can::RxEvent::Frame(f) => neat_can::spec::message_for_id(f.id).unwrap().name,
+            neat_can::RxEvent::Frame(f) => neat_can::spec::message_for_id(f.id()).unwrap().name,
             neat_can::RxEvent::Error(e) => panic!("error frame {e:?}"),
         })
         .collect();

@@ -285,7 +285,7 @@ impl BusLog {
     fn with_id(&self, id: u16) -> impl Iterator<Item = &BusFrame> + '_ {
         self.frames
             .iter()
-            .filter(move |f| f.frame.id.raw() == u32::from(id))
+            .filter(move |f| f.frame.id().raw() == u32::from(id))
     }
 
     /// Decoded actuation frames.
@@ -338,7 +338,7 @@ fn is_safe_stop(a: &ActuationMsg) -> bool {
 /// The alive counter of a frame (the low nibble of byte 1 for every message
 /// of can/neat.dbc), read without checking the CRC.
 fn counter_of(f: &CanFrame) -> u8 {
-    f.data[1] & 0x0F
+    f.data()[1] & 0x0F
 }
 
 // ------------------------------------------------------------------ vehicle

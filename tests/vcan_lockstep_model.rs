@@ -280,7 +280,7 @@ fn drive<T: CanTx, R: CanRx, P: PerceptionSource>(
             for f in &frames {
                 neat_tx.try_send(f).expect("runtime send on vcan");
                 push(tick_us, f);
-                if f.id.raw() == u32::from(ACTUATION.id) {
+                if f.id().raw() == u32::from(ACTUATION.id) {
                     let got = recv_one(&rt, &mut veh_rx, "runtime -> vehicle");
                     assert_eq!(&got, f, "actuation frame changed on the bus");
                     node.receive(&got, tick_us);

@@ -138,7 +138,7 @@ pub struct VirtualRx {
 
 impl VirtualRx {
     fn passes(&self, frame: &CanFrame) -> bool {
-        self.filters.is_empty() || self.filters.iter().any(|f| f.matches(frame.id))
+        self.filters.is_empty() || self.filters.iter().any(|f| f.matches(frame.id()))
     }
 
     /// Returns the next pending event without waiting, if any.

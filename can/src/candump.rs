@@ -288,19 +288,19 @@ mod tests {
         let RxEvent::Frame(f) = r[0].event else {
             panic!()
         };
-        assert_eq!(f.id, CanId::Standard(0x120));
+        assert_eq!(f.id(), CanId::Standard(0x120));
         assert_eq!(f.payload(), [0x7B, 0x20, 0x3C, 0xF6, 0x88, 0x13, 0, 0]);
         let RxEvent::Frame(f) = r[1].event else {
             panic!()
         };
         assert_eq!(
-            (f.id, f.payload()),
+            (f.id(), f.payload()),
             (CanId::Extended(0x1234_5678), &[0xDE, 0xAD][..])
         );
         let RxEvent::Frame(f) = r[2].event else {
             panic!()
         };
-        assert_eq!(f.len, 0);
+        assert_eq!(f.len(), 0);
         assert_eq!(
             r[3].event,
             RxEvent::Error(BusErrorFrame {

@@ -150,7 +150,7 @@ fn iface_is_up(iface: &str) -> bool {
 
 /// Our frame as a socketcan data frame (shared with the candump writer).
 pub(crate) fn to_socketcan(frame: &CanFrame) -> Result<socketcan::CanDataFrame, CanError> {
-    let id: socketcan::Id = match frame.id {
+    let id: socketcan::Id = match frame.id() {
         CanId::Standard(v) => socketcan::StandardId::new(v)
             .ok_or(CanError::InvalidId {
                 raw: u32::from(v),
@@ -185,12 +185,7 @@ fn classic_payload(p: &[u8]) -> ([u8; 8], u8) {
 
 /// A socketcan data frame as our event (shared with the candump reader).
 pub(crate) fn data_event(d: &socketcan::CanDataFrame) -> RxEvent {
-    let (data, len) = classic_payload(d.data());
-    RxEvent::Frame(CanFrame {
-        id: id_of(d),
-        len,
-        data,
-    })
+    RxEvent::Frame(CanFrame::new_truncated(id_of(d), d.data()))
 }
 
 /// A socketcan error frame as our event (shared with the candump reader).
@@ -418,11 +413,7 @@ mod tests {
             let s = socketcan::CanFrame::Data(to_socketcan(&f).unwrap());
             assert_eq!(from_socketcan(&s).unwrap(), RxEvent::Frame(f));
         }
-        let bad = CanFrame {
-            id: CanId::Standard(0x800),
-            len: 0,
-            data: [0; 8],
-        };
+        let bad = CanFrame::new(CanId::Standard(0x800), &[]).unwrap();
         assert!(matches!(
             to_socketcan(&bad),
             Err(CanError::InvalidId { bits: 11, .. })

@@ -102,7 +102,7 @@ fn log2asc_reads_our_log_and_asc2log_output_reads_back() {
     for (line, f) in data_lines.iter().zip(&frames) {
         let bytes: Vec<String> = f.payload().iter().map(|b| format!("{b:02X}")).collect();
         assert!(
-            line.contains(&format!(" d {} {}", f.len, bytes.join(" "))),
+            line.contains(&format!(" d {} {}", f.len(), bytes.join(" "))),
             "{line} vs {f}"
         );
     }

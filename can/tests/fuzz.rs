@@ -34,9 +34,9 @@ fn arb_id() -> impl Strategy<Value = CanId> {
 }
 
 fn arb_frame() -> impl Strategy<Value = CanFrame> {
-    // len up to 15: the struct's field is public, so even impossible lengths
-    // must be handled without a panic.
-    (arb_id(), 0u8..=15, any::<[u8; 8]>()).prop_map(|(id, len, data)| CanFrame { id, len, data })
+    // Every length a frame can hold (0..=8; `CanFrame` refuses more).
+    (arb_id(), 0u8..=8, any::<[u8; 8]>())
+        .prop_map(|(id, len, data)| CanFrame::from_parts(id, len, data).expect("len <= 8"))
 }
 
 /// A valid frame of a random contract message with random in-range values.
@@ -101,8 +101,8 @@ proptest! {
                 let counter = v.values[1] as u8;
                 let again = v.encode(counter).unwrap();
                 let used = v.spec.signals[1..].iter().fold(0u64, |m, s| m | (s.mask() << s.start_bit));
-                let word = |f: &CanFrame| u64::from_le_bytes(f.data) & used;
-                prop_assert_eq!((again.id, again.len), (frame.id, frame.len));
+                let word = |f: &CanFrame| u64::from_le_bytes(*f.data()) & used;
+                prop_assert_eq!((again.id(), again.len()), (frame.id(), frame.len()));
                 prop_assert_eq!(word(&again), word(&frame));
             }
             Err(e) => prop_assert!(!e.to_string().is_empty()),
@@ -123,16 +123,14 @@ proptest! {
     fn corruption_is_always_detected(frame in arb_valid(), bit in 0usize..64, len in 0u8..=8) {
         prop_assert!(decode_any(&frame).is_ok());
         let mut bad = frame;
-        bad.data[bit / 8] ^= 1 << (bit % 8);
+        bad.payload_mut()[bit / 8] ^= 1 << (bit % 8);
         prop_assert!(decode_any(&bad).is_err());
-        if len != frame.len {
-            let mut short = frame;
-            short.len = len;
+        if len != frame.len() {
+            let short = frame.with_len(len).expect("len <= 8");
             let is_wrong_dlc = matches!(decode_any(&short), Err(CanError::WrongDlc { .. }));
             prop_assert!(is_wrong_dlc);
         }
-        let mut ext = frame;
-        ext.id = CanId::Extended(frame.id.raw());
+        let ext = frame.with_id(CanId::Extended(frame.id().raw()));
         let is_mixup = matches!(decode_any(&ext), Err(CanError::IdFormatMismatch { .. }));
         prop_assert!(is_mixup);
     }
@@ -186,7 +184,7 @@ proptest! {
                     now += dt_us;
                     if now - last_valid > r.timeout_us() { last = None; }
                     let mut f = speed_frame(counter);
-                    f.data[usize::from(bit / 8)] ^= 1 << (bit % 8);
+                    f.payload_mut()[usize::from(bit / 8)] ^= 1 << (bit % 8);
                     let res = r.receive::<VehicleSpeed>(&f, now);
                     let is_crc = matches!(res, Err(CanError::CrcMismatch { .. }));
                     prop_assert!(is_crc);

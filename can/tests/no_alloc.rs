@@ -115,13 +115,13 @@ fn hot_path_does_not_allocate() {
             }
             // Every fault path, too.
             let mut bad = frames[2];
-            bad.data[5] ^= 4;
+            bad.payload_mut()[5] ^= 4;
             let _ = neat.on_frame(&bad, t);
-            bad.len = 3;
+            bad = bad.with_len(3).expect("len <= 8");
             let _ = neat.on_frame(&bad, t);
-            bad.id = CanId::Extended(0x0B0);
+            bad = bad.with_id(CanId::Extended(0x0B0));
             let _ = neat.on_frame(&bad, t);
-            bad.id = CanId::Standard(0x7FF);
+            bad = bad.with_id(CanId::Standard(0x7FF));
             let _ = neat.on_frame(&bad, t);
             let _ = neat.on_frame(&frames[2], t); // repeat
             let _ = encode(

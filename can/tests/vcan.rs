@@ -164,8 +164,7 @@ fn vcan_kernel_filters_drop_foreign_ids() {
         );
         // The standard/extended mix-up of a contract ID passes on purpose and
         // is reported by the decoder.
-        let mut mix = wanted;
-        mix.id = CanId::Extended(0x0B0);
+        let mix = wanted.with_id(CanId::Extended(0x0B0));
         tx.send(&mix).await.unwrap();
         let Some(Ok(RxEvent::Frame(g))) = recv_within(&mut rx, 1000).await else {
             panic!("mix-up frame")

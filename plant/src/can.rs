@@ -156,7 +156,7 @@ impl Publisher {
             self.counter = (self.counter + step) & 0x0f;
         }
         if NodeControls::has(&c.corrupt_crc, self.bit) {
-            f.data[0] ^= 0x5a;
+            f.payload_mut()[0] ^= 0x5a;
         }
         Ok(Some(f))
     }
@@ -233,7 +233,7 @@ impl VehicleNode {
 
     /// Handles one received frame at monotonic time `now_us`.
     pub fn receive(&mut self, frame: &CanFrame, now_us: u64) {
-        if frame.id.raw() != ACTUATION.id as u32 {
+        if frame.id().raw() != ACTUATION.id as u32 {
             self.stats.foreign_frames = self.stats.foreign_frames.saturating_add(1);
             return;
         }
@@ -489,14 +489,14 @@ mod tests {
             // 1 s in 10 ms polls
             frames.extend(collect(&mut n, 1_000_000 + k * 10_000, &c));
         }
-        let count = |id: u16| frames.iter().filter(|f| f.id.raw() == id as u32).count();
+        let count = |id: u16| frames.iter().filter(|f| f.id().raw() == id as u32).count();
         assert_eq!(count(VEHICLE_SPEED.id), 50);
         assert_eq!(count(DRIVER_HEARTBEAT.id), 50);
         assert_eq!(count(ROUTE_TARGET.id), 10);
         let mut rx = E2eReceiver::new(&VEHICLE_SPEED, E2eConfig::default(), 1_000_000);
         for (i, f) in frames
             .iter()
-            .filter(|f| f.id.raw() == VEHICLE_SPEED.id as u32)
+            .filter(|f| f.id().raw() == VEHICLE_SPEED.id as u32)
             .enumerate()
         {
             rx.receive::<VehicleSpeed>(f, 1_000_000 + i as u64 * 20_000)
@@ -504,7 +504,7 @@ mod tests {
         }
         let t = frames
             .iter()
-            .find(|f| f.id.raw() == ROUTE_TARGET.id as u32)
+            .find(|f| f.id().raw() == ROUTE_TARGET.id as u32)
             .unwrap();
         let (rt, _) = decode::<RouteTarget>(t).unwrap();
         assert!(rt.x_m.abs() < 0.01 && (rt.y_m + 8.0).abs() < 0.01, "{rt:?}");
@@ -561,15 +561,15 @@ mod tests {
         NodeControls::set(&c.mute, MSG_ROUTE_TARGET, true);
         c.brake_override.store(true, Ordering::Relaxed);
         let f = collect(&mut n, 1_000_000, &c);
-        assert!(f.iter().all(|f| f.id.raw() != ROUTE_TARGET.id as u32));
+        assert!(f.iter().all(|f| f.id().raw() != ROUTE_TARGET.id as u32));
         let sp = f
             .iter()
-            .find(|f| f.id.raw() == VEHICLE_SPEED.id as u32)
+            .find(|f| f.id().raw() == VEHICLE_SPEED.id as u32)
             .unwrap();
         assert!(decode::<VehicleSpeed>(sp).is_err(), "CRC must be wrong");
         let hb = f
             .iter()
-            .find(|f| f.id.raw() == DRIVER_HEARTBEAT.id as u32)
+            .find(|f| f.id().raw() == DRIVER_HEARTBEAT.id as u32)
             .unwrap();
         assert!(
             decode::<DriverHeartbeat>(hb)
@@ -584,7 +584,7 @@ mod tests {
         let ctr = |v: &[CanFrame]| {
             let f = v
                 .iter()
-                .find(|f| f.id.raw() == VEHICLE_SPEED.id as u32)
+                .find(|f| f.id().raw() == VEHICLE_SPEED.id as u32)
                 .unwrap();
             decode::<VehicleSpeed>(f).unwrap().1
         };

@@ -60,7 +60,7 @@ fn vcan_plant_publishes_at_dbc_rates_and_follows_actuation() {
             if Instant::now() >= next_cmd {
                 let f = tx.protect(&cmd).unwrap();
                 let sf = socketcan::CanFrame::new(
-                    socketcan::StandardId::new(f.id.raw() as u16).unwrap(),
+                    socketcan::StandardId::new(f.id().raw() as u16).unwrap(),
                     f.payload(),
                 )
                 .unwrap();
@@ -103,7 +103,7 @@ fn vcan_plant_publishes_at_dbc_rates_and_follows_actuation() {
     let window = |id: u16| {
         got.iter()
             .filter(|(t, f)| {
-                f.id.raw() == id as u32
+                f.id().raw() == id as u32
                     && *t >= Duration::from_millis(200)
                     && *t < Duration::from_millis(1800)
             })
@@ -119,7 +119,7 @@ fn vcan_plant_publishes_at_dbc_rates_and_follows_actuation() {
     assert!((72..=88).contains(&hb), "heartbeat frames {hb}");
     assert!((14..=18).contains(&rtg), "route target frames {rtg}");
     for (_, f) in &got {
-        match f.id.raw() {
+        match f.id().raw() {
             x if x == VEHICLE_SPEED.id as u32 => {
                 decode::<VehicleSpeed>(f).expect("valid speed frame");
             }
@@ -142,7 +142,7 @@ fn vcan_plant_publishes_at_dbc_rates_and_follows_actuation() {
     let last_speed = got
         .iter()
         .rev()
-        .find(|(_, f)| f.id.raw() == VEHICLE_SPEED.id as u32)
+        .find(|(_, f)| f.id().raw() == VEHICLE_SPEED.id as u32)
         .map(|(_, f)| decode::<VehicleSpeed>(f).unwrap().0.speed_mps)
         .unwrap();
     assert!(node.stats().actuation_ok >= 30, "{:?}", node.stats());

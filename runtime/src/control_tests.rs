@@ -115,7 +115,7 @@ fn camera_status_goes_out_with_each_status_frame_only_when_set() {
         let t = k * 50 * MS;
         core.tick(&input, &mut || t, log).0
     };
-    let ids = |f: &TickFrames| f.iter().map(|f| f.id.raw()).collect::<Vec<_>>();
+    let ids = |f: &TickFrames| f.iter().map(|f| f.id().raw()).collect::<Vec<_>>();
     assert_eq!(ids(&tick(&mut core, &mut log, 0)), [0x120, 0x310]);
     let cams = std::sync::Arc::new(neat_cameras::SharedStatus::default());
     cams.set_faults([

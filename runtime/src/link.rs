@@ -114,7 +114,7 @@ impl VehicleLink {
             Ok(RxEvent::Frame(f)) => {
                 // Any frame means the interface is up again.
                 self.bus_down = false;
-                let idx = input_index(f.id.raw());
+                let idx = input_index(f.id().raw());
                 match self.inbox.on_frame(&f, now_us) {
                     Ok((msg, _)) => {
                         self.counters.rx_ok += 1;

@@ -423,7 +423,7 @@ impl Fallback {
     /// Notes a frame that reached the transport.
     #[inline]
     pub fn sent(&mut self, f: &CanFrame) {
-        let id = f.id.raw();
+        let id = f.id().raw();
         if id == u32::from(ACTUATION.id) {
             self.last_actuation = Some(*f);
         } else if id == u32::from(RUNTIME_STATUS.id) {

@@ -184,7 +184,7 @@ impl Rig {
         let (frames, rec) = self.core.tick(&input, &mut || t, &mut log);
         let status = frames
             .iter()
-            .find(|f| f.id.raw() == 0x330)
+            .find(|f| f.id().raw() == 0x330)
             .map(|f| decode::<GnssStatus>(f).unwrap().0);
         (rec.faults, status)
     }
@@ -275,7 +275,7 @@ fn can_mode_sends_no_gnss_status() {
             task_failed: false,
         };
         let (frames, rec) = core.tick(&input, &mut || t, &mut log);
-        assert!(frames.iter().all(|f| f.id.raw() != 0x330));
+        assert!(frames.iter().all(|f| f.id().raw() != 0x330));
         // Without route frames the CAN route target is missing.
         assert!(rec.faults.contains(Faults::ROUTE_TIMEOUT));
     }

@@ -148,7 +148,7 @@ fn can_log_holds_every_frame_the_bus_tap_saw_in_order() {
     let own = logged
         .iter()
         .filter(|f| {
-            neat_can::spec::message_for_id(f.id)
+            neat_can::spec::message_for_id(f.id())
                 .is_ok_and(|m| m.sender == neat_can::spec::Node::Neat)
         })
         .count() as u64;

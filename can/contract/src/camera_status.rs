@@ -68,7 +68,7 @@ mod tests {
                 m.faults[cam] = 1 << b;
                 let f = encode(&m, 3).unwrap();
                 // Each camera's bits sit in its own byte (2, 3, 4).
-                assert_eq!(f.data[2 + cam], 1 << b, "camera {cam} bit {b}");
+                assert_eq!(f.data()[2 + cam], 1 << b, "camera {cam} bit {b}");
                 assert_eq!(decode::<CameraStatus>(&f).unwrap().0, m);
             }
         }
@@ -78,7 +78,7 @@ mod tests {
             dropped_frames: 200,
         };
         let f = encode(&m, 15).unwrap();
-        assert_eq!(u16::from_le_bytes([f.data[5], f.data[6]]), 65535);
+        assert_eq!(u16::from_le_bytes([f.data()[5], f.data()[6]]), 65535);
         match decode_any(&f).unwrap() {
             (AnyMessage::CameraStatus(d), 15) => assert_eq!(d, m),
             other => panic!("{other:?}"),

@@ -282,11 +282,7 @@ pub fn seal(spec: &MessageSpec, word: u64, counter: u8) -> CanFrame {
     let len = usize::from(spec.dlc);
     data[len..].fill(0);
     data[0] = e2e_crc(spec.data_id, &data[..len]);
-    CanFrame {
-        id: spec.can_id(),
-        len: spec.dlc,
-        data,
-    }
+    CanFrame::sealed(spec.can_id(), spec.dlc, data)
 }
 
 /// Encodes a typed message with the given alive counter (0..=15, higher
@@ -299,34 +295,34 @@ pub fn encode<M: Message>(msg: &M, counter: u8) -> Result<CanFrame, CanError> {
 /// Checks identifier format, DLC and E2E CRC of a frame against `spec`,
 /// without looking at the counter. Returns the payload word.
 pub fn check_frame(spec: &'static MessageSpec, frame: &CanFrame) -> Result<u64, CanError> {
-    match frame.id {
+    match frame.id() {
         CanId::Standard(id) if id == spec.id => {}
         CanId::Extended(id) if id == u32::from(spec.id) => {
             return Err(CanError::IdFormatMismatch {
                 message: spec.name,
-                id: frame.id,
+                id: frame.id(),
             })
         }
         id => return Err(CanError::UnknownId { id }),
     }
-    if frame.len != spec.dlc {
+    if frame.len() != spec.dlc {
         return Err(CanError::WrongDlc {
             message: spec.name,
             expected: spec.dlc,
-            got: frame.len,
+            got: frame.len(),
         });
     }
     let len = usize::from(spec.dlc);
-    let computed = e2e_crc(spec.data_id, &frame.data[..len]);
-    if computed != frame.data[0] {
+    let computed = e2e_crc(spec.data_id, &frame.data()[..len]);
+    if computed != frame.data()[0] {
         return Err(CanError::CrcMismatch {
             message: spec.name,
-            received: frame.data[0],
+            received: frame.data()[0],
             computed,
         });
     }
     let mut bytes = [0u8; 8];
-    bytes[..len].copy_from_slice(&frame.data[..len]);
+    bytes[..len].copy_from_slice(&frame.data()[..len]);
     Ok(u64::from_le_bytes(bytes))
 }
 
@@ -364,7 +360,7 @@ pub enum AnyMessage {
 /// Identifies and decodes any contract frame (no counter check). Returns the
 /// message and its alive counter.
 pub fn decode_any(frame: &CanFrame) -> Result<(AnyMessage, u8), CanError> {
-    let spec = message_for_id(frame.id)?;
+    let spec = message_for_id(frame.id())?;
     let word = check_frame(spec, frame)?;
     let c = counter_of(spec, word);
     let m = match spec.id {
@@ -424,7 +420,7 @@ impl SignalValues {
     /// Checks (ID, DLC, CRC) and decodes any contract frame generically,
     /// including the CRC and counter values.
     pub fn decode(frame: &CanFrame) -> Result<Self, CanError> {
-        let spec = message_for_id(frame.id)?;
+        let spec = message_for_id(frame.id())?;
         let word = check_frame(spec, frame)?;
         let mut out = Self::zeroed(spec);
         for (i, s) in spec.signals.iter().enumerate() {

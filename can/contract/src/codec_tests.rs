@@ -22,7 +22,7 @@ fn actuation_round_trip() {
             state: st,
         };
         let f = encode(&m, 5).unwrap();
-        assert_eq!(f.id, CanId::Standard(0x120));
+        assert_eq!(f.id(), CanId::Standard(0x120));
         let (d, c) = decode::<Actuation>(&f).unwrap();
         assert_eq!(c, 5);
         assert_eq!(d.state, st);
@@ -204,8 +204,7 @@ fn range_checks_on_decode() {
 #[test]
 fn frame_level_faults() {
     let good = encode(&VehicleSpeed::default(), 0).unwrap();
-    let mut f = good;
-    f.len = 7;
+    let f = good.with_len(7).unwrap();
     assert_eq!(
         decode::<VehicleSpeed>(&f).unwrap_err(),
         CanError::WrongDlc {
@@ -214,8 +213,7 @@ fn frame_level_faults() {
             got: 7
         }
     );
-    let mut f = good;
-    f.id = CanId::Extended(0x0B0);
+    let f = good.with_id(CanId::Extended(0x0B0));
     assert!(matches!(
         decode_any(&f).unwrap_err(),
         CanError::IdFormatMismatch { .. }
@@ -224,8 +222,7 @@ fn frame_level_faults() {
         decode::<VehicleSpeed>(&f).unwrap_err(),
         CanError::IdFormatMismatch { .. }
     ));
-    let mut f = good;
-    f.id = CanId::Standard(0x123);
+    let f = good.with_id(CanId::Standard(0x123));
     assert_eq!(
         decode_any(&f).unwrap_err(),
         CanError::UnknownId {
@@ -233,7 +230,7 @@ fn frame_level_faults() {
         }
     );
     let mut f = good;
-    f.data[3] ^= 0x10;
+    f.payload_mut()[3] ^= 0x10;
     assert!(matches!(
         decode::<VehicleSpeed>(&f).unwrap_err(),
         CanError::CrcMismatch { .. }
@@ -262,7 +259,7 @@ fn generic_values_match_typed_encoding() {
     assert_eq!(v.encode(9).unwrap(), typed);
     let back = SignalValues::decode(&typed).unwrap();
     assert_eq!(back.values[1], 9.0);
-    assert_eq!(back.values[0], f64::from(typed.data[0]));
+    assert_eq!(back.values[0], f64::from(typed.data()[0]));
     for spec in MESSAGES {
         let f = SignalValues::zeroed(spec).encode(3).unwrap();
         assert_eq!(SignalValues::decode(&f).unwrap().spec.name, spec.name);
@@ -274,9 +271,9 @@ fn generic_values_match_typed_encoding() {
 fn counter_lives_in_low_nibble_of_byte1() {
     for c in 0..16u8 {
         let f = encode(&DriverHeartbeat::default(), c).unwrap();
-        assert_eq!(f.data[1] & 0x0F, c);
+        assert_eq!(f.data()[1] & 0x0F, c);
     }
     // Bits above 4 are ignored, not carried into the next field.
     let f = encode(&Actuation::default(), 0x1F).unwrap();
-    assert_eq!(f.data[1], 0x0F);
+    assert_eq!(f.data()[1], 0x0F);
 }

@@ -330,7 +330,7 @@ impl E2eReceiver {
         now_us: u64,
     ) -> Result<(M, CheckStatus), CanError> {
         if M::SPEC.id != self.spec.id {
-            return Err(CanError::UnknownId { id: frame.id });
+            return Err(CanError::UnknownId { id: frame.id() });
         }
         let (status, word) = self.check(frame, now_us)?;
         let msg = M::read_signals(word).map_err(|e| self.error(e))?;
@@ -446,7 +446,7 @@ impl Inbox {
         frame: &CanFrame,
         now_us: u64,
     ) -> Result<(AnyMessage, CheckStatus), CanError> {
-        let raw = frame.id.raw();
+        let raw = frame.id().raw();
         match self
             .receivers
             .iter_mut()
@@ -456,7 +456,7 @@ impl Inbox {
             Some(r) => r.receive_any(frame, now_us),
             None => {
                 self.bus.unknown_id = self.bus.unknown_id.saturating_add(1);
-                Err(CanError::UnknownId { id: frame.id })
+                Err(CanError::UnknownId { id: frame.id() })
             }
         }
     }

@@ -25,7 +25,7 @@ fn rx() -> E2eReceiver {
 fn sender_wraps_15_to_0() {
     let mut s = E2eSender::starting_at(14);
     let cs: Vec<u8> = (0..4)
-        .map(|_| s.protect(&VehicleSpeed::default()).unwrap().data[1] & 0x0F)
+        .map(|_| s.protect(&VehicleSpeed::default()).unwrap().data()[1] & 0x0F)
         .collect();
     assert_eq!(cs, [14, 15, 0, 1]);
     // A refused message does not consume a counter value.
@@ -129,7 +129,7 @@ fn errors_must_be_consecutive() {
         // bad, good, bad, good ... never 3 in a row.
         if c % 2 == 1 {
             let mut b = speed(c);
-            b.data[4] ^= 1;
+            b.payload_mut()[4] ^= 1;
             assert!(matches!(
                 r.receive::<VehicleSpeed>(&b, 2),
                 Err(CanError::CrcMismatch { .. })
@@ -150,8 +150,7 @@ fn latched_fault_needs_reset() {
         ..Default::default()
     };
     let mut r = E2eReceiver::new(&VEHICLE_SPEED, cfg, 0);
-    let mut f = speed(0);
-    f.len = 6;
+    let f = speed(0).with_len(6).unwrap();
     assert!(matches!(
         r.receive::<VehicleSpeed>(&f, 1),
         Err(CanError::WrongDlc { .. })
@@ -239,8 +238,7 @@ fn inbox_dispatches_and_counts() {
         inbox.on_frame(&act, 1),
         Err(CanError::UnknownId { .. })
     ));
-    let mut ext = speed(1);
-    ext.id = crate::frame::CanId::Extended(0x0B0);
+    let ext = speed(1).with_id(crate::frame::CanId::Extended(0x0B0));
     assert!(matches!(
         inbox.on_frame(&ext, 2),
         Err(CanError::IdFormatMismatch { .. })

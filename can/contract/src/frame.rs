@@ -59,24 +59,27 @@ impl core::fmt::Display for CanId {
     }
 }
 
+/// Most data bytes of a classical CAN frame.
+pub const MAX_DATA_LEN: usize = 8;
+
 /// A classical CAN data frame (at most 8 bytes). `Copy`, 16 bytes, no heap.
+///
+/// The fields are private so that a frame always holds a valid length
+/// (0..=8) and zeros past it: every constructor checks the length.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct CanFrame {
-    /// Identifier.
-    pub id: CanId,
-    /// Data length, 0..=8.
-    pub len: u8,
-    /// Data bytes; bytes past `len` are zero.
-    pub data: [u8; 8],
+    id: CanId,
+    len: u8,
+    data: [u8; MAX_DATA_LEN],
 }
 
 impl CanFrame {
     /// A frame from an identifier and up to 8 data bytes.
     pub fn new(id: CanId, bytes: &[u8]) -> Result<Self, CanError> {
-        if bytes.len() > 8 {
+        if bytes.len() > MAX_DATA_LEN {
             return Err(CanError::TooLong { len: bytes.len() });
         }
-        let mut data = [0u8; 8];
+        let mut data = [0u8; MAX_DATA_LEN];
         data[..bytes.len()].copy_from_slice(bytes);
         Ok(Self {
             id,
@@ -85,9 +88,94 @@ impl CanFrame {
         })
     }
 
+    /// A frame of the first (at most) 8 of `bytes`: for transports whose
+    /// classic frames cannot carry more, so nothing is ever cut in practice.
+    pub fn new_truncated(id: CanId, bytes: &[u8]) -> Self {
+        let n = bytes.len().min(MAX_DATA_LEN);
+        let mut data = [0u8; MAX_DATA_LEN];
+        data[..n].copy_from_slice(&bytes[..n]);
+        Self {
+            id,
+            len: n as u8,
+            data,
+        }
+    }
+
+    /// A frame from an identifier, a data length and an 8-byte buffer whose
+    /// first `len` bytes are the data (the rest is ignored and stored as
+    /// zero). A length over 8 is refused.
+    pub const fn from_parts(
+        id: CanId,
+        len: u8,
+        data: [u8; MAX_DATA_LEN],
+    ) -> Result<Self, CanError> {
+        if len as usize > MAX_DATA_LEN {
+            return Err(CanError::TooLong { len: len as usize });
+        }
+        let mut kept = [0u8; MAX_DATA_LEN];
+        let mut i = 0;
+        while i < len as usize {
+            kept[i] = data[i];
+            i += 1;
+        }
+        Ok(Self {
+            id,
+            len,
+            data: kept,
+        })
+    }
+
+    /// A frame of the contract's own encoder: `len` is a DBC DLC (at most 8,
+    /// proved against the DBC; clamped all the same) and `data` is zero past it.
+    pub(crate) const fn sealed(id: CanId, len: u8, data: [u8; MAX_DATA_LEN]) -> Self {
+        let len = if len as usize > MAX_DATA_LEN {
+            MAX_DATA_LEN as u8
+        } else {
+            len
+        };
+        Self { id, len, data }
+    }
+
+    /// The identifier.
+    pub const fn id(&self) -> CanId {
+        self.id
+    }
+
+    /// The data length, 0..=8.
+    pub const fn len(&self) -> u8 {
+        self.len
+    }
+
+    /// True for a frame without data bytes.
+    pub const fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// All 8 data bytes; bytes past [`CanFrame::len`] are zero.
+    pub const fn data(&self) -> &[u8; MAX_DATA_LEN] {
+        &self.data
+    }
+
     /// The valid data bytes.
     pub fn payload(&self) -> &[u8] {
-        &self.data[..usize::from(self.len.min(8))]
+        &self.data[..usize::from(self.len)]
+    }
+
+    /// The valid data bytes, to change in place (the length stays).
+    pub fn payload_mut(&mut self) -> &mut [u8] {
+        &mut self.data[..usize::from(self.len)]
+    }
+
+    /// The same frame under another identifier.
+    pub const fn with_id(mut self, id: CanId) -> Self {
+        self.id = id;
+        self
+    }
+
+    /// The same frame cut or zero-extended to `len` bytes; a length over 8
+    /// is refused.
+    pub const fn with_len(self, len: u8) -> Result<Self, CanError> {
+        Self::from_parts(self.id, len, self.data)
     }
 }
 
@@ -275,6 +363,34 @@ impl IdFilter {
 #[cfg(test)]
 mod tests {
     use super::BusErrorFrame as E;
+    use super::{CanFrame, CanId};
+    use crate::CanError;
+
+    #[test]
+    fn a_frame_never_holds_more_than_8_bytes() {
+        let id = CanId::Standard(0x120);
+        for len in 9..=u8::MAX {
+            assert_eq!(
+                CanFrame::from_parts(id, len, [0xAA; 8]),
+                Err(CanError::TooLong { len: len.into() })
+            );
+        }
+        assert_eq!(
+            CanFrame::new(id, &[0; 9]),
+            Err(CanError::TooLong { len: 9 })
+        );
+        let f = CanFrame::from_parts(id, 3, [0xAA; 8]).unwrap();
+        assert_eq!((f.len(), f.payload()), (3, &[0xAA; 3][..]));
+        // Bytes past the length are stored as zero.
+        assert_eq!(f.data(), &[0xAA, 0xAA, 0xAA, 0, 0, 0, 0, 0]);
+        assert!(f.with_len(9).is_err());
+        let longer = f.with_len(5).unwrap();
+        assert_eq!(longer.payload(), &[0xAA, 0xAA, 0xAA, 0, 0]);
+        assert_eq!(f.with_id(CanId::Extended(7)).id(), CanId::Extended(7));
+        let mut g = f;
+        g.payload_mut()[0] = 1;
+        assert_eq!((g.data()[0], g.len()), (1, 3));
+    }
 
     fn frame(class: u32, ctrl: u8) -> E {
         E::new(class, ctrl)

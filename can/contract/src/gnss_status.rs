@@ -76,7 +76,7 @@ mod tests {
             off_route: false,
         };
         let f = encode(&m, 5).unwrap();
-        assert_eq!(f.id.raw(), 0x330);
+        assert_eq!(f.id().raw(), 0x330);
         let (d, c) = decode::<GnssStatus>(&f).unwrap();
         assert_eq!((d, c), (m, 5));
         let big = GnssStatus {

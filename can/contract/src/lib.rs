@@ -36,7 +36,7 @@
 //! assert!((back.speed_mps - 4.2).abs() < 0.01);
 //! // A flipped bit is caught by the E2E CRC.
 //! let mut bad = frame;
-//! bad.data[2] ^= 1;
+//! bad.payload_mut()[2] ^= 1;
 //! assert!(decode::<VehicleSpeed>(&bad).is_err());
 //! ```
 

@@ -103,7 +103,7 @@ impl SimVehicle {
                     })
                     .unwrap();
                 if self.corrupt_speed_from_ns.is_some_and(|c| t_ns >= c) {
-                    f.data[0] ^= 0x5A;
+                    f.payload_mut()[0] ^= 0x5A;
                 }
                 out.push(f);
             }
