@@ -9,7 +9,7 @@
 #   tests/arm/run.sh --all    also the parts named under "by hand" below
 #
 # CI subset, under qemu-user (TCG; -cpu and tract's kernel choice set per part):
-#   the cross build of the crates without tract: control, can, models, route,
+#   the cross build of the crates without tract: control, CAN contract, can, models, route,
 #   plant, and runtime without its `model` feature (no tract, no V4L2)
 #   the lockstep CAN log: byte-identical to x86_64
 #   control (its bit-exactness vectors included), can, models, route, plant,
@@ -117,7 +117,7 @@ in_family() {
 # whose feature set differs). The CI subset builds the tract-free crates: the
 # runtime without `model` in one invocation, the rest with their defaults in
 # another (a feature set per invocation).
-CORE_PACKAGES=(neat-control neat-can neat-models neat-route neat-plant)
+CORE_PACKAGES=(neat-control neat-can-contract neat-can neat-models neat-route neat-plant)
 : >"$ARM_OUT/build.jsonl"
 if ((ALL)); then
   begin "cross build: workspace tests for $TRIPLE"
@@ -212,7 +212,7 @@ same_bytes lockstep log
 end
 
 # --- tests under qemu-user
-begin "qemu: control, can, models, route, plant tests"
+begin "qemu: control, CAN contract, can, models, route, plant tests"
 qemu_packages generic "${CORE_PACKAGES[@]}"
 end
 
