@@ -114,9 +114,9 @@ in_family() {
 # --all builds the whole workspace as `cargo test --workspace` does (so
 # deploy/build-deb.sh and VM_ARCH=arm64 tests/vm/run.sh reuse its
 # dependencies; the binary is the one `cargo test` builds, not `cargo build`,
-# whose feature set differs). The CI subset builds the tract-free crates: the
-# runtime without `model` in one invocation, the rest with their defaults in
-# another (a feature set per invocation).
+# whose feature set differs). The CI subset builds the tract-free crates in
+# one invocation (one feature resolution): the runtime without its `model`
+# feature, which only the `neat-rt` binary turns on.
 CORE_PACKAGES=(neat-control neat-can-contract neat-can neat-models neat-route neat-plant)
 : >"$ARM_OUT/build.jsonl"
 if ((ALL)); then
@@ -126,12 +126,10 @@ if ((ALL)); then
   ARM_BIN=$ARM_TARGET_DIR/$TRIPLE/debug/neat-rt
   file "$ARM_BIN" | grep -q 'ARM aarch64' || { echo "not an aarch64 binary: $ARM_BIN" >&2; exit 1; }
 else
-  begin "cross build: ${CORE_PACKAGES[*]} and neat-runtime (no model) tests for $TRIPLE"
+  begin "cross build: ${CORE_PACKAGES[*]} and neat-runtime (without model) tests for $TRIPLE"
   pkg_args=()
-  for p in "${CORE_PACKAGES[@]}"; do pkg_args+=(-p "$p"); done
+  for p in "${CORE_PACKAGES[@]}" neat-runtime; do pkg_args+=(-p "$p"); done
   xcargo test --no-run "${pkg_args[@]}" --message-format=json-render-diagnostics >>"$ARM_OUT/build.jsonl"
-  xcargo test --no-run -p neat-runtime --no-default-features --message-format=json-render-diagnostics \
-    >>"$ARM_OUT/build.jsonl"
   end
 fi
 # "package:target:kind<TAB>directory<TAB>executable" of every test executable.
