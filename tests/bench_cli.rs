@@ -79,14 +79,12 @@ fn bench_json_has_every_stage_control_phases_and_baseline() {
         .is_some_and(|s| !s.is_empty()));
     // Every graph the frame runs names the kernels of its matrix products.
     let kernels = v["kernels"].as_array().expect("kernels");
-    for graph in ["field.onnx"] {
-        assert!(
-            kernels.iter().any(|k| k["graph"] == graph
-                && k["macs"].as_u64().unwrap_or(0) > 0
-                && k["kernel"].as_str().is_some_and(|s| !s.is_empty())),
-            "no kernel of {graph}: {kernels:?}"
-        );
-    }
+    assert!(
+        kernels.iter().any(|k| k["graph"] == "field.onnx"
+            && k["macs"].as_u64().unwrap_or(0) > 0
+            && k["kernel"].as_str().is_some_and(|s| !s.is_empty())),
+        "no kernel of field.onnx: {kernels:?}"
+    );
     assert!(
         kernels.iter().any(|k| k["graph"]
             .as_str()
