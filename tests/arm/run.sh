@@ -163,7 +163,9 @@ qemu_test() {
 # binfmt_misc. recorder_kill (kill -9 of a recording run) is therefore run on
 # x86_64 only; the recorder's framing and fsync code has no arch-specific part.
 QEMU_USER_SKIP=(neat-runtime:recorder_kill:test)
-# Every test executable of the packages given (lib unit tests and tests/*.rs).
+# Every test executable of the packages given (lib unit tests and tests/*.rs),
+# one test at a time: the runtime's real-time tests (control periods of tens
+# of ms on real threads) share the emulated CPUs with nothing else.
 qemu_packages() {
   local fam=$1 pkg key
   shift
@@ -174,7 +176,7 @@ qemu_packages() {
         continue
       fi
       echo "-- $key"
-      qemu_test "$fam" "$key" -q
+      qemu_test "$fam" "$key" -q --test-threads=1
     done < <(grep -oP "^$pkg:[^\t]+" "$ARM_OUT/tests.tsv")
   done
 }
@@ -210,6 +212,12 @@ same_bytes lockstep log
 end
 
 # --- tests under qemu-user
+# The control law's float-equivalence property test runs 1e5 sequences on
+# x86_64; under emulation the CI subset runs ARM_CONTROL_CASES of them (the
+# bit-exactness vectors and the lockstep log pin the arithmetic byte for byte).
+if ((!ALL)); then
+  export NEAT_CONTROL_CASES=${ARM_CONTROL_CASES:-5000}
+fi
 begin "qemu: control, CAN contract, can, models, route, plant tests"
 qemu_packages generic "${CORE_PACKAGES[@]}"
 end
