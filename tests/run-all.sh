@@ -90,7 +90,7 @@ fi
 # log byte-identical to this x86_64 build); NEAT_TEST_ARM=all everything
 # (the whole workspace, golden numerics on four kernel families), =0 nothing.
 # It runs while the RSS run (which needs little CPU) finishes. CI has 90
-# minutes: when fewer than NEAT_ARM_CI_MIN (20) minutes are left of
+# minutes: when fewer than NEAT_ARM_CI_MIN (15) minutes are left of
 # NEAT_CI_BUDGET_MIN (85) the subset is skipped, and says so.
 elapsed_min=$(((SECONDS + 59) / 60))
 case "${NEAT_TEST_ARM:-ci}" in
@@ -99,7 +99,7 @@ case "${NEAT_TEST_ARM:-ci}" in
     echo "== aarch64: everything (tests/arm/run.sh --all)"
     tests/arm/run.sh --all ;;
   *)
-    if ((elapsed_min + ${NEAT_ARM_CI_MIN:-20} > ${NEAT_CI_BUDGET_MIN:-85})); then
+    if ((elapsed_min + ${NEAT_ARM_CI_MIN:-15} > ${NEAT_CI_BUDGET_MIN:-85})); then
       echo "== aarch64 CI subset: SKIPPED, ${elapsed_min} min used of the ${NEAT_CI_BUDGET_MIN:-85}-min budget"
     else
       echo "== aarch64: cross build of the tract-free crates, their tests under qemu-user, lockstep CAN log against x86_64 (${elapsed_min} min used)"
