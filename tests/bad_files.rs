@@ -19,10 +19,10 @@ fn image(name: &str) -> PathBuf {
 
 /// A small seeded model (crop 64, 2x2 anchors), exported once for this file.
 fn model() -> &'static Path {
-    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &DIR.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let cfg = tmp.path().join("small.toml");
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let tmp = common::scratch_dir("bad_files");
+        let cfg = tmp.join("small.toml");
         std::fs::write(&cfg, "crop_px = 64\nvert_anchors = 2\nhorz_anchors = 2\n").unwrap();
         let args = [
             "--seed".as_ref(),
@@ -30,10 +30,8 @@ fn model() -> &'static Path {
             "--config".as_ref(),
             cfg.as_os_str(),
         ];
-        let model = common::export_model(&args, &tmp.path().join("model"));
-        (tmp, model)
+        common::export_model(&args, &tmp.join("model"))
     })
-    .1
 }
 
 fn run(args: &[&std::ffi::OsStr]) -> Output {

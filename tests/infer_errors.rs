@@ -17,13 +17,11 @@ fn fixture(name: &str) -> PathBuf {
 
 /// One seeded model shared by the tests of this file.
 fn model() -> &'static Path {
-    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &DIR.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let model = common::export_model(&["--seed", "1"], &tmp.path().join("model"));
-        (tmp, model)
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let tmp = common::scratch_dir("infer_errors");
+        common::export_model(&["--seed", "1"], &tmp.join("model"))
     })
-    .1
 }
 
 fn infer(model: &Path, images: [&Path; 3], speed: &str, target: &str) -> Output {
