@@ -4,7 +4,7 @@
 //! the first type with a code wins, anything else is [`INPUT`].
 
 use neat_runtime::config::RuntimeConfigError;
-use neat_runtime::RuntimeError;
+use neat_runtime::{RuntimeError, StartupError};
 
 /// Clean stop (a requested shutdown or `--ticks` end from a healthy state), or success.
 pub const OK: u8 = 0;
@@ -75,18 +75,16 @@ fn code_of_cause(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
     if let Some(c) = cause.downcast_ref::<Coded>() {
         return Some(c.code);
     }
+    if let Some(s) = cause.downcast_ref::<StartupError>() {
+        return code_of_startup(s);
+    }
     if let Some(r) = cause.downcast_ref::<RuntimeError>() {
-        return Some(match r {
-            RuntimeError::Bus(_) => BUS,
-            RuntimeError::TaskPanicked { .. } | RuntimeError::TaskExited { .. } => TASK_DIED,
-            RuntimeError::RealtimeRefused { .. } => REALTIME_REFUSED,
-            RuntimeError::Spawn { .. } => INPUT,
-        });
+        return Some(code_of_run(r));
     }
     if cause.is::<neat_runtime::rt::RealtimeRefused>() {
         return Some(REALTIME_REFUSED);
     }
-    if cause.is::<RuntimeConfigError>() || cause.is::<neat_models::ConfigError>() {
+    if cause.is::<RuntimeConfigError>() {
         return Some(CONFIG);
     }
     if cause.is::<neat_models::ManifestError>() {
@@ -101,6 +99,36 @@ fn code_of_cause(cause: &(dyn std::error::Error + 'static)) -> Option<u8> {
         return Some(BUS);
     }
     None
+}
+
+fn code_of_run(r: &RuntimeError) -> u8 {
+    match r {
+        RuntimeError::Bus(_) => BUS,
+        RuntimeError::TaskPanicked { .. } | RuntimeError::TaskExited { .. } => TASK_DIED,
+        RuntimeError::RealtimeRefused { .. } => REALTIME_REFUSED,
+        RuntimeError::Spawn { .. } => INPUT,
+    }
+}
+
+/// A start-up refusal's code; `None` where its source tells (the
+/// perception error of a model load, an OS error).
+fn code_of_startup(s: &StartupError) -> Option<u8> {
+    use StartupError as S;
+    match s {
+        S::Config(e) => code_of_cause(e),
+        S::RealtimeRefused(_) => Some(REALTIME_REFUSED),
+        S::Run(r) => Some(code_of_run(r)),
+        S::Signals(_) | S::InjectionTrigger(_) | S::Notify(_) => None,
+        S::Model { .. } | S::WarmUp(_) | S::Bus { .. } => None,
+        S::RouteFile(_)
+        | S::RoutePlanner { .. }
+        | S::NeatConfig { .. }
+        | S::Controller(_)
+        | S::NoModel { .. }
+        | S::PerceptionAge { .. }
+        | S::Cameras(_)
+        | S::Replay { .. } => Some(CONFIG),
+    }
 }
 
 #[cfg(test)]
@@ -141,5 +169,40 @@ mod tests {
         let e = coded(FAULT_STOP, "stopped").context("run");
         assert_eq!(code_of(&e), FAULT_STOP);
         assert_eq!(code_of(&anyhow::anyhow!("other")), INPUT);
+    }
+
+    #[test]
+    fn start_up_errors_map_to_the_codes_of_what_they_refuse() {
+        let code = |e: StartupError| code_of(&anyhow::Error::new(e).context("run"));
+        let age = StartupError::PerceptionAge {
+            limit_ms: 250.0,
+            fastest_ms: 412.0,
+        };
+        assert_eq!(code(age), CONFIG);
+        let model = StartupError::Model {
+            dir: "m".into(),
+            source: neat_perception::PerceptionError::Contract {
+                file: "encoder.onnx".into(),
+                message: "shape".into(),
+            },
+        };
+        assert_eq!(code(model), MODEL);
+        let bus = StartupError::Bus {
+            interface: "vcan0".into(),
+            source: RuntimeError::Bus(neat_can::CanError::InterfaceDown),
+        };
+        assert_eq!(code(bus), BUS);
+        let died = StartupError::Run(RuntimeError::TaskExited {
+            task: neat_runtime::Task::Logger,
+        });
+        assert_eq!(code(died), TASK_DIED);
+        let refused = neat_runtime::rt::RealtimeRefused { refused: vec![] };
+        assert_eq!(code(refused.into()), REALTIME_REFUSED);
+        let cfg =
+            neat_runtime::config::RuntimeConfig::from_toml_str("[control]\nperiod_ms = 0.0\n", "t")
+                .unwrap_err();
+        assert_eq!(code(cfg.into()), CONFIG);
+        let io = std::io::Error::from_raw_os_error(libc::EINVAL);
+        assert_eq!(code(StartupError::Signals(io)), INPUT);
     }
 }

@@ -258,7 +258,7 @@ fn msg(topic: Topic, t: u64, a: Option<ClockAnchor>, body: Value) -> Message {
 }
 
 fn state_name(v: u8) -> &'static str {
-    neat_runtime::State::from_u8(v).map_or("unknown", |s| s.name())
+    neat_runtime::State::from_raw(v).map_or("unknown", |s| s.name())
 }
 
 fn field_value(kind: Kind, raw: u64) -> Value {

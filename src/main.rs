@@ -5,10 +5,16 @@
 mod cli;
 mod exit;
 mod logexport;
+mod plot;
 mod views;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
+
+/// The bench's allocation counts (its control thread counts, nothing else
+/// does); memory comes from the system allocator.
+#[global_allocator]
+static ALLOC: neat_alloc_counter::CountingAlloc = neat_alloc_counter::CountingAlloc;
 
 /// NEAT on vehicle compute: export, inference, control, CAN, runtime, HIL, benchmarks.
 #[derive(Parser)]
@@ -29,6 +35,7 @@ enum Command {
     /// Run the control law over a JSONL file of steps.
     Control(cli::control::Args),
     /// Send, decode or monitor CAN frames by DBC message name.
+    #[command(subcommand)]
     Can(cli::can::Args),
     /// Run the real-time runtime.
     Run(cli::run::Args),
@@ -37,10 +44,14 @@ enum Command {
     /// Run the vehicle plant model on a CAN interface (HIL benches).
     Plant(cli::plant::Args),
     /// V4L2 cameras: list devices, snap a synchronised frame set, monitor rates.
+    #[command(subcommand)]
     Cameras(cli::cameras::Args),
     /// Worst-case timing harness.
     Bench(cli::bench::Args),
+    /// Measure the fastest trunk conv forms on this machine (writes tuning.json).
+    Tune(cli::tune::Args),
     /// Decode binary real-time logs, or export a run as MCAP, CSV or JSON.
+    #[command(subcommand)]
     Log(cli::log::Args),
     /// Draw PNG plots from a telemetry file.
     Report(cli::report::Args),
@@ -66,6 +77,7 @@ fn main() -> ExitCode {
         Command::Plant(a) => cli::plant::run(a),
         Command::Cameras(a) => cli::cameras::run(a),
         Command::Bench(a) => cli::bench::run(a),
+        Command::Tune(a) => cli::tune::run(a),
         Command::Log(a) => cli::log::run(a),
         Command::Report(a) => cli::report::run(a),
     };

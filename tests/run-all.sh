@@ -76,8 +76,17 @@ echo "== cargo test --workspace"
 cargo test --workspace --locked 2>&1
 
 if [[ -x tests/vm/run.sh ]]; then
-  echo "== vcan tests"
-  tests/vm/run.sh
+  # The guest gets what is left of the CI budget less the part that must run
+  # after it (the power cut: NEAT_AFTER_GUEST_MIN, 5; the aarch64 subset
+  # skips itself when short of time), at most its own default: a guest that
+  # runs slower than that (TCG speed depends on the host CPU) fails here with
+  # its own message, inside CI's limit.
+  left_min=$((${NEAT_CI_BUDGET_MIN:-85} - (SECONDS + 59) / 60 - ${NEAT_AFTER_GUEST_MIN:-5}))
+  guest_s=$((left_min * 60))
+  ((guest_s < ${VM_TIMEOUT:-2700})) || guest_s=${VM_TIMEOUT:-2700}
+  ((guest_s >= 600)) || guest_s=600
+  echo "== vcan tests (guest timeout ${guest_s} s, $(((SECONDS + 59) / 60)) min used)"
+  VM_TIMEOUT=$guest_s tests/vm/run.sh
 fi
 
 if [[ -x tests/vm/power-cut.sh ]]; then

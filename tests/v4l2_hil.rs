@@ -268,7 +268,7 @@ fn camera_fault(case: &'static CameraCase) {
         "{name}: reaction {reaction} us over {} us",
         case.bound_us
     );
-    o.check_camera_named(name, o.mark_us("fault"), case.camera, case.bit.0);
+    o.check_camera_named(name, o.mark_us("fault"), case.camera, case.bit.bits());
 }
 
 #[test]

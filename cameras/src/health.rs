@@ -5,44 +5,53 @@
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
-/// One camera's fault bits (one byte each in `NEAT_CameraStatus`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct CamFaults(pub u8);
-
-impl CamFaults {
-    /// The device could not be opened at start (or not yet reopened).
-    pub const MISSING: CamFaults = CamFaults(1 << 0);
-    /// No frame for `cameras.timeout_ms`.
-    pub const STALLED: CamFaults = CamFaults(1 << 1);
-    /// This camera's exposure time lay farthest from the others beyond
-    /// `cameras.max_skew_ms`.
-    pub const SKEW: CamFaults = CamFaults(1 << 2);
-    /// A frame no longer matched the negotiated format (or was undecodable).
-    pub const FORMAT: CamFaults = CamFaults(1 << 3);
-    /// The device went away while streaming.
-    pub const GONE: CamFaults = CamFaults(1 << 4);
-    /// The camera had a fault and the set has not yet recovered.
-    pub const RECOVERING: CamFaults = CamFaults(1 << 5);
-    /// Names of the bits, index = bit number.
-    pub const NAMES: [&'static str; 6] =
-        ["missing", "stalled", "skew", "format", "gone", "recovering"];
-
-    /// True if every bit of `other` is set.
-    pub const fn contains(self, other: CamFaults) -> bool {
-        self.0 & other.0 == other.0
-    }
-
-    /// True if no bit is set.
-    pub const fn is_empty(self) -> bool {
-        self.0 == 0
+bitflags::bitflags! {
+    /// One camera's fault bits (one byte each in `NEAT_CameraStatus`).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    pub struct CamFaults: u8 {
+        /// The device could not be opened at start (or not yet reopened).
+        const MISSING = 1 << 0;
+        /// No frame for `cameras.timeout_ms`.
+        const STALLED = 1 << 1;
+        /// This camera's exposure time lay farthest from the others beyond
+        /// `cameras.max_skew_ms`.
+        const SKEW = 1 << 2;
+        /// A frame no longer matched the negotiated format (or was undecodable).
+        const FORMAT = 1 << 3;
+        /// The device went away while streaming.
+        const GONE = 1 << 4;
+        /// The camera had a fault and the set has not yet recovered.
+        const RECOVERING = 1 << 5;
     }
 }
 
-impl std::ops::BitOr for CamFaults {
-    type Output = CamFaults;
-    fn bitor(self, rhs: CamFaults) -> CamFaults {
-        CamFaults(self.0 | rhs.0)
+impl std::fmt::Display for CamFaults {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write_flag_names(self, f)
     }
+}
+
+/// Writes the names of the flags set in `flags`, lower case, joined by `|`
+/// (`none` for the empty set; bits without a name are not shown): the text
+/// of a fault set in logs, reports and test output, for the camera and the
+/// runtime fault sets alike.
+pub fn write_flag_names<F: bitflags::Flags>(
+    flags: &F,
+    f: &mut std::fmt::Formatter<'_>,
+) -> std::fmt::Result {
+    use std::fmt::Write;
+    if flags.is_empty() {
+        return f.write_str("none");
+    }
+    for (i, (name, _)) in flags.iter_names().enumerate() {
+        if i > 0 {
+            f.write_char('|')?;
+        }
+        for c in name.chars() {
+            f.write_char(c.to_ascii_lowercase())?;
+        }
+    }
+    Ok(())
 }
 
 /// Fault kinds with a counter per camera (bit order of [`CamFaults`]).
@@ -76,9 +85,9 @@ impl Health {
         let Some(f) = self.faults.get_mut(camera) else {
             return;
         };
-        f.0 |= kind.0 | CamFaults::RECOVERING.0;
+        f.insert(kind | CamFaults::RECOVERING);
         for bit in 0..FAULT_KINDS {
-            if kind.0 & (1 << bit) != 0 {
+            if kind.bits() & (1 << bit) != 0 {
                 self.counts[camera][bit] += 1;
             }
         }
@@ -91,7 +100,7 @@ impl Health {
     /// recovered.
     pub fn clear(&mut self, camera: usize, kind: CamFaults) {
         if let Some(f) = self.faults.get_mut(camera) {
-            f.0 &= !kind.0;
+            f.remove(kind);
         }
     }
 
@@ -139,6 +148,10 @@ impl Health {
 pub struct SharedStatus {
     /// Fault bytes: front | left << 8 | right << 16.
     faults: AtomicU32,
+    /// Every fault byte set since the last [`SharedStatus::take_report`]
+    /// (same layout), so that a fault shorter than the status period is
+    /// still reported once.
+    since_report: AtomicU32,
     /// Skew of the last frame set, 0.1 ms units (saturating at `u16::MAX`).
     skew_01ms: AtomicU32,
     /// Stale buffers dropped, all cameras.
@@ -163,8 +176,9 @@ pub struct StatusSnapshot {
 impl SharedStatus {
     /// Publishes the fault bits.
     pub fn set_faults(&self, f: [CamFaults; 3]) {
-        let v = f[0].0 as u32 | (f[1].0 as u32) << 8 | (f[2].0 as u32) << 16;
+        let v = u32::from(f[0].bits()) | u32::from(f[1].bits()) << 8 | u32::from(f[2].bits()) << 16;
         self.faults.store(v, Ordering::Relaxed);
+        self.since_report.fetch_or(v, Ordering::Relaxed);
     }
 
     /// Publishes the skew of the last set, ns.
@@ -185,12 +199,24 @@ impl SharedStatus {
 
     /// Reads everything (each field atomically; allocation-free).
     pub fn snapshot(&self) -> StatusSnapshot {
-        let f = self.faults.load(Ordering::Relaxed);
+        self.snapshot_with(self.faults.load(Ordering::Relaxed))
+    }
+
+    /// What the status message reports: [`SharedStatus::snapshot`] with
+    /// each camera's fault bits the union of its current bits and every bit
+    /// set since the previous report (a camera that failed and recovered
+    /// between two reports is reported once). Allocation-free.
+    pub fn take_report(&self) -> StatusSnapshot {
+        let seen = self.since_report.swap(0, Ordering::Relaxed);
+        self.snapshot_with(seen | self.faults.load(Ordering::Relaxed))
+    }
+
+    fn snapshot_with(&self, f: u32) -> StatusSnapshot {
         StatusSnapshot {
             faults: [
-                CamFaults(f as u8),
-                CamFaults((f >> 8) as u8),
-                CamFaults((f >> 16) as u8),
+                CamFaults::from_bits_retain(f as u8),
+                CamFaults::from_bits_retain((f >> 8) as u8),
+                CamFaults::from_bits_retain((f >> 16) as u8),
             ],
             skew_01ms: self.skew_01ms.load(Ordering::Relaxed) as u16,
             dropped: self.dropped.load(Ordering::Relaxed),
@@ -208,10 +234,7 @@ mod tests {
         let mut h = Health::new(3);
         assert!(h.good_set());
         h.fault(1, CamFaults::STALLED);
-        assert_eq!(
-            h.faults()[1],
-            CamFaults(CamFaults::STALLED.0 | CamFaults::RECOVERING.0)
-        );
+        assert_eq!(h.faults()[1], CamFaults::STALLED | CamFaults::RECOVERING);
         assert!(!h.good_set() && !h.good_set());
         // A second fault starts the count over.
         h.fault(2, CamFaults::SKEW);
@@ -237,16 +260,46 @@ mod tests {
     }
 
     #[test]
+    fn a_fault_between_two_reports_is_reported_once() {
+        let s = SharedStatus::default();
+        let none = [CamFaults::empty(); 3];
+        let gone = [
+            CamFaults::GONE | CamFaults::RECOVERING,
+            CamFaults::empty(),
+            CamFaults::empty(),
+        ];
+        s.set_faults(gone);
+        s.set_faults(none);
+        assert_eq!(s.snapshot().faults, none);
+        assert_eq!(s.take_report().faults, gone);
+        assert_eq!(s.take_report().faults, none);
+        // A fault that lasts is reported while it lasts.
+        s.set_faults(gone);
+        assert_eq!(s.take_report().faults, gone);
+        assert_eq!(s.take_report().faults, gone);
+    }
+
+    #[test]
+    fn names_are_the_lower_case_bits() {
+        assert_eq!(
+            (CamFaults::GONE | CamFaults::RECOVERING).to_string(),
+            "gone|recovering"
+        );
+        assert_eq!(CamFaults::empty().to_string(), "none");
+        assert_eq!(CamFaults::all().iter().count(), FAULT_KINDS + 1);
+    }
+
+    #[test]
     fn shared_status_round_trips() {
         let s = SharedStatus::default();
-        s.set_faults([CamFaults::MISSING, CamFaults(0), CamFaults::GONE]);
+        s.set_faults([CamFaults::MISSING, CamFaults::empty(), CamFaults::GONE]);
         s.set_skew_ns(12_345_678);
         s.add_dropped(3);
         s.add_set();
         let r = s.snapshot();
         assert_eq!(
             r.faults,
-            [CamFaults::MISSING, CamFaults(0), CamFaults::GONE]
+            [CamFaults::MISSING, CamFaults::empty(), CamFaults::GONE]
         );
         assert_eq!((r.skew_01ms, r.dropped, r.sets), (123, 3, 1));
         s.set_skew_ns(u64::MAX);

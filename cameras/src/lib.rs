@@ -15,6 +15,20 @@
 //! Without the default `v4l2` feature only [`config`], [`health`] and
 //! [`error`] are built (no V4L2 bindings, no tract): the runtime's control
 //! path and its status frame need no more.
+//!
+//! ```
+//! use neat_cameras::{CamFaults, CamerasConfig, Health};
+//!
+//! CamerasConfig::default().validate()?;
+//! // A stalled front camera: the set is not used until two good sets in a row.
+//! let mut health = Health::new(2);
+//! health.fault(0, CamFaults::STALLED);
+//! assert_eq!(health.faults()[0].to_string(), "stalled|recovering");
+//! assert!(!health.good_set());
+//! assert!(health.good_set());
+//! assert!(health.faults()[0].is_empty());
+//! # Ok::<(), neat_cameras::CameraError>(())
+//! ```
 
 #![warn(missing_docs)]
 

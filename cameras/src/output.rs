@@ -60,6 +60,33 @@ fn io_err<'a>(
     }
 }
 
+/// Runs the V4L2 ioctl `request` (named `what` in an error) with `arg` on
+/// `fd` of `device`.
+///
+/// # Safety
+///
+/// `request` must take a `T`: `VIDIOC_REQBUFS` a `v4l2_requestbuffers`, the
+/// buffer ioctls a `v4l2_buffer`, stream on and off the buffer type (`u32`).
+unsafe fn ioctl_with<T>(
+    fd: std::os::raw::c_int,
+    request: vidioc::_IOC_TYPE,
+    arg: &mut T,
+    device: &str,
+    what: &'static str,
+) -> Result<(), CameraError> {
+    // SAFETY: the caller pairs `request` with its argument type; `arg` is a
+    // valid, exclusive `T` for the whole call.
+    unsafe { v4l2::ioctl(fd, request, (arg as *mut T).cast()) }.map_err(io_err(device, what))
+}
+
+/// [`ioctl_with`] for the request named `$request` in `vidioc`, its name the
+/// error's `what`.
+macro_rules! vidioc {
+    ($fd:expr, $request:ident, $arg:expr, $device:expr) => {
+        ioctl_with($fd, vidioc::$request, $arg, $device, stringify!($request))
+    };
+}
+
 fn buffer(index: u32) -> v4l2_buffer {
     // SAFETY: v4l2_buffer is a plain C struct; all-zero is a valid value.
     let mut b: v4l2_buffer = unsafe { std::mem::zeroed() };
@@ -106,15 +133,8 @@ impl OutputNode {
         req.count = OUTPUT_BUFFERS;
         req.type_ = BUF_TYPE_OUTPUT;
         req.memory = MEMORY_MMAP;
-        // SAFETY: VIDIOC_REQBUFS with a valid v4l2_requestbuffers.
-        unsafe {
-            v4l2::ioctl(
-                fd,
-                vidioc::VIDIOC_REQBUFS,
-                (&mut req as *mut v4l2_requestbuffers).cast(),
-            )
-        }
-        .map_err(io_err(device, "VIDIOC_REQBUFS"))?;
+        // SAFETY: VIDIOC_REQBUFS with a v4l2_requestbuffers.
+        unsafe { vidioc!(fd, VIDIOC_REQBUFS, &mut req, device)? };
         let mut node = Self {
             device: device.to_string(),
             handle,
@@ -127,15 +147,8 @@ impl OutputNode {
         };
         for index in 0..req.count {
             let mut b = buffer(index);
-            // SAFETY: VIDIOC_QUERYBUF with a valid v4l2_buffer.
-            unsafe {
-                v4l2::ioctl(
-                    fd,
-                    vidioc::VIDIOC_QUERYBUF,
-                    (&mut b as *mut v4l2_buffer).cast(),
-                )
-            }
-            .map_err(io_err(device, "VIDIOC_QUERYBUF"))?;
+            // SAFETY: VIDIOC_QUERYBUF with a v4l2_buffer.
+            unsafe { vidioc!(fd, VIDIOC_QUERYBUF, &mut b, device)? };
             // SAFETY: maps the driver's buffer `index` at the offset it gave.
             let ptr = unsafe {
                 libc::mmap(
@@ -180,15 +193,8 @@ impl OutputNode {
             self.fresh - 1
         } else {
             let mut b = buffer(0);
-            // SAFETY: VIDIOC_DQBUF with a valid v4l2_buffer.
-            unsafe {
-                v4l2::ioctl(
-                    fd,
-                    vidioc::VIDIOC_DQBUF,
-                    (&mut b as *mut v4l2_buffer).cast(),
-                )
-            }
-            .map_err(io_err(&self.device, "VIDIOC_DQBUF"))?;
+            // SAFETY: VIDIOC_DQBUF with a v4l2_buffer.
+            unsafe { vidioc!(fd, VIDIOC_DQBUF, &mut b, &self.device)? };
             b.index as usize
         };
         let Some(m) = self.bufs.get(index) else {
@@ -210,14 +216,12 @@ impl OutputNode {
         let mut b = buffer(index as u32);
         b.bytesused = (stride * self.height_px as usize).min(m.len) as u32;
         b.field = FIELD_NONE;
-        // SAFETY: VIDIOC_QBUF with a valid v4l2_buffer.
-        unsafe { v4l2::ioctl(fd, vidioc::VIDIOC_QBUF, (&mut b as *mut v4l2_buffer).cast()) }
-            .map_err(io_err(&self.device, "VIDIOC_QBUF"))?;
+        // SAFETY: VIDIOC_QBUF with a v4l2_buffer.
+        unsafe { vidioc!(fd, VIDIOC_QBUF, &mut b, &self.device)? };
         if !self.streaming && self.fresh >= QUEUED_BEFORE_START.min(self.bufs.len()) {
             let mut t = BUF_TYPE_OUTPUT;
-            // SAFETY: VIDIOC_STREAMON with a pointer to the buffer type.
-            unsafe { v4l2::ioctl(fd, vidioc::VIDIOC_STREAMON, (&mut t as *mut u32).cast()) }
-                .map_err(io_err(&self.device, "VIDIOC_STREAMON"))?;
+            // SAFETY: VIDIOC_STREAMON with the buffer type.
+            unsafe { vidioc!(fd, VIDIOC_STREAMON, &mut t, &self.device)? };
             self.streaming = true;
         }
         Ok(())

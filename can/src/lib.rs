@@ -37,6 +37,7 @@ pub use bus::{CanRx, CanTx, VirtualBus, VirtualRx, VirtualTx};
 pub use neat_can_contract::{
     decode, decode_any, encode, Actuation, AnyMessage, BusErrorFrame, CameraStatus, CanError,
     CanFrame, CanId, CheckStatus, DriverHeartbeat, E2eConfig, E2eCounters, E2eReceiver, E2eSender,
-    FaultCause, GnssStatus, Health, IdFilter, Inbox, Message, MessageSpec, Node, RouteTarget,
-    RuntimeState, RuntimeStatus, RxEvent, SignalSpec, SignalValues, VehicleSpeed, MESSAGES,
+    FaultCause, GnssStatus, Health, IdFilter, Inbox, Message, MessageKind, MessageSpec, Node,
+    RouteTarget, RuntimeState, RuntimeStatus, RxEvent, SignalSpec, SignalValues, VehicleSpeed,
+    MESSAGES,
 };

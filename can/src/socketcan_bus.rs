@@ -68,22 +68,8 @@ impl SocketCanConfig {
 
 /// Opens both halves of a SocketCAN interface.
 pub fn open(cfg: &SocketCanConfig) -> Result<(SocketCanTx, SocketCanRx), CanError> {
-    let tx = SocketCanTx {
-        cfg: cfg.clone(),
-        sock: Some(open_tx(cfg)?),
-        backoff: cfg.backoff_min,
-        retry_at: None,
-        reconnects: 0,
-        down_events: 0,
-    };
-    let rx = SocketCanRx {
-        cfg: cfg.clone(),
-        sock: Some(open_rx(cfg)?),
-        backoff: cfg.backoff_min,
-        retry_at: None,
-        reconnects: 0,
-        down_events: 0,
-    };
+    let tx = SocketCanHalf::new(cfg, open_tx(cfg)?);
+    let rx = SocketCanHalf::new(cfg, open_rx(cfg)?);
     Ok((tx, rx))
 }
 
@@ -209,18 +195,33 @@ pub(crate) fn from_socketcan(f: &socketcan::CanFrame) -> Result<RxEvent, CanErro
     }
 }
 
-/// Transmit half of a SocketCAN interface.
+/// One half of a SocketCAN interface: its socket `S` while the interface is
+/// up, and the state of reopening it (back-off, due time `T`, counts).
 #[derive(Debug)]
-pub struct SocketCanTx {
+pub struct SocketCanHalf<S, T> {
     cfg: SocketCanConfig,
-    sock: Option<socketcan::tokio::CanSocket>,
+    sock: Option<S>,
     backoff: Duration,
-    retry_at: Option<Instant>,
+    /// When the next reopen is due. The receive half keeps it here, not in
+    /// its waiting future, so that a caller which drops `recv()` futures (a
+    /// `select!` with a faster branch) still reaches the deadline.
+    retry_at: Option<T>,
     reconnects: u64,
     down_events: u64,
 }
 
-impl SocketCanTx {
+impl<S, T> SocketCanHalf<S, T> {
+    fn new(cfg: &SocketCanConfig, sock: S) -> Self {
+        Self {
+            cfg: cfg.clone(),
+            sock: Some(sock),
+            backoff: cfg.backoff_min,
+            retry_at: None,
+            reconnects: 0,
+            down_events: 0,
+        }
+    }
+
     /// Times the socket was reopened after the interface went down.
     pub const fn reconnects(&self) -> u64 {
         self.reconnects
@@ -231,13 +232,23 @@ impl SocketCanTx {
         self.down_events
     }
 
+    /// Doubles the reopen delay, up to `backoff_max`.
+    fn back_off(&mut self) {
+        self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
+    }
+}
+
+/// Transmit half of a SocketCAN interface.
+pub type SocketCanTx = SocketCanHalf<socketcan::tokio::CanSocket, Instant>;
+
+impl SocketCanTx {
     fn went_down(&mut self) -> CanError {
         if self.sock.is_some() {
             self.down_events += 1;
         }
         self.sock = None;
         self.retry_at = Some(Instant::now() + self.backoff);
-        self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
+        self.back_off();
         CanError::InterfaceDown
     }
 
@@ -298,30 +309,9 @@ impl CanTx for SocketCanTx {
 /// than through `socketcan::tokio`) because the kernel signals "interface
 /// down" only as a socket error (`EPOLLERR`, `ENETDOWN`), which a
 /// readable-only waiter is not guaranteed to see before the next frame.
-#[derive(Debug)]
-pub struct SocketCanRx {
-    cfg: SocketCanConfig,
-    sock: Option<AsyncFd<socketcan::CanSocket>>,
-    backoff: Duration,
-    /// When the next reopen is due. Kept here, not in the waiting future, so
-    /// that a caller which drops `recv()` futures (a `select!` with a faster
-    /// branch) still reaches the deadline.
-    retry_at: Option<tokio::time::Instant>,
-    reconnects: u64,
-    down_events: u64,
-}
+pub type SocketCanRx = SocketCanHalf<AsyncFd<socketcan::CanSocket>, tokio::time::Instant>;
 
 impl SocketCanRx {
-    /// Times the socket was reopened after the interface went down.
-    pub const fn reconnects(&self) -> u64 {
-        self.reconnects
-    }
-
-    /// Times the interface was found down (each reported as `InterfaceDown`).
-    pub const fn down_events(&self) -> u64 {
-        self.down_events
-    }
-
     /// Waits for the stored reopen deadline, then tries once per back-off
     /// step. Cancel-safe: the only await is the sleep to a deadline that is
     /// kept in `self`; everything after it is synchronous.
@@ -341,7 +331,7 @@ impl SocketCanRx {
                     return;
                 }
             }
-            self.backoff = (self.backoff * 2).min(self.cfg.backoff_max);
+            self.back_off();
         }
     }
 }

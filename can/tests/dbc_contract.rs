@@ -3,52 +3,14 @@
 //! type, E2E data ID) and every signal (start bit, length, byte order,
 //! signedness, scale, offset, range, unit, receivers, value table).
 
-use can_dbc::{
-    AttributeDefinition, AttributeValue, AttributeValueType, ByteOrder, Dbc, MessageId,
-    NumericValue, ValueType,
-};
+mod dbc_common;
+
+use can_dbc::{ByteOrder, Dbc, MessageId, ValueType};
+use dbc_common::{attr_int, num, send_type_label};
 use neat_can::spec::{MessageSpec, SignalRole, DBC_TEXT, MESSAGES};
 
 fn dbc() -> Dbc {
     Dbc::try_from(DBC_TEXT).expect("can/neat.dbc must parse")
-}
-
-fn num(v: &NumericValue) -> f64 {
-    match *v {
-        NumericValue::Uint(u) => u as f64,
-        NumericValue::Int(i) => i as f64,
-        NumericValue::Double(d) => d,
-    }
-}
-
-fn attr_int(dbc: &Dbc, id: MessageId, name: &str) -> i64 {
-    match dbc.resolved_message_attribute(id, name) {
-        Some(AttributeValue::Uint(u)) => *u as i64,
-        Some(AttributeValue::Int(i)) => *i,
-        Some(AttributeValue::Double(d)) => *d as i64,
-        other => panic!("attribute {name} of {id:?}: {other:?}"),
-    }
-}
-
-fn send_type_label(dbc: &Dbc, id: MessageId) -> String {
-    let labels = dbc
-        .attribute_definitions
-        .iter()
-        .find_map(|d| match d {
-            AttributeDefinition::Message(n, AttributeValueType::Enum(v))
-                if n == "GenMsgSendType" =>
-            {
-                Some(v.clone())
-            }
-            _ => None,
-        })
-        .expect("GenMsgSendType enum defined");
-    match dbc.resolved_message_attribute(id, "GenMsgSendType") {
-        Some(AttributeValue::Uint(i)) => labels[*i as usize].clone(),
-        Some(AttributeValue::Int(i)) => labels[*i as usize].clone(),
-        Some(AttributeValue::String(s)) => s.clone(),
-        other => panic!("GenMsgSendType of {id:?}: {other:?}"),
-    }
 }
 
 fn close(a: f64, b: f64) -> bool {

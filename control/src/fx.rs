@@ -265,16 +265,12 @@ pub(crate) fn angle_q16(y: i64, x: i64) -> i32 {
 mod tests {
     use super::*;
 
-    /// Small deterministic generator for the sweep tests (no dependency).
-    struct SplitMix(u64);
-    impl SplitMix {
-        fn next(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
+    use proptest::prelude::Rng;
+    use proptest::test_runner::{RngAlgorithm, TestRng};
+
+    /// The sweep tests' deterministic generator, seeded by `seed`.
+    fn sweep_rng(seed: u8) -> TestRng {
+        TestRng::from_seed(RngAlgorithm::ChaCha, &[seed; 32])
     }
 
     #[test]
@@ -291,19 +287,19 @@ mod tests {
 
     #[test]
     fn atan2_error_bound_over_random_vectors() {
-        let mut rng = SplitMix(7);
+        let mut rng = sweep_rng(7);
         let scale = 2f64.powi(QT_FRAC_BITS as i32);
         let mut worst = 0.0f64;
         for k in 0..1_000_000u32 {
             // Mix of magnitudes from 1 raw unit to 2^34.
-            let bits = 1 + (rng.next() % 34) as u32;
+            let bits = 1 + (rng.next_u64() % 34) as u32;
             let mask = (1u64 << bits) - 1;
-            let mut x = (rng.next() & mask) as i64;
-            let mut y = (rng.next() & mask) as i64;
-            if rng.next() & 1 == 1 {
+            let mut x = (rng.next_u64() & mask) as i64;
+            let mut y = (rng.next_u64() & mask) as i64;
+            if rng.next_u64() & 1 == 1 {
                 x = -x;
             }
-            if rng.next() & 1 == 1 {
+            if rng.next_u64() & 1 == 1 {
                 y = -y;
             }
             if x == 0 && y == 0 {
@@ -339,10 +335,10 @@ mod tests {
 
     #[test]
     fn hypot_is_correctly_rounded() {
-        let mut rng = SplitMix(11);
+        let mut rng = sweep_rng(11);
         for _ in 0..200_000 {
-            let x = (rng.next() >> 28) as i64 - (1 << 35);
-            let y = (rng.next() >> 40) as i64 - (1 << 23);
+            let x = (rng.next_u64() >> 28) as i64 - (1 << 35);
+            let y = (rng.next_u64() >> 40) as i64 - (1 << 23);
             let h = hypot_round(x, y);
             let exact = ((x as f64).powi(2) + (y as f64).powi(2)).sqrt();
             assert!(

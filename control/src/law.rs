@@ -446,18 +446,9 @@ impl NeatController {
         let sf = ControlFlags::SPEED_SATURATED;
         let (speed, _) = input(inp.speed_mps, InputField::Speed, sf, &mut flags)?;
         let tf = ControlFlags::TARGET_SATURATED;
-        let (_, tx_fine) = input(
-            inp.target_m[0],
-            InputField::Target { axis: Axis::X },
-            tf,
-            &mut flags,
-        )?;
-        let (_, ty_fine) = input(
-            inp.target_m[1],
-            InputField::Target { axis: Axis::Y },
-            tf,
-            &mut flags,
-        )?;
+        let target = |axis| InputField::Target { axis };
+        let (_, tx_fine) = input(inp.target_m[0], target(Axis::X), tf, &mut flags)?;
+        let (_, ty_fine) = input(inp.target_m[1], target(Axis::Y), tf, &mut flags)?;
         let ty_fine = -ty_fine;
         let wp = &wp[..count];
         let pairs = (count - 1) as i64;

@@ -23,17 +23,11 @@ fn main() {
     }
     let plan = model.into_optimized().unwrap().into_runnable().unwrap();
     let mut state = plan.spawn().unwrap();
-    let mut seed = 12345u64;
     let inputs: TVec<TValue> = shapes
         .iter()
-        .map(|s| {
-            let n: usize = s.iter().product();
-            let v: Vec<f32> = (0..n)
-                .map(|_| {
-                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-                    ((seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-                })
-                .collect();
+        .enumerate()
+        .map(|(i, s)| {
+            let v = neat_export::weights::seeded_values(12345 + i as u64, s.iter().product());
             Tensor::from_shape(s, &v).unwrap().into_tvalue()
         })
         .collect();

@@ -52,6 +52,18 @@ def max_abs_diff(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a.double() - b.double()).abs().max())
 
 
+
+def build_loaded(cfg, args):
+    """The reference network for `cfg` with the weights the arguments name."""
+    enc, dec = ref.build(cfg)
+    if args.weights:
+        ref.load_safetensors(enc, dec, args.weights)
+    elif args.encoder_checkpoint:
+        ref.load_official_checkpoints(enc, dec, args.encoder_checkpoint, args.decoder_checkpoint)
+    else:
+        ref.dev_init(enc, dec, args.dev_random_seed)
+    return enc, dec
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     src = ap.add_mutually_exclusive_group(required=True)
@@ -106,13 +118,7 @@ def main() -> int:
     problems = []
     for iters in args.iters:
         cfg = ref.NeatRefConfig(attention_iters=iters)
-        enc, dec = ref.build(cfg)
-        if args.weights:
-            ref.load_safetensors(enc, dec, args.weights)
-        elif args.encoder_checkpoint:
-            ref.load_official_checkpoints(enc, dec, args.encoder_checkpoint, args.decoder_checkpoint)
-        else:
-            ref.dev_init(enc, dec, args.dev_random_seed)
+        enc, dec = build_loaded(cfg, args)
         r = ref.run_frame(enc, dec, cfg, crops, velocity, target, plan_passes=(1, 2))
 
         # The separate official decodes (plan grid alone, light grid alone) must
@@ -201,13 +207,7 @@ def main() -> int:
     # Sensitivity: the encoder output must depend on the images and the speed,
     # and the field on the target point, or the golden test would not see errors there.
     cfg = ref.NeatRefConfig(attention_iters=2)
-    enc, dec = ref.build(cfg)
-    if args.weights:
-        ref.load_safetensors(enc, dec, args.weights)
-    elif args.encoder_checkpoint:
-        ref.load_official_checkpoints(enc, dec, args.encoder_checkpoint, args.decoder_checkpoint)
-    else:
-        ref.dev_init(enc, dec, args.dev_random_seed)
+    enc, dec = build_loaded(cfg, args)
     with torch.no_grad():
         base_r = ref.run_frame(enc, dec, cfg, crops, velocity, target, plan_passes=(1,))
         swapped = crops[[1, 0, 2]].copy()  # front and left exchanged

@@ -29,6 +29,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from neat_reference import NeatDecoder, NeatRefConfig
+
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Writes ``data`` to ``path`` through a temporary file and a rename."""
@@ -113,38 +115,16 @@ class MiniEncoder(nn.Module):
 # --- a complete decoder for the tiny configuration tiny.toml -------------------
 
 
-class _CBN(nn.Module):
-    def __init__(self, c_dim: int, f_dim: int) -> None:
-        super().__init__()
-        self.conv_gamma = nn.Conv1d(c_dim, f_dim, 1)
-        self.conv_beta = nn.Conv1d(c_dim, f_dim, 1)
-        self.bn = nn.BatchNorm1d(f_dim, affine=False)
-
-
-class _Block(nn.Module):
-    def __init__(self, c_dim: int, h: int) -> None:
-        super().__init__()
-        self.bn_0 = _CBN(c_dim, h)
-        self.bn_1 = _CBN(c_dim, h)
-        self.fc_0 = nn.Conv1d(h, h, 1, bias=False)
-        self.fc_1 = nn.Conv1d(h, h, 1, bias=False)
-
-
-class TinyDecoder(nn.Module):
-    """Decoder parameters (official names and layouts) for tiny.toml:
-    n_embd 512, onet_hidden_size 8, onet_blocks 1, num_camera 1, seq_len 1,
-    anchors 1x1 (1 token), num_class 5. Same key set as the official decoder."""
-
-    def __init__(self, c_dim=512, hidden=8, blocks=1, tokens=1, num_class=5) -> None:
-        super().__init__()
-        self.fc_p = nn.Conv1d(5, hidden, 1)
-        self.blocks_att = nn.ModuleList([_Block(c_dim, hidden) for _ in range(blocks)])
-        self.bn_att = _CBN(c_dim, hidden)
-        self.fc_att = nn.Conv1d(hidden, tokens, 1)
-        self.blocks = nn.ModuleList([_Block(c_dim, hidden) for _ in range(blocks)])
-        self.bn = _CBN(c_dim, hidden)
-        self.fc_occ = nn.Conv1d(hidden, num_class, 1)
-        self.fc_off = nn.Conv1d(hidden, 2, 1)
+# The reference decoder (`neat_reference.NeatDecoder`, the official names and
+# layouts) for the configuration of TINY_TOML below.
+TINY_DECODER_CONFIG = NeatRefConfig(
+    num_camera=1,
+    seq_len=1,
+    vert_anchors=1,
+    horz_anchors=1,
+    onet_hidden_size=8,
+    onet_blocks=1,
+)
 
 
 TINY_TOML = """\
@@ -216,7 +196,7 @@ def main() -> None:
          "three tensors sharing one storage at offsets 4, 12, 0")
 
     # 6. complete tiny decoder (valid with tiny.toml)
-    dec = TinyDecoder()
+    dec = NeatDecoder(TINY_DECODER_CONFIG)
     fill_deterministic(dec, seed=12)
     dec_state = dec.state_dict()
     emit("decoder_tiny.pth", saved_bytes(dec_state), dec_state,

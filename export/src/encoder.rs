@@ -21,11 +21,13 @@
 //! [`crate::winograd`]; the same function, 2.25x fewer multiplies there.
 
 use crate::onnx::{Attr, GraphBuilder, IoDim};
+use crate::quantize::{emit_trunk_conv, FoldedConv, TrunkQuant};
 use crate::weights::{WeightSet, RESNET34_BLOCKS, RESNET34_WIDTHS};
+use crate::winograd::ConvTiling;
 use crate::ExportError;
 use neat_models::contract::{
-    camera_tokens_input, GraphContract, ModelContract, SplitEncoderContract, CAMERA, CAMERA_TOKENS,
-    FEATURES, IMAGES, TRUNK_MID, VELOCITY,
+    camera_tokens_input, ModelContract, SplitEncoderContract, CAMERA, CAMERA_TOKENS, FEATURES,
+    IMAGES, TRUNK_MID, VELOCITY,
 };
 use neat_models::NeatConfig;
 
@@ -45,27 +47,53 @@ pub enum ConvForm {
     /// in the Winograd F(2x2, 3x3) form (default); the rest direct.
     #[default]
     Winograd,
+    /// As [`ConvForm::Winograd`], in the F(4x4, 3x3) form
+    /// ([`crate::winograd4`]): 1.78x fewer multiplies again, larger
+    /// transforms and more f32 rounding (held to the same golden tolerance).
+    Winograd4,
 }
 
-impl std::str::FromStr for ConvForm {
-    type Err = ExportError;
-    fn from_str(s: &str) -> Result<Self, ExportError> {
-        match s {
-            "direct" => Ok(Self::Direct),
-            "winograd" => Ok(Self::Winograd),
-            other => Err(ExportError::Unsupported(format!(
-                "conv form `{other}`: expected `direct` or `winograd`"
-            ))),
-        }
-    }
-}
+crate::named::from_name!(ConvForm, "conv form");
 
 impl ConvForm {
+    /// Every form, in the order a parse error lists them.
+    pub const ALL: [Self; 3] = [Self::Direct, Self::Winograd, Self::Winograd4];
+
     /// The name used on the command line and in the manifest.
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Direct => "direct",
             Self::Winograd => "winograd",
+            Self::Winograd4 => "winograd4",
+        }
+    }
+
+    /// The Winograd tiling of the stride-1 3x3 convolutions it rewrites.
+    fn tiling(self) -> Option<ConvTiling> {
+        match self {
+            Self::Direct => None,
+            Self::Winograd => Some(ConvTiling::F2),
+            Self::Winograd4 => Some(ConvTiling::F4),
+        }
+    }
+}
+
+/// How an encoder graph writes its trunk (`layer1`-`layer4`) convolutions:
+/// the f32 form, or int8 ([`TrunkQuant::Int8`], every trunk conv direct in
+/// the integer form of [`crate::quantize`]; the stem stays f32).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TrunkForm<'a> {
+    /// Form of the f32 convolutions.
+    pub conv: ConvForm,
+    /// Precision of the trunk convolutions.
+    pub quant: TrunkQuant<'a>,
+}
+
+impl From<ConvForm> for TrunkForm<'_> {
+    fn from(conv: ConvForm) -> Self {
+        Self {
+            conv,
+            quant: TrunkQuant::Fp32,
         }
     }
 }
@@ -82,8 +110,10 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Conv (no bias) followed by eval BatchNorm, folded (the single place that
 /// emits a conv + BN): `W' = W * s`,
 /// `b' = beta - mean * s`, `s = gamma / sqrt(var + eps)`, in f64.
-/// `winograd`: the activation width (pixels) when this convolution is to be
-/// written in the Winograd form (3x3, stride 1, pad 1 only).
+/// `winograd`: the activation width (pixels) and the tiling when this
+/// convolution is to be written in a Winograd form (3x3, stride 1, pad 1 only).
+/// `quant`: the trunk precision ([`TrunkQuant::Int8`] writes it in the
+/// integer form whatever `winograd` says).
 #[allow(clippy::too_many_arguments)]
 fn conv_bn(
     g: &mut GraphBuilder,
@@ -93,7 +123,8 @@ fn conv_bn(
     bn: &str,
     stride: i64,
     pad: i64,
-    winograd: Option<usize>,
+    winograd: Option<(usize, ConvTiling)>,
+    quant: TrunkQuant<'_>,
 ) -> Result<String, ExportError> {
     let cw = w.enc(&format!("{conv}.weight"))?;
     let gamma = &w.enc(&format!("{bn}.weight"))?.data;
@@ -111,21 +142,56 @@ fn conv_bn(
         }
         bf[o] = (beta[o] as f64 - mean[o] as f64 * s) as f32;
     }
-    if let Some(px) = winograd {
-        let shape = crate::winograd::ConvShape {
-            in_channels: cw.shape[1],
+    let folded = FoldedConv {
+        name: conv,
+        x,
+        weight: &wf,
+        shape: &cw.shape,
+        bias: &bf,
+        stride,
+        pad,
+    };
+    emit_trunk_conv(g, &folded, quant, |g| conv_bn_f32(g, &folded, winograd))
+}
+
+/// The f32 form of a folded convolution: direct, or Winograd.
+fn conv_bn_f32(
+    g: &mut GraphBuilder,
+    c: &FoldedConv<'_>,
+    winograd: Option<(usize, ConvTiling)>,
+) -> Result<String, ExportError> {
+    let FoldedConv {
+        name: conv,
+        x,
+        weight: wf,
+        shape,
+        bias: bf,
+        stride,
+        pad,
+    } = *c;
+    let out_c = shape[0];
+    if let Some((px, tiling)) = winograd {
+        let conv_shape = crate::winograd::ConvShape {
+            in_channels: shape[1],
             out_channels: out_c,
             height_px: px,
             width_px: px,
         };
-        if cw.shape[2..] != [3, 3] || stride != 1 || pad != 1 || !shape.tiles_exactly() {
+        if shape[2..] != [3, 3] || stride != 1 || pad != 1 || !tiling.covers(conv_shape) {
             return Err(ExportError::Unsupported(format!(
-                "Winograd form of `{conv}`: needs a 3x3 stride-1 pad-1 conv on an even-sized activation"
+                "Winograd {tiling:?} form of `{conv}`: needs a 3x3 stride-1 pad-1 conv on an activation its tiles cover"
             )));
         }
-        return Ok(crate::winograd::conv3x3(g, x, &wf, &bf, shape, conv));
+        let c = crate::winograd::Conv3x3 {
+            x,
+            weight: wf,
+            bias: bf,
+            shape: conv_shape,
+            name: conv,
+        };
+        return Ok(tiling.emit(g, &c));
     }
-    Ok(g.conv2d(conv, x, &wf, &cw.shape, &bf, stride, pad))
+    Ok(g.conv2d(conv, x, wf, shape, bf, stride, pad))
 }
 
 fn layer_norm(
@@ -199,6 +265,7 @@ pub fn stem(g: &mut GraphBuilder, w: &WeightSet, x: &str) -> Result<String, Expo
         2,
         3,
         None,
+        TrunkQuant::Fp32,
     )?;
     let x = g.relu(&x);
     Ok(g.node(
@@ -221,13 +288,17 @@ pub fn stage(
     x: &str,
     index: usize,
     crop_px: usize,
-    form: ConvForm,
+    form: TrunkForm<'_>,
 ) -> Result<String, ExportError> {
     let blocks = *RESNET34_BLOCKS
         .get(index)
         .ok_or_else(|| ExportError::Unsupported(format!("ResNet-34 has no stage {index}")))?;
     let px = (crop_px / 4) >> index;
-    let winograd = (form == ConvForm::Winograd && px <= WINOGRAD_MAX_PX).then_some(px);
+    let winograd = form
+        .conv
+        .tiling()
+        .filter(|_| px <= WINOGRAD_MAX_PX)
+        .map(|t| (px, t));
     let f = "img_emb.features";
     let mut x = x.to_string();
     for b in 0..blocks {
@@ -243,6 +314,7 @@ pub fn stage(
             stride,
             1,
             if down { None } else { winograd },
+            form.quant,
         )?;
         let y = g.relu(&y);
         let y = conv_bn(
@@ -254,6 +326,7 @@ pub fn stage(
             1,
             1,
             winograd,
+            form.quant,
         )?;
         let shortcut = if down {
             conv_bn(
@@ -265,6 +338,7 @@ pub fn stage(
                 2,
                 0,
                 None,
+                form.quant,
             )?
         } else {
             x.clone()
@@ -353,12 +427,35 @@ pub fn fusion(
     layer_norm(g, w, &x, "ln_f")
 }
 
+/// Prefix of the extra outputs of a calibration graph: `calib.<conv prefix>`
+/// is the input of that trunk convolution.
+pub const CALIBRATION_OUTPUT_PREFIX: &str = "calib.";
+
+/// In a calibration graph, every recorded trunk conv input becomes an extra
+/// output after the contract's outputs (shapes left to the reader).
+fn calibration_outputs(g: &mut GraphBuilder, form: TrunkForm<'_>) {
+    if let TrunkQuant::Calibrate(taps) = form.quant {
+        for (conv, tensor) in taps.taps() {
+            g.output(&tensor, &format!("{CALIBRATION_OUTPUT_PREFIX}{conv}"), &[]);
+        }
+    }
+}
+
 /// Builds `encoder.onnx` for `cfg` from a validated weight set: all image
 /// slots as one batch through the trunk, then the fusion.
 pub fn build_encoder(
     w: &WeightSet,
     cfg: &NeatConfig,
     form: ConvForm,
+) -> Result<Vec<u8>, ExportError> {
+    build_encoder_with(w, cfg, form.into())
+}
+
+/// [`build_encoder`] with the trunk in `form` (f32 or int8).
+pub fn build_encoder_with(
+    w: &WeightSet,
+    cfg: &NeatConfig,
+    form: TrunkForm<'_>,
 ) -> Result<Vec<u8>, ExportError> {
     check_config(cfg)?;
     let contract = ModelContract::for_config(cfg).encoder;
@@ -369,54 +466,102 @@ pub fn build_encoder(
     let crop = cfg.crop_px as i64;
     // (1, S, 3, H, W) -> (S, 3, H, W).
     let x = g.reshape(&images, &[s as i64, 3, crop, crop]);
-    let x = normalize_imagenet(&mut g, &x);
-    let mut x = stem(&mut g, w, &x)?;
-    for i in 0..RESNET34_BLOCKS.len() {
-        x = stage(&mut g, w, &x, i, cfg.crop_px as usize, form)?;
-    }
+    let x = trunk(
+        &mut g,
+        w,
+        &x,
+        0..RESNET34_BLOCKS.len(),
+        cfg.crop_px as usize,
+        form,
+    )?;
     let img = pool_tokens(&mut g, cfg, &x, s);
     let x = fusion(&mut g, w, cfg, &img, &velocity)?;
     g.output(&x, FEATURES, &io_dims(&contract.outputs, 0));
     Ok(g.finish("neat_encoder", env!("CARGO_PKG_VERSION")))
 }
 
-/// Builds the trunk head graph (`encoder_head.onnx`): one camera crop,
-/// normalisation, stem, `layer1`, `layer2`.
-pub fn build_encoder_head(
+/// Stages of the trunk head (`layer1`, `layer2`); the tail runs the rest.
+const HEAD_STAGES: usize = 2;
+
+/// The trunk's stages `stages` (indices into [`RESNET34_BLOCKS`]) on `x`; a
+/// range from stage 0 starts with the normalisation and the stem (raw crops in).
+fn trunk(
+    g: &mut GraphBuilder,
     w: &WeightSet,
-    cfg: &NeatConfig,
-    form: ConvForm,
-) -> Result<Vec<u8>, ExportError> {
-    check_config(cfg)?;
-    let c: GraphContract = split_contract(cfg)?.head;
-    let mut g = GraphBuilder::new();
-    let x = g.input(CAMERA, &io_dims(&c.inputs, 0));
-    let x = normalize_imagenet(&mut g, &x);
-    let mut x = stem(&mut g, w, &x)?;
-    for i in 0..2 {
-        x = stage(&mut g, w, &x, i, cfg.crop_px as usize, form)?;
+    x: &str,
+    stages: std::ops::Range<usize>,
+    crop_px: usize,
+    form: TrunkForm<'_>,
+) -> Result<String, ExportError> {
+    let mut x = if stages.start == 0 {
+        let x = normalize_imagenet(g, x);
+        stem(g, w, &x)?
+    } else {
+        x.to_string()
+    };
+    for i in stages {
+        x = stage(g, w, &x, i, crop_px, form)?;
     }
-    g.output(&x, TRUNK_MID, &io_dims(&c.outputs, 0));
-    Ok(g.finish("neat_encoder_head", env!("CARGO_PKG_VERSION")))
+    Ok(x)
 }
 
-/// Builds the trunk tail graph (`encoder_tail.onnx`): `layer3`, `layer4`,
-/// pool and the tokens of one camera.
-pub fn build_encoder_tail(
+/// Which part of the split trunk a graph holds (one camera per run).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrunkPart {
+    /// `encoder_head.onnx`: one camera crop, normalisation, stem, `layer1`,
+    /// `layer2`.
+    Head,
+    /// `encoder_tail.onnx`: `layer3`, `layer4`, pool and the tokens of one
+    /// camera.
+    Tail,
+}
+
+/// Builds the graph of one part of the split trunk.
+pub fn build_trunk_part(
     w: &WeightSet,
     cfg: &NeatConfig,
     form: ConvForm,
+    part: TrunkPart,
+) -> Result<Vec<u8>, ExportError> {
+    build_trunk_part_with(w, cfg, form.into(), part)
+}
+
+/// [`build_trunk_part`] with the trunk in `form` (f32, calibration taps or int8).
+pub fn build_trunk_part_with(
+    w: &WeightSet,
+    cfg: &NeatConfig,
+    form: TrunkForm<'_>,
+    part: TrunkPart,
 ) -> Result<Vec<u8>, ExportError> {
     check_config(cfg)?;
-    let c = split_contract(cfg)?.tail;
+    let split = split_contract(cfg)?;
+    let all = 0..RESNET34_BLOCKS.len();
+    let (c, input, stages, output, name) = match part {
+        TrunkPart::Head => (
+            split.head,
+            CAMERA,
+            0..HEAD_STAGES,
+            TRUNK_MID,
+            "neat_encoder_head",
+        ),
+        TrunkPart::Tail => (
+            split.tail,
+            TRUNK_MID,
+            HEAD_STAGES..all.end,
+            CAMERA_TOKENS,
+            "neat_encoder_tail",
+        ),
+    };
     let mut g = GraphBuilder::new();
-    let mut x = g.input(TRUNK_MID, &io_dims(&c.inputs, 0));
-    for i in 2..RESNET34_BLOCKS.len() {
-        x = stage(&mut g, w, &x, i, cfg.crop_px as usize, form)?;
-    }
-    let x = pool_tokens(&mut g, cfg, &x, 1);
-    g.output(&x, CAMERA_TOKENS, &io_dims(&c.outputs, 0));
-    Ok(g.finish("neat_encoder_tail", env!("CARGO_PKG_VERSION")))
+    let x = g.input(input, &io_dims(&c.inputs, 0));
+    let x = trunk(&mut g, w, &x, stages, cfg.crop_px as usize, form)?;
+    let x = match part {
+        TrunkPart::Head => x,
+        TrunkPart::Tail => pool_tokens(&mut g, cfg, &x, 1),
+    };
+    g.output(&x, output, &io_dims(&c.outputs, 0));
+    calibration_outputs(&mut g, form);
+    Ok(g.finish(name, env!("CARGO_PKG_VERSION")))
 }
 
 /// Builds the fusion graph (`encoder_fusion.onnx`): the image slots' tokens

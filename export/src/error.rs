@@ -100,6 +100,27 @@ pub enum ExportError {
         /// tract's error chain.
         message: String,
     },
+    /// A reduced-precision export misses its accuracy contract against fp32;
+    /// nothing was written.
+    #[error(
+        "{precision} export refused, accuracy contract missed: {violations} (measured {figures})"
+    )]
+    AccuracyContract {
+        /// The precision asked for.
+        precision: &'static str,
+        /// The figures measured against fp32.
+        figures: String,
+        /// Each bound missed.
+        violations: String,
+    },
+    /// Measuring a reduced-precision export against fp32 failed.
+    #[error("measuring the {precision} export against fp32: {message}")]
+    Evaluation {
+        /// The precision asked for.
+        precision: &'static str,
+        /// What failed.
+        message: String,
+    },
 }
 
 impl ExportError {

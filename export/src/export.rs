@@ -1,6 +1,9 @@
 //! Writing a model directory: `encoder.onnx`, `field.onnx`, the split encoder
 //! (`encoder_head.onnx`, `encoder_tail.onnx`, `encoder_fusion.onnx`) and
-//! `manifest.json`.
+//! `manifest.json`; on request also the trunk graphs in other convolution
+//! forms (`encoder_head.direct.onnx`, `encoder_tail.winograd4.onnx`, ...,
+//! [`export_model_with_trunk_forms`]), listed and hashed like the others, for
+//! `neat-rt tune` to choose from on the machine that runs them.
 //!
 //! The files are assembled in a temporary sibling directory first, so a
 //! failed export leaves nothing behind. A new directory is then renamed into
@@ -15,9 +18,11 @@
 //! directories left by a killed export are removed by the next one.
 
 use crate::encoder::{
-    build_encoder, build_encoder_fusion, build_encoder_head, build_encoder_tail, ConvForm,
+    build_encoder_fusion, build_encoder_with, build_trunk_part, build_trunk_part_with, ConvForm,
+    TrunkForm, TrunkPart,
 };
 use crate::field::{build_field, FieldForm};
+use crate::quantize::{ActivationScales, TrunkQuant};
 use crate::weights::WeightSet;
 use crate::ExportError;
 use neat_models::contract::{
@@ -25,7 +30,11 @@ use neat_models::contract::{
     FIELD_FILE, MANIFEST_FILE,
 };
 use neat_models::manifest::{
-    sha256_file, sha256_hex, sync_dir, write_atomic, Exporter, GraphFile, WeightsSource,
+    sha256_file, sha256_hex, sync_dir, trunk_form_file, write_atomic, Exporter, GraphFile,
+    WeightsSource, TRUNK_FILES,
+};
+use neat_models::precision::{
+    AccuracyFigures, Precision, QuantizationRecord, REDUCED_PRECISION_CONTRACT,
 };
 use neat_models::{Manifest, NeatConfig};
 use std::path::{Path, PathBuf};
@@ -213,12 +222,28 @@ fn remove_stale_temporaries(dir: &Path) -> Result<(), ExportError> {
                 n.strip_prefix(&format!(".{file}."))
                     .is_some_and(|rest| stale_tag(rest, &["tmp"]))
             };
-            if neat_models::manifest::GRAPH_FILES.iter().any(|f| ours(f)) || ours(MANIFEST_FILE) {
+            if ours(MANIFEST_FILE) || owned_graph_files().iter().any(|f| ours(f)) {
                 remove(&entry.path())?;
             }
         }
     }
     Ok(())
+}
+
+/// Every graph file name an export may write.
+fn owned_graph_files() -> Vec<String> {
+    let mut files: Vec<String> = neat_models::manifest::GRAPH_FILES
+        .iter()
+        .map(|f| f.to_string())
+        .collect();
+    for trunk in TRUNK_FILES {
+        files.extend(
+            TRUNK_FORMS
+                .iter()
+                .map(|f| trunk_form_file(trunk, f.as_str())),
+        );
+    }
+    files
 }
 
 /// The file names the manifest in `dir` lists, as far as it can be read:
@@ -269,18 +294,68 @@ fn update_in_place(tmp: &Path, dir: &Path, manifest: &Manifest) -> Result<(), Ex
     Ok(())
 }
 
-/// Writes the graphs and the manifest of one export into `dir`.
+/// Every convolution form a trunk graph can be written in.
+pub const TRUNK_FORMS: [ConvForm; 3] = [ConvForm::Direct, ConvForm::Winograd, ConvForm::Winograd4];
+
+/// An int8 export ([`export_model_int8`]): the calibration's activation
+/// scales, where its frames came from, and the measurement of the written
+/// int8 model against fp32.
+pub struct Int8Export<'a> {
+    /// Scale and zero point of every trunk convolution's input.
+    pub scales: &'a ActivationScales,
+    /// Where the calibration frames came from (recorded in the manifest).
+    pub calibration_source: String,
+    /// Calibration frames used.
+    pub calibration_frames: usize,
+    /// Where the evaluation frames came from (distinct from the calibration frames).
+    pub evaluation_source: String,
+    /// Measures the int8 model in the given (not yet committed) directory
+    /// against the fp32 export of the same weights.
+    pub evaluate: &'a mut dyn FnMut(&Path) -> Result<AccuracyFigures, ExportError>,
+}
+
+/// The manifest's account of an int8 export.
+fn quantization_record(int8: &Int8Export<'_>, figures: AccuracyFigures) -> QuantizationRecord {
+    QuantizationRecord {
+        scope: "encoder trunk convolutions layer1-layer4 (3x3 and 1x1: ConvInteger); stem, fusion and field fp32".into(),
+        weights: "int8 symmetric, one scale per output channel (max |w| / 127), BatchNorm folded first".into(),
+        activations: "uint8 per tensor, scale and zero point from the min/max over the calibration crops".into(),
+        calibration_source: int8.calibration_source.clone(),
+        calibration_frames: int8.calibration_frames,
+        evaluation_source: int8.evaluation_source.clone(),
+        contract: REDUCED_PRECISION_CONTRACT,
+        figures,
+    }
+}
+
+/// Writes the graphs and the manifest of one export into `dir`; with
+/// `int8`, the trunks in int8, measured against fp32 and refused
+/// ([`ExportError::AccuracyContract`]) when they miss the contract.
 fn write_files(
     weights: &WeightSet,
     source: WeightsSource,
     cfg: &NeatConfig,
     dir: &Path,
     opts: ExportOptions,
+    trunk_forms: &[ConvForm],
+    mut int8: Option<Int8Export<'_>>,
 ) -> Result<Manifest, ExportError> {
-    let encoder = build_encoder(weights, cfg, opts.conv_form)?;
+    let trunk = TrunkForm {
+        conv: opts.conv_form,
+        quant: int8
+            .as_ref()
+            .map_or(TrunkQuant::Fp32, |q| TrunkQuant::Int8(q.scales)),
+    };
+    // Int8 trunks are direct integer convolutions whatever the f32 form.
+    let conv_form = if int8.is_some() {
+        ConvForm::Direct
+    } else {
+        opts.conv_form
+    };
+    let encoder = build_encoder_with(weights, cfg, trunk)?;
     let field = build_field(weights, cfg, opts.field_form)?;
-    let head = build_encoder_head(weights, cfg, opts.conv_form)?;
-    let tail = build_encoder_tail(weights, cfg, opts.conv_form)?;
+    let head = build_trunk_part_with(weights, cfg, trunk, TrunkPart::Head)?;
+    let tail = build_trunk_part_with(weights, cfg, trunk, TrunkPart::Tail)?;
     let fusion = build_encoder_fusion(weights, cfg)?;
     let contract = ModelContract::for_config(cfg);
     if opts.verify_with_tract {
@@ -313,12 +388,65 @@ fn write_files(
             bytes: bytes.len() as u64,
         });
     }
-    let manifest = Manifest::new(
-        exporter_id(opts.field_form, opts.conv_form),
+    // The trunks in the other forms asked for, after the export's own graphs
+    // (so an export without them lists exactly what it always did).
+    let split = ModelContract::for_config(cfg).split_encoder;
+    for form in TRUNK_FORMS {
+        if form == opts.conv_form || !trunk_forms.contains(&form) {
+            continue;
+        }
+        let Some(split) = &split else { break };
+        let head = build_trunk_part(weights, cfg, form, TrunkPart::Head)?;
+        let tail = build_trunk_part(weights, cfg, form, TrunkPart::Tail)?;
+        for (trunk, bytes, inputs) in [
+            (ENCODER_HEAD_FILE, &head, &split.head.inputs),
+            (ENCODER_TAIL_FILE, &tail, &split.tail.inputs),
+        ] {
+            let file = trunk_form_file(trunk, form.as_str());
+            if opts.verify_with_tract {
+                let shapes: Vec<Vec<usize>> = inputs.iter().map(|s| s.concrete_shape(0)).collect();
+                tract_check(bytes, &file, &shapes)?;
+            }
+            write_atomic(&dir.join(&file), bytes)?;
+            graphs.push(GraphFile {
+                file,
+                sha256: sha256_hex(bytes),
+                bytes: bytes.len() as u64,
+            });
+        }
+    }
+    let mut manifest = Manifest::new(
+        exporter_id(opts.field_form, conv_form),
         cfg.clone(),
         graphs,
         source,
     );
+    if let Some(q) = int8.as_mut() {
+        // Provisional: the int8 graphs must load for their measurement; this
+        // manifest never leaves the temporary directory.
+        manifest.precision = Precision::Int8;
+        manifest.quantization = Some(quantization_record(
+            q,
+            AccuracyFigures {
+                frames: 0,
+                max_waypoint_deviation_m: 0.0,
+                mean_waypoint_deviation_m: 0.0,
+                red_light_agreement: 0.0,
+                bev_argmax_agreement: 0.0,
+            },
+        ));
+        write_atomic(&dir.join(MANIFEST_FILE), manifest.to_json().as_bytes())?;
+        let figures = (q.evaluate)(dir)?;
+        let violations = REDUCED_PRECISION_CONTRACT.violations(&figures);
+        if !violations.is_empty() {
+            return Err(ExportError::AccuracyContract {
+                precision: Precision::Int8.as_str(),
+                figures: figures.to_string(),
+                violations: violations.join("; "),
+            });
+        }
+        manifest.quantization = Some(quantization_record(q, figures));
+    }
     write_atomic(&dir.join(MANIFEST_FILE), manifest.to_json().as_bytes())?;
     Ok(manifest)
 }
@@ -333,6 +461,52 @@ pub fn export_model(
     out: &Path,
     opts: ExportOptions,
 ) -> Result<Manifest, ExportError> {
+    export_into(weights, source, cfg, out, opts, &[], None)
+}
+
+/// As [`export_model`], and also writes the split encoder's trunk graphs in
+/// each form of `trunk_forms` other than `opts.conv_form`, as
+/// `encoder_head.<form>.onnx` and `encoder_tail.<form>.onnx`
+/// ([`neat_models::manifest::trunk_form_file`]), listed in the manifest with
+/// their SHA-256s. Every form computes the same function (within f32
+/// rounding); which is fastest depends on the CPU, so `neat-rt tune`
+/// measures them where they run. The plain files stay in `opts.conv_form`.
+pub fn export_model_with_trunk_forms(
+    weights: &WeightSet,
+    source: WeightsSource,
+    cfg: &NeatConfig,
+    out: &Path,
+    opts: ExportOptions,
+    trunk_forms: &[ConvForm],
+) -> Result<Manifest, ExportError> {
+    export_into(weights, source, cfg, out, opts, trunk_forms, None)
+}
+
+/// [`export_model`] with the encoder trunks in int8: the graphs are written
+/// to the temporary directory, `int8.evaluate` measures them there against
+/// fp32, and only an export within [`REDUCED_PRECISION_CONTRACT`] is
+/// committed, its figures in the manifest; otherwise nothing is written and
+/// the error carries the figures.
+pub fn export_model_int8(
+    weights: &WeightSet,
+    source: WeightsSource,
+    cfg: &NeatConfig,
+    out: &Path,
+    opts: ExportOptions,
+    int8: Int8Export<'_>,
+) -> Result<Manifest, ExportError> {
+    export_into(weights, source, cfg, out, opts, &[], Some(int8))
+}
+
+fn export_into(
+    weights: &WeightSet,
+    source: WeightsSource,
+    cfg: &NeatConfig,
+    out: &Path,
+    opts: ExportOptions,
+    trunk_forms: &[ConvForm],
+    int8: Option<Int8Export<'_>>,
+) -> Result<Manifest, ExportError> {
     cfg.validate()?;
     let target = resolve_target(out)?;
     remove_stale_temporaries(&target.dir)?;
@@ -341,16 +515,17 @@ pub fn export_model(
         std::fs::remove_dir_all(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
     }
     std::fs::create_dir(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
-    let result = write_files(weights, source, cfg, &tmp, opts).and_then(|manifest| {
-        if target.existing {
-            update_in_place(&tmp, &target.dir, &manifest)?;
-        } else {
-            std::fs::rename(&tmp, &target.dir).map_err(|e| ExportError::io(&target.dir, e))?;
-        }
-        let parent = target.dir.parent().unwrap_or(Path::new("."));
-        sync_dir(parent)?;
-        Ok(manifest)
-    });
+    let result =
+        write_files(weights, source, cfg, &tmp, opts, trunk_forms, int8).and_then(|manifest| {
+            if target.existing {
+                update_in_place(&tmp, &target.dir, &manifest)?;
+            } else {
+                std::fs::rename(&tmp, &target.dir).map_err(|e| ExportError::io(&target.dir, e))?;
+            }
+            let parent = target.dir.parent().unwrap_or(Path::new("."));
+            sync_dir(parent)?;
+            Ok(manifest)
+        });
     if result.is_err() && tmp.exists() {
         let _ = std::fs::remove_dir_all(&tmp);
     }

@@ -44,20 +44,12 @@ pub enum FieldForm {
     Factored,
 }
 
-impl std::str::FromStr for FieldForm {
-    type Err = ExportError;
-    fn from_str(s: &str) -> Result<Self, ExportError> {
-        match s {
-            "naive" => Ok(Self::Naive),
-            "factored" => Ok(Self::Factored),
-            other => Err(ExportError::Unsupported(format!(
-                "field form `{other}`: expected `naive` or `factored`"
-            ))),
-        }
-    }
-}
+crate::named::from_name!(FieldForm, "field form");
 
 impl FieldForm {
+    /// Every form, in the order a parse error lists them.
+    pub const ALL: [Self; 2] = [Self::Naive, Self::Factored];
+
     /// The name used on the command line and in the manifest.
     pub fn as_str(self) -> &'static str {
         match self {

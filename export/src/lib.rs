@@ -29,17 +29,23 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod calibrate;
 pub mod encoder;
 pub mod error;
 pub mod export;
 pub mod field;
+mod named;
 pub mod onnx;
+pub mod quantize;
 pub mod readers;
 pub mod weights;
 pub mod winograd;
+pub mod winograd4;
 
-pub use encoder::ConvForm;
+pub use encoder::{ConvForm, TrunkForm};
 pub use error::ExportError;
-pub use export::{export_model, ExportOptions};
+pub use export::{
+    export_model, export_model_int8, export_model_with_trunk_forms, ExportOptions, Int8Export,
+};
 pub use field::FieldForm;
 pub use weights::{WeightSet, WeightTensor};

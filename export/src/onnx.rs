@@ -125,6 +125,36 @@ impl GraphBuilder {
         name
     }
 
+    fn raw_const(&mut self, prefix: &str, shape: &[usize], dt: i32, raw_data: Vec<u8>) -> String {
+        let name = self.fresh(prefix);
+        self.initializers.push(pb::TensorProto {
+            dims: shape.iter().map(|&d| d as i64).collect(),
+            data_type: dt,
+            name: name.clone(),
+            raw_data,
+            ..Default::default()
+        });
+        name
+    }
+
+    /// Adds an int8 initializer (quantised weights); returns its name.
+    pub fn i8_const(&mut self, prefix: &str, shape: &[usize], data: &[i8]) -> String {
+        debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+        let raw = data.iter().map(|v| v.to_le_bytes()[0]).collect();
+        self.raw_const(prefix, shape, pb::tensor_proto::DataType::Int8 as i32, raw)
+    }
+
+    /// Adds a uint8 initializer (activation zero points); returns its name.
+    pub fn u8_const(&mut self, prefix: &str, shape: &[usize], data: &[u8]) -> String {
+        debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+        self.raw_const(
+            prefix,
+            shape,
+            pb::tensor_proto::DataType::Uint8 as i32,
+            data.to_vec(),
+        )
+    }
+
     /// Adds a float32 scalar-like constant of shape `shape` filled with `v`.
     pub fn f32_fill(&mut self, prefix: &str, shape: &[usize], v: f32) -> String {
         let n = shape.iter().product();

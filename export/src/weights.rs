@@ -245,6 +245,42 @@ pub struct WeightSet {
     pub decoder: BTreeMap<String, WeightTensor>,
 }
 
+/// `key` of one half of a weight set (`prefix` names the half in the error).
+fn tensor_of<'a>(
+    half: &'a BTreeMap<String, WeightTensor>,
+    prefix: &str,
+    key: &str,
+) -> Result<&'a WeightTensor, ExportError> {
+    half.get(key).ok_or_else(|| ExportError::MissingKey {
+        source_file: "weight set".into(),
+        key: format!("{prefix}{key}"),
+        expected: vec![],
+    })
+}
+
+/// `n` uniform draws in `[lo, hi)` from `rng`: `lo + (hi - lo) * u` with
+/// `u = (r >> 8) * 2^-24` in f32 (exactly rounded operations only, so the
+/// values are the same on every machine).
+fn uniform_draws(rng: &mut rand_chacha::ChaCha8Rng, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            let u = (rng.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0);
+            lo + (hi - lo) * u
+        })
+        .collect()
+}
+
+/// `n` deterministic values in `[-1, 1)` from `seed`, drawn as
+/// [`WeightSet::seeded`] draws its tensors: test and benchmark inputs.
+pub fn seeded_values(seed: u64, n: usize) -> Vec<f32> {
+    uniform_draws(
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+        n,
+        -1.0,
+        1.0,
+    )
+}
+
 impl WeightSet {
     /// Reads the official `best_encoder.pth` and `best_decoder.pth` and checks
     /// them against `cfg`: every tensor's shape is checked against the key's
@@ -288,12 +324,7 @@ impl WeightSet {
             for spec in specs {
                 let n: usize = spec.shape.iter().product();
                 let UniformInit { lo, hi } = spec.init;
-                let data = (0..n)
-                    .map(|_| {
-                        let u = (rng.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0);
-                        lo + (hi - lo) * u
-                    })
-                    .collect();
+                let data = uniform_draws(&mut rng, n, lo, hi);
                 out.insert(
                     spec.key,
                     WeightTensor {
@@ -313,24 +344,12 @@ impl WeightSet {
     /// so a missing key here is a bug in the graph builder: it is reported as
     /// [`ExportError::MissingKey`] rather than a panic.
     pub fn enc(&self, key: &str) -> Result<&WeightTensor, ExportError> {
-        self.encoder
-            .get(key)
-            .ok_or_else(|| ExportError::MissingKey {
-                source_file: "weight set".into(),
-                key: format!("{ENCODER_PREFIX}{key}"),
-                expected: vec![],
-            })
+        tensor_of(&self.encoder, ENCODER_PREFIX, key)
     }
 
     /// Decoder tensor by official key (see [`WeightSet::enc`]).
     pub fn dec(&self, key: &str) -> Result<&WeightTensor, ExportError> {
-        self.decoder
-            .get(key)
-            .ok_or_else(|| ExportError::MissingKey {
-                source_file: "weight set".into(),
-                key: format!("{DECODER_PREFIX}{key}"),
-                expected: vec![],
-            })
+        tensor_of(&self.decoder, DECODER_PREFIX, key)
     }
 
     /// Serialises the set as safetensors bytes (`encoder.<key>`, `decoder.<key>`, F32).

@@ -59,6 +59,19 @@ pub struct ConvShape {
 }
 
 impl ConvShape {
+    /// `[N, C, K, tiles down, tiles across]` for output tiles of `tile_px`,
+    /// as graph dimensions; `N = -1`: reshapes infer the batch, so one graph
+    /// fragment serves any batch.
+    pub(crate) fn graph_dims(&self, tile_px: usize) -> [i64; 5] {
+        [
+            -1,
+            self.in_channels as i64,
+            self.out_channels as i64,
+            (self.height_px / tile_px) as i64,
+            (self.width_px / tile_px) as i64,
+        ]
+    }
+
     /// Whether the F(2x2, 3x3) tiling covers this activation exactly.
     pub fn tiles_exactly(&self) -> bool {
         self.height_px.is_multiple_of(2) && self.width_px.is_multiple_of(2) && self.height_px > 0
@@ -68,23 +81,34 @@ impl ConvShape {
 /// The transformed filters `U = G g G^T`, laid out `[4 (row freq), 4 (col freq), K, C]`.
 /// `weight`: `[K, C, 3, 3]` row-major.
 pub fn transform_filters(weight: &[f32], out_c: usize, in_c: usize) -> Vec<f32> {
+    transform_filters_with(&G, weight, out_c, in_c)
+}
+
+/// `U = G g G^T` for a `T x 3` filter transform `G`, in f64, laid out
+/// `[T (row freq), T (col freq), K, C]`. `weight`: `[K, C, 3, 3]` row-major.
+pub(crate) fn transform_filters_with<const T: usize>(
+    gm: &[[f64; 3]; T],
+    weight: &[f32],
+    out_c: usize,
+    in_c: usize,
+) -> Vec<f32> {
     assert_eq!(weight.len(), out_c * in_c * 9, "3x3 filter bank size");
-    let mut u = vec![0.0f32; 16 * out_c * in_c];
+    let mut u = vec![0.0f32; T * T * out_c * in_c];
     for o in 0..out_c {
         for c in 0..in_c {
             let g = &weight[(o * in_c + c) * 9..(o * in_c + c) * 9 + 9];
-            // t = G g  (4x3)
-            let mut t = [[0.0f64; 3]; 4];
+            // t = G g  (T x 3)
+            let mut t = [[0.0f64; 3]; T];
             for (i, row) in t.iter_mut().enumerate() {
                 for (j, v) in row.iter_mut().enumerate() {
-                    *v = (0..3).map(|k| G[i][k] * g[k * 3 + j] as f64).sum();
+                    *v = (0..3).map(|k| gm[i][k] * g[k * 3 + j] as f64).sum();
                 }
             }
-            // U = t G^T  (4x4)
-            for k in 0..4 {
-                for l in 0..4 {
-                    let v: f64 = (0..3).map(|j| t[k][j] * G[l][j]).sum();
-                    u[((k * 4 + l) * out_c + o) * in_c + c] = v as f32;
+            // U = t G^T  (T x T)
+            for k in 0..T {
+                for l in 0..T {
+                    let v: f64 = (0..3).map(|j| t[k][j] * gm[l][j]).sum();
+                    u[((k * T + l) * out_c + o) * in_c + c] = v as f32;
                 }
             }
         }
@@ -111,26 +135,35 @@ fn input_1d_phase_first(g: &mut GraphBuilder, x: &str, tile_axis: i64, tiles: i6
     ]
 }
 
-/// Emits `Conv(x, weight, bias)` for a 3x3 kernel, stride 1, pad 1, in the
-/// Winograd F(2x2, 3x3) form. `x`: `[N, C, H, W]`; `weight`: `[K, C, 3, 3]`;
-/// `bias`: `[K]`. Returns the `[N, K, H, W]` output. `shape` must tile exactly.
-pub fn conv3x3(
-    g: &mut GraphBuilder,
-    x: &str,
-    weight: &[f32],
-    bias: &[f32],
-    shape: ConvShape,
-    name: &str,
-) -> String {
+/// One 3x3, stride-1, pad-1 convolution `Conv(x, weight, bias)` to write in
+/// a Winograd form: `x` `[N, C, H, W]` (a value of the graph), `weight`
+/// `[K, C, 3, 3]` row-major, `bias` `[K]`; `name` prefixes its constants.
+#[derive(Debug, Clone, Copy)]
+pub struct Conv3x3<'a> {
+    /// The input value.
+    pub x: &'a str,
+    /// The filters, `[K, C, 3, 3]`.
+    pub weight: &'a [f32],
+    /// The bias, `[K]`.
+    pub bias: &'a [f32],
+    /// The activation's shape.
+    pub shape: ConvShape,
+    /// Prefix of the constants' names.
+    pub name: &'a str,
+}
+
+/// Emits `conv` in the Winograd F(2x2, 3x3) form; returns the `[N, K, H, W]`
+/// output. Its shape must tile exactly ([`ConvShape::tiles_exactly`]).
+pub fn conv3x3(g: &mut GraphBuilder, conv: &Conv3x3<'_>) -> String {
+    let Conv3x3 {
+        x,
+        weight,
+        bias,
+        shape,
+        name,
+    } = *conv;
     assert!(shape.tiles_exactly(), "Winograd F(2x2,3x3) needs even H, W");
-    let ConvShape {
-        in_channels: c,
-        out_channels: k,
-        height_px: h,
-        width_px: w,
-    } = shape;
-    // `n = -1`: reshapes infer the batch, so one graph fragment serves any batch.
-    let (n, c, k, th, tw) = (-1i64, c as i64, k as i64, (h / 2) as i64, (w / 2) as i64);
+    let [n, c, k, th, tw] = shape.graph_dims(2);
 
     // 1. Pad by 1 and transform along the width, then along the height.
     let pads = g.i64_const("pads", &[0, 0, 1, 1, 0, 0, 1, 1]);
@@ -155,33 +188,85 @@ pub fn conv3x3(
     let u = g.f32_const(&format!("{name}_wino_u"), &[16, k as usize, c as usize], &u);
     let m = g.matmul(&u, &v); // [16, K, N*P]
 
-    // 3. Output transform as one product with `A^T (x) A^T` (4x16): it reads
-    //    the 16 frequencies once, where slices and additions would read them
-    //    eight times; then tiles back to pixels, and the bias.
+    // 3. Output transform, tiles back to pixels, bias.
+    output_transform(g, &m, &AT, bias, [k, th, tw], &format!("{name}_wino"))
+}
+
+/// The output transform `A^T m A` of `m` = `[T*T, K, N*P]` (`A^T`: `M x T`)
+/// as one product with `A^T (x) A^T` (`M*M x T*T`): it reads the
+/// frequencies once, where slices and additions would read them many times;
+/// then the interleave of the `M x M` tiles back into `[N, K, M*th, M*tw]`,
+/// and the bias. `ktt`: `[K, th, tw]`.
+pub(crate) fn output_transform<const T: usize, const M: usize>(
+    g: &mut GraphBuilder,
+    m: &str,
+    at: &[[f64; T]; M],
+    bias: &[f32],
+    ktt: [i64; 3],
+    name: &str,
+) -> String {
+    let [k, th, tw] = ktt;
     // Row `(r, s)`, column `(k, l)`: `A^T[r][k] * A^T[s][l]`.
-    let at: Vec<f32> = AT
+    let kron: Vec<f32> = at
         .iter()
-        .flat_map(|ar| AT.iter().map(move |as_| (ar, as_)))
+        .flat_map(|ar| at.iter().map(move |as_| (ar, as_)))
         .flat_map(|(ar, as_)| {
             ar.iter()
                 .flat_map(move |a| as_.iter().map(move |b| (a * b) as f32))
         })
         .collect();
-    let at = g.f32_const(&format!("{name}_wino_at"), &[4, 16], &at);
-    let m = g.reshape(&m, &[16, -1]);
-    let y = g.matmul(&at, &m); // [4, K*N*P]
-    let y = g.reshape(&y, &[2, 2, k, -1, th, tw]); // [r, s, K, N, th, tw]
-    let y = g.transpose(&y, &[3, 2, 4, 0, 5, 1]); // [N, K, th, 2, tw, 2]
-    let y = g.reshape(&y, &[n, k, 2 * th, 2 * tw]);
-    let b = g.f32_const(&format!("{name}_wino_b"), &[1, k as usize, 1, 1], bias);
+    let (mi, ti) = (M as i64, T as i64);
+    let kron = g.f32_const(&format!("{name}_at"), &[M * M, T * T], &kron);
+    let m = g.reshape(m, &[ti * ti, -1]);
+    let y = g.matmul(&kron, &m); // [M*M, K*N*P]
+    let y = g.reshape(&y, &[mi, mi, k, -1, th, tw]); // [r, s, K, N, th, tw]
+    let y = g.transpose(&y, &[3, 2, 4, 0, 5, 1]); // [N, K, th, M, tw, M]
+    let y = g.reshape(&y, &[-1, k, mi * th, mi * tw]);
+    let b = g.f32_const(&format!("{name}_b"), &[1, k as usize, 1, 1], bias);
     g.add(&y, &b)
 }
 
 /// `A^T` (2x4): the output transform of F(2x2, 3x3).
 const AT: [[f64; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
 
+/// How [`single_conv_graph`] writes its convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConvTiling {
+    /// One ONNX `Conv`.
+    Direct,
+    /// Winograd F(2x2, 3x3) ([`conv3x3`]).
+    F2,
+    /// Winograd F(4x4, 3x3) ([`crate::winograd4::conv3x3_f4`]).
+    F4,
+}
+
+impl ConvTiling {
+    /// Whether this tiling covers `shape` exactly (one `Conv` covers any).
+    pub fn covers(self, shape: ConvShape) -> bool {
+        match self {
+            ConvTiling::Direct => true,
+            ConvTiling::F2 => shape.tiles_exactly(),
+            ConvTiling::F4 => shape.tiles_exactly_f4(),
+        }
+    }
+
+    /// Emits `conv` in this form; returns the `[N, K, H, W]` output. A
+    /// Winograd form needs a shape it covers ([`ConvTiling::covers`]).
+    pub fn emit(self, g: &mut GraphBuilder, conv: &Conv3x3<'_>) -> String {
+        match self {
+            ConvTiling::Direct => {
+                let s = conv.shape;
+                let w_shape = [s.out_channels, s.in_channels, 3, 3];
+                g.conv2d(conv.name, conv.x, conv.weight, &w_shape, conv.bias, 1, 1)
+            }
+            ConvTiling::F2 => conv3x3(g, conv),
+            ConvTiling::F4 => crate::winograd4::conv3x3_f4(g, conv),
+        }
+    }
+}
+
 /// A graph of one 3x3, stride-1, pad-1 convolution on `[batch, C, H, W]`
-/// (input `x`, output `y`), direct or in the Winograd form, optionally
+/// (input `x`, output `y`), direct or in a Winograd form, optionally
 /// followed by a ReLU: the unit of comparison for the tests and
 /// `examples/winograd_bench.rs`.
 pub fn single_conv_graph(
@@ -189,7 +274,7 @@ pub fn single_conv_graph(
     batch: usize,
     weight: &[f32],
     bias: &[f32],
-    winograd: bool,
+    tiling: ConvTiling,
     relu: bool,
 ) -> Vec<u8> {
     use crate::onnx::IoDim;
@@ -201,38 +286,30 @@ pub fn single_conv_graph(
     };
     let mut g = GraphBuilder::new();
     let x = g.input("x", &dims(shape.in_channels));
-    let y = if winograd {
-        conv3x3(&mut g, &x, weight, bias, shape, "c")
-    } else {
-        let w_shape = [shape.out_channels, shape.in_channels, 3, 3];
-        g.conv2d("c", &x, weight, &w_shape, bias, 1, 1)
+    let conv = Conv3x3 {
+        x: &x,
+        weight,
+        bias,
+        shape,
+        name: "c",
     };
+    let y = tiling.emit(&mut g, &conv);
     let y = if relu { g.relu(&y) } else { y };
     g.output(&y, "y", &dims(shape.out_channels));
     g.finish("single_conv", env!("CARGO_PKG_VERSION"))
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use tract_onnx::prelude::*;
 
-    /// Deterministic pseudo-random values in [-1, 1) (a 64-bit LCG; test data only).
     fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (0..n)
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-            })
-            .collect()
+        crate::weights::seeded_values(seed, n)
     }
 
-    fn run(bytes: Vec<u8>, x: &[f32], shape: &[usize]) -> Vec<f32> {
+    /// Runs a one-input graph through tract on `x` (`shape`), its first output.
+    pub(crate) fn run(bytes: Vec<u8>, x: &[f32], shape: &[usize]) -> Vec<f32> {
         let model = tract_onnx::onnx()
             .model_for_read(&mut bytes.as_slice())
             .unwrap()
@@ -263,9 +340,9 @@ mod tests {
         let b = values(s.out_channels, 2);
         let xs = [batch, s.in_channels, s.height_px, s.width_px];
         let x = values(xs.iter().product(), 3);
-        let build = |wino: bool| single_conv_graph(s, batch, &w, &b, wino, false);
-        let direct = run(build(false), &x, &xs);
-        let wino = run(build(true), &x, &xs);
+        let build = |t| single_conv_graph(s, batch, &w, &b, t, false);
+        let direct = run(build(ConvTiling::Direct), &x, &xs);
+        let wino = run(build(ConvTiling::F2), &x, &xs);
         assert_eq!(direct.len(), wino.len());
         let max = direct
             .iter()

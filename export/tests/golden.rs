@@ -59,7 +59,7 @@ fn to_queries(flat: &[f32]) -> Vec<[f32; 3]> {
     flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
 
-fn golden_for(form: FieldForm) {
+fn golden_for(form: FieldForm, conv_form: ConvForm) {
     let crops = Fixture::load("crops.safetensors").tensor("crops");
     let mut report = Vec::new();
     for iters in [1usize, 2, 3] {
@@ -70,13 +70,6 @@ fn golden_for(form: FieldForm) {
         let fx = Fixture::load(&format!("seed{SEED}_iters{iters}.safetensors"));
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("model");
-        // The naive field goes with the direct convolutions (the official
-        // structure throughout), the factored field with the default Winograd
-        // encoder: both conv forms are held to PyTorch.
-        let conv_form = match form {
-            FieldForm::Naive => ConvForm::Direct,
-            FieldForm::Factored => ConvForm::Winograd,
-        };
         let opts = ExportOptions {
             field_form: form,
             conv_form,
@@ -153,8 +146,9 @@ fn golden_for(form: FieldForm) {
         diffs.push(("waypoints_pass2", max_abs_diff(&w2, &gold_w2)));
 
         println!(
-            "golden {} iters {iters}: {} | red lights {red} (reference {})",
+            "golden {} {} iters {iters}: {} | red lights {red} (reference {})",
             form.as_str(),
+            conv_form.as_str(),
             diffs
                 .iter()
                 .map(|(n, d)| format!("{n} {d:.2e}"))
@@ -168,8 +162,9 @@ fn golden_for(form: FieldForm) {
         for (name, d) in diffs {
             assert!(
                 d <= TOL,
-                "{} iters {iters}: {name} max|diff| {d:.3e} > {TOL}",
-                form.as_str()
+                "{} {} iters {iters}: {name} max|diff| {d:.3e} > {TOL}",
+                form.as_str(),
+                conv_form.as_str()
             );
         }
         assert_eq!(
@@ -185,12 +180,21 @@ fn golden_for(form: FieldForm) {
     }
 }
 
+// The naive field goes with the direct convolutions (the official structure
+// throughout), the factored field with each Winograd encoder: every conv form
+// is held to PyTorch.
+
 #[test]
 fn golden_factored() {
-    golden_for(FieldForm::Factored);
+    golden_for(FieldForm::Factored, ConvForm::Winograd);
+}
+
+#[test]
+fn golden_factored_winograd4() {
+    golden_for(FieldForm::Factored, ConvForm::Winograd4);
 }
 
 #[test]
 fn golden_naive() {
-    golden_for(FieldForm::Naive);
+    golden_for(FieldForm::Naive, ConvForm::Direct);
 }

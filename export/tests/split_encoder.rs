@@ -5,9 +5,7 @@
 mod common;
 
 use common::*;
-use neat_export::encoder::{
-    build_encoder, build_encoder_fusion, build_encoder_head, build_encoder_tail,
-};
+use neat_export::encoder::{build_encoder, build_encoder_fusion, build_trunk_part, TrunkPart};
 use neat_export::{ConvForm, WeightSet};
 use neat_models::{ModelContract, NeatConfig};
 
@@ -26,8 +24,14 @@ impl Split {
             g.inputs.iter().map(|s| s.concrete_shape(0)).collect()
         };
         Self {
-            head: plan(&build_encoder_head(w, cfg, form).unwrap(), &shapes(&c.head)),
-            tail: plan(&build_encoder_tail(w, cfg, form).unwrap(), &shapes(&c.tail)),
+            head: plan(
+                &build_trunk_part(w, cfg, form, TrunkPart::Head).unwrap(),
+                &shapes(&c.head),
+            ),
+            tail: plan(
+                &build_trunk_part(w, cfg, form, TrunkPart::Tail).unwrap(),
+                &shapes(&c.tail),
+            ),
             fusion: plan(&build_encoder_fusion(w, cfg).unwrap(), &shapes(&c.fusion)),
         }
     }

@@ -1,10 +1,13 @@
 //! NEAT network and controller configuration, with the official defaults.
 
+use crate::check::{check_keys, Rule};
 pub use neat_control::config::{ControllerConfig, PidGains};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Errors from loading or validating a [`NeatConfig`].
+/// Errors from loading or validating a configuration file: a
+/// [`NeatConfig`], and the runtime's configuration (`neat-runtime`'s
+/// `RuntimeConfigError`).
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
@@ -27,7 +30,7 @@ pub enum ConfigError {
     #[error("config field `{field}` = {value}: {reason}")]
     Invalid {
         /// Dotted path of the field, e.g. `controller.turn.n`.
-        field: &'static str,
+        field: String,
         /// The value found, as text.
         value: String,
         /// Why it is refused.
@@ -186,7 +189,7 @@ impl Default for NeatConfig {
 
 fn invalid(field: &'static str, value: impl ToString, reason: &'static str) -> ConfigError {
     ConfigError::Invalid {
-        field,
+        field: field.to_string(),
         value: value.to_string(),
         reason,
     }
@@ -205,20 +208,9 @@ fn in_range(field: &'static str, v: usize, min: usize, max: usize) -> Result<(),
     }
 }
 
-fn positive_finite(field: &'static str, v: f32) -> Result<(), ConfigError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, v, "must be finite and > 0"))
-    }
-}
-
-fn finite(field: &'static str, v: f32) -> Result<(), ConfigError> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(invalid(field, v, "must be finite"))
-    }
+/// Checks `(field, value, rule)` rows in order (see [`check_keys`]).
+fn check_fields(keys: &[(&'static str, f32, Rule)]) -> Result<(), ConfigError> {
+    check_keys(keys, invalid)
 }
 
 impl NeatConfig {
@@ -257,8 +249,14 @@ impl NeatConfig {
                 "must be a positive multiple of 32",
             ));
         }
-        positive_finite("resolution_m_per_px", self.resolution_m_per_px)?;
-        positive_finite("axis_px", self.axis_px)?;
+        check_fields(&[
+            (
+                "resolution_m_per_px",
+                self.resolution_m_per_px,
+                Rule::Positive,
+            ),
+            ("axis_px", self.axis_px, Rule::Positive),
+        ])?;
         if self.axis_px > MAX_AXIS_PX {
             return Err(invalid(
                 "axis_px",
@@ -266,7 +264,7 @@ impl NeatConfig {
                 "must be <= MAX_AXIS_PX (4096)",
             ));
         }
-        finite("offset_px", self.offset_px)?;
+        check_fields(&[("offset_px", self.offset_px, Rule::Finite)])?;
         in_range("num_class", self.num_class, 2, MAX_NUM_CLASS)?;
         if self.num_class <= self.red_light_class {
             return Err(invalid(
@@ -304,7 +302,7 @@ impl NeatConfig {
         )?;
         in_range("onet_blocks", self.onet_blocks, 1, MAX_ONET_BLOCKS)?;
         in_range("plan_points", self.plan_points, 1, MAX_PLAN_POINTS)?;
-        positive_finite("plan_scale", self.plan_scale)?;
+        check_fields(&[("plan_scale", self.plan_scale, Rule::Positive)])?;
         in_range("plan_iters", self.plan_iters, 1, MAX_PLAN_ITERS)?;
         in_range("light_x_steps", self.light_x_steps, 1, MAX_LIGHT_STEPS)?;
         in_range("light_y_steps", self.light_y_steps, 1, MAX_LIGHT_STEPS)?;
@@ -313,9 +311,11 @@ impl NeatConfig {
 
     fn validate_controller(&self) -> Result<(), ConfigError> {
         let c = &self.controller;
-        positive_finite("controller.aim_dist_m", c.aim_dist_m)?;
-        finite("controller.angle_thresh", c.angle_thresh)?;
-        finite("controller.dist_thresh_m", c.dist_thresh_m)?;
+        check_fields(&[
+            ("controller.aim_dist_m", c.aim_dist_m, Rule::Positive),
+            ("controller.angle_thresh", c.angle_thresh, Rule::Finite),
+            ("controller.dist_thresh_m", c.dist_thresh_m, Rule::Finite),
+        ])?;
         for (field, g) in [("controller.turn", &c.turn), ("controller.speed", &c.speed)] {
             for v in [g.kp, g.ki, g.kd] {
                 if !v.is_finite() {
@@ -326,24 +326,25 @@ impl NeatConfig {
                 return Err(invalid(field, g.n, "window n must be in 2..=256"));
             }
         }
-        if !(0.0..=1.0).contains(&c.red_light_mult) {
-            return Err(invalid(
-                "controller.red_light_mult",
-                c.red_light_mult,
-                "must be in [0, 1]",
-            ));
-        }
-        if !(c.max_throttle > 0.0 && c.max_throttle <= 1.0) {
-            return Err(invalid(
+        check_fields(&[
+            ("controller.red_light_mult", c.red_light_mult, Rule::Unit),
+            (
                 "controller.max_throttle",
                 c.max_throttle,
-                "must be in (0, 1]",
-            ));
-        }
-        finite("controller.brake_speed_mps", c.brake_speed_mps)?;
-        positive_finite("controller.brake_ratio", c.brake_ratio)?;
-        positive_finite("controller.clip_delta_mps", c.clip_delta_mps)?;
-        Ok(())
+                Rule::UnitOpenBelow,
+            ),
+            (
+                "controller.brake_speed_mps",
+                c.brake_speed_mps,
+                Rule::Finite,
+            ),
+            ("controller.brake_ratio", c.brake_ratio, Rule::Positive),
+            (
+                "controller.clip_delta_mps",
+                c.clip_delta_mps,
+                Rule::Positive,
+            ),
+        ])
     }
 
     /// Tokens per camera image (`vert_anchors * horz_anchors`).

@@ -24,11 +24,13 @@
 #![warn(missing_docs)]
 
 pub mod bev;
+pub mod check;
 pub mod config;
 pub mod contract;
 pub mod decode;
 pub mod grid;
 pub mod manifest;
+pub mod precision;
 
 pub use neat_can_contract::limits;
 
@@ -37,3 +39,4 @@ pub use contract::{ModelContract, TensorSpec};
 pub use decode::{Waypoints, MAX_PRED_LEN};
 pub use limits::LimitError;
 pub use manifest::{Manifest, ManifestError};
+pub use precision::Precision;

@@ -3,7 +3,8 @@
 //! SHA-256 of every graph and of the source weights.
 //!
 //! # Integrity rules
-//! - Every graph the runtime may load ([`GRAPH_FILES`]) that is present in
+//! - Every graph the runtime may load ([`GRAPH_FILES`], and the trunk graphs
+//!   in other convolution forms, [`trunk_form_file`]) that is present in
 //!   the directory must be listed; an ONNX file in the directory that the
 //!   manifest does not list is refused ([`ManifestError::Unlisted`]).
 //! - Every listed graph is verified (size and SHA-256) when a model is
@@ -21,6 +22,7 @@ use crate::contract::{
     ModelContract, ENCODER_FILE, ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE,
     FIELD_FILE, MANIFEST_FILE,
 };
+use crate::precision::{Precision, QuantizationRecord};
 use crate::NeatConfig;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -44,6 +46,38 @@ pub const GRAPH_FILES: [&str; 5] = [
 /// The split encoder's graph files.
 pub const SPLIT_ENCODER_FILES: [&str; 3] =
     [ENCODER_HEAD_FILE, ENCODER_TAIL_FILE, ENCODER_FUSION_FILE];
+/// The split encoder's trunk graphs, which an export may also write in
+/// other convolution forms ([`trunk_form_file`]) for `neat-rt tune` to choose from.
+pub const TRUNK_FILES: [&str; 2] = [ENCODER_HEAD_FILE, ENCODER_TAIL_FILE];
+/// The convolution forms a trunk graph may be written in (the exporter's
+/// `--conv-form` names).
+pub const TRUNK_FORMS: [&str; 3] = ["direct", "winograd", "winograd4"];
+
+/// The file of trunk graph `trunk` (one of [`TRUNK_FILES`]) written in the
+/// alternative convolution form `form`: `encoder_head.onnx` in `direct` is
+/// `encoder_head.direct.onnx`. The plain name holds the export's own form
+/// (`exporter.conv_form`).
+pub fn trunk_form_file(trunk: &str, form: &str) -> String {
+    let stem = trunk.strip_suffix(".onnx").unwrap_or(trunk);
+    format!("{stem}.{form}.onnx")
+}
+
+/// The trunk graph and form of an alternative trunk file name
+/// ([`trunk_form_file`]); `None` for any other name.
+pub fn parse_trunk_form_file(file: &str) -> Option<(&'static str, &'static str)> {
+    TRUNK_FILES.iter().find_map(|trunk| {
+        TRUNK_FORMS
+            .iter()
+            .find(|form| trunk_form_file(trunk, form) == file)
+            .map(|form| (*trunk, *form))
+    })
+}
+
+/// Whether `file` is a graph file name a model directory may hold: one of
+/// [`GRAPH_FILES`] or an alternative trunk form ([`trunk_form_file`]).
+pub fn is_graph_file(file: &str) -> bool {
+    GRAPH_FILES.contains(&file) || parse_trunk_form_file(file).is_some()
+}
 
 /// Errors from reading, verifying or writing a manifest.
 #[derive(Debug, thiserror::Error)]
@@ -201,6 +235,12 @@ pub struct Manifest {
     pub graphs: Vec<GraphFile>,
     /// Source of the weights.
     pub weights: WeightsSource,
+    /// Precision of the encoder trunks (left out for fp32).
+    #[serde(default, skip_serializing_if = "Precision::is_fp32")]
+    pub precision: Precision,
+    /// How a reduced-precision export was made and its accuracy against fp32.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantization: Option<QuantizationRecord>,
 }
 
 /// SHA-256 of a configuration: of its compact JSON serialisation, fields in
@@ -253,6 +293,8 @@ impl Manifest {
             config,
             graphs,
             weights,
+            precision: Precision::Fp32,
+            quantization: None,
         }
     }
 
@@ -322,12 +364,39 @@ impl Manifest {
         }
         self.contract_checked()
             .map_err(|m| invalid(format!("contract: {m}")))?;
+        match (self.precision, &self.quantization) {
+            (Precision::Fp32, Some(_)) => {
+                return Err(invalid(
+                    "records a quantization but its precision is fp32".into(),
+                ))
+            }
+            (Precision::Int8, None) => return Err(invalid(
+                "precision int8 without its quantization record (calibration, accuracy figures)"
+                    .into(),
+            )),
+            _ => {}
+        }
         for (i, g) in self.graphs.iter().enumerate() {
-            if !GRAPH_FILES.contains(&g.file.as_str()) {
+            if !is_graph_file(&g.file) {
                 return Err(invalid(format!(
-                    "lists graph {:?}, not one of the model's graph files {GRAPH_FILES:?}",
+                    "lists graph {:?}, not one of the model's graph files {GRAPH_FILES:?} \
+                     or a trunk graph in another form (`encoder_head.direct.onnx`, ...)",
                     g.file
                 )));
+            }
+            if let Some((trunk, form)) = parse_trunk_form_file(&g.file) {
+                if form == self.exporter.conv_form {
+                    return Err(invalid(format!(
+                        "lists {} in conv form `{form}`, the form of {trunk} itself",
+                        g.file
+                    )));
+                }
+                if self.contract.split_encoder.is_none() {
+                    return Err(invalid(format!(
+                        "lists {} but its contract has no split encoder",
+                        g.file
+                    )));
+                }
             }
             if self.graphs[..i].iter().any(|o| o.file == g.file) {
                 return Err(invalid(format!("lists graph {} twice", g.file)));
@@ -467,6 +536,24 @@ impl Manifest {
     pub fn has_split_encoder(&self) -> bool {
         self.contract.split_encoder.is_some()
             && SPLIT_ENCODER_FILES.iter().all(|f| self.lists_graph(f))
+    }
+
+    /// The forms trunk graph `trunk` (one of [`TRUNK_FILES`]) is listed in,
+    /// with their files: the export's own form (`exporter.conv_form`, the
+    /// plain file) first, then the alternatives in [`TRUNK_FORMS`] order.
+    /// Empty without the split encoder.
+    pub fn trunk_forms(&self, trunk: &str) -> Vec<(String, String)> {
+        if !self.has_split_encoder() {
+            return Vec::new();
+        }
+        let mut forms = vec![(self.exporter.conv_form.clone(), trunk.to_string())];
+        for form in TRUNK_FORMS {
+            let file = trunk_form_file(trunk, form);
+            if form != self.exporter.conv_form && self.lists_graph(&file) {
+                forms.push((form.to_string(), file));
+            }
+        }
+        forms
     }
 
     /// Path of a graph file inside `dir`.

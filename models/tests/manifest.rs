@@ -168,3 +168,47 @@ fn sha256_known_vector() {
         "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
     );
 }
+
+#[test]
+fn trunk_graphs_in_other_forms_are_listed_verified_and_named() {
+    use neat_models::contract::ENCODER_HEAD_FILE;
+    use neat_models::manifest::{parse_trunk_form_file, trunk_form_file};
+    let dir = tempfile::tempdir().unwrap();
+    let mut m = sample(dir.path());
+    let alt = trunk_form_file(ENCODER_HEAD_FILE, "winograd4");
+    assert_eq!(alt, "encoder_head.winograd4.onnx");
+    assert_eq!(
+        parse_trunk_form_file(&alt),
+        Some((ENCODER_HEAD_FILE, "winograd4"))
+    );
+    assert_eq!(parse_trunk_form_file("encoder_fusion.direct.onnx"), None);
+    std::fs::write(dir.path().join(&alt), b"alt").unwrap();
+    // Present but not listed: refused like any unlisted graph.
+    let e = Manifest::load(dir.path()).unwrap_err();
+    assert!(matches!(e, ManifestError::Unlisted { .. }), "{e}");
+    m.graphs.push(GraphFile {
+        file: alt.clone(),
+        sha256: sha256_hex(b"alt"),
+        bytes: 3,
+    });
+    write_atomic(&dir.path().join(MANIFEST_FILE), m.to_json().as_bytes()).unwrap();
+    let loaded = Manifest::load_verified(dir.path()).unwrap();
+    assert_eq!(
+        loaded.trunk_forms(ENCODER_HEAD_FILE),
+        vec![
+            ("direct".to_string(), ENCODER_HEAD_FILE.to_string()),
+            ("winograd4".to_string(), alt.clone()),
+        ]
+    );
+    std::fs::write(dir.path().join(&alt), b"ALT").unwrap();
+    let e = Manifest::load_verified(dir.path()).unwrap_err();
+    assert!(matches!(e, ManifestError::HashMismatch { .. }), "{e}");
+    // The export's own form listed again under an alternative name is refused.
+    let own = trunk_form_file(ENCODER_HEAD_FILE, "direct");
+    std::fs::remove_file(dir.path().join(&alt)).unwrap();
+    rewrite(dir.path(), |v| {
+        v["graphs"][5]["file"] = serde_json::json!(own);
+    });
+    let e = Manifest::load(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("the form of encoder_head.onnx itself"), "{e}");
+}

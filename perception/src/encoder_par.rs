@@ -109,16 +109,6 @@ impl States {
     }
 }
 
-fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = p.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = p.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "non-string panic payload".to_string()
-    }
-}
-
 fn worker_main(head: Plan, tail: Plan, jobs: Receiver<Job>, replies: SyncSender<Reply>) {
     let mut states = match States::spawn(&head, &tail) {
         Ok(s) => {
@@ -151,7 +141,7 @@ fn worker_main(head: Plan, tail: Plan, jobs: Receiver<Job>, replies: SyncSender<
                     Step::Head(_) => HEAD,
                     Step::Tail(_) => TAIL,
                 };
-                let msg = format!("worker panicked: {}", panic_message(p.as_ref()));
+                let msg = format!("worker panicked: {}", panic_message::panic_message(&p));
                 // The interrupted states may be inconsistent: start afresh.
                 match States::spawn(&head, &tail) {
                     Ok(s) => states = s,
@@ -482,6 +472,7 @@ mod tests {
                 &mut VerifiedGraphs::read(dir, &m, |_| true).unwrap(),
                 &m.contract,
                 &Executor::SingleThread,
+                &crate::tuning::TrunkChoice::export_default(&m),
             )
             .unwrap();
             ParallelEncoder::new(head, tail, &fusion, cfg.num_images(), 64, 2).unwrap()

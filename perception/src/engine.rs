@@ -39,6 +39,8 @@
 //! pays even with one worker: tract runs a one-image convolution with lazy
 //! im2col, where the three-image batch of `encoder.onnx` materialises it
 //! (measured 1.15x faster encoder at one thread here).
+//! The trunks run in the export's own conv form, or in the forms a valid
+//! `tuning.json` names ([`Perception::load_tuned`], [`crate::tuning`]).
 //! [`Perception::load_with_encoder`] picks a mode explicitly. Both give the same
 //! features within 1e-5 (tested; bit-identical with tract 0.23 here) and the
 //! split path is bit-identical run to run.
@@ -51,19 +53,23 @@ use crate::graph::{
 pub use crate::output::{FieldMaps, PerceptionOutput, RawOutputs, StageTimings};
 use crate::preprocess::crop_into;
 use crate::source::CameraFrame;
+use crate::tuning::{self, TrunkChoice, TuningLookup, TuningReport};
 use neat_models::contract::{
     GraphContract, ENCODER_FILE, FIELD_FILE, IMAGES, OCCUPANCY, OFFSETS, QUERIES, TARGET_POINT,
     VELOCITY,
 };
+use neat_models::contract::{ENCODER_FUSION_FILE, MANIFEST_FILE};
 use neat_models::decode;
 use neat_models::grid::{light_grid, plan_grid, Query};
-use neat_models::manifest::SPLIT_ENCODER_FILES;
-use neat_models::{Manifest, ModelContract, NeatConfig};
+use neat_models::{Manifest, ManifestError, ModelContract, NeatConfig};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tract_linalg::multithread::Executor;
 use tract_onnx::prelude::*;
+
+mod load;
+pub(crate) use load::checked_contract;
 
 /// Where each frame's plan queries start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -151,170 +157,14 @@ pub struct Perception {
     history_filled: bool,
     last_target_m: [f32; 2],
     last_speed_mps: f32,
+    tuning: TuningReport,
 }
 
 impl Perception {
-    /// Loads a model directory: the manifest is checked (config hash, the
-    /// contract derived from its config, no unlisted ONNX file), every listed
-    /// graph is verified (size and SHA-256), the graphs to run are parsed from
-    /// the verified bytes and checked against the derived contract, shapes
-    /// are fixed, and the plans and their states are built.
-    /// The encoder runs as [`EncoderMode::Auto`] picks.
-    pub fn load(dir: &Path, options: PerceptionOptions) -> Result<Self, PerceptionError> {
-        Self::load_with_encoder(dir, options, EncoderMode::Auto)
-    }
-
-    /// As [`Perception::load`] with an explicit encoder mode; `Split` on a
-    /// model directory without the split graphs is an error.
-    pub fn load_with_encoder(
-        dir: &Path,
-        options: PerceptionOptions,
-        mode: EncoderMode,
-    ) -> Result<Self, PerceptionError> {
-        let manifest = Manifest::load(dir)?;
-        let cfg = manifest.config.clone();
-        if cfg.scale != 1 {
-            return Err(PerceptionError::Unsupported {
-                field: "scale",
-                value: cfg.scale.to_string(),
-                reason: "only the official scale 1 (no resize before the crop) is implemented",
-            });
-        }
-        if options.threads == 0 || options.threads > 64 {
-            return Err(PerceptionError::Unsupported {
-                field: "threads",
-                value: options.threads.to_string(),
-                reason: "must be in 1..=64",
-            });
-        }
-        // The contract comes from the config; the manifest's copy only has to agree.
-        let contract =
-            manifest
-                .contract_checked()
-                .map_err(|message| PerceptionError::Contract {
-                    file: dir
-                        .join(neat_models::contract::MANIFEST_FILE)
-                        .display()
-                        .to_string(),
-                    message,
-                })?;
-        let split = match mode {
-            EncoderMode::Auto => manifest.has_split_encoder(),
-            EncoderMode::Whole => false,
-            EncoderMode::Split => true,
-        };
-        if split && !manifest.has_split_encoder() {
-            return Err(PerceptionError::Unsupported {
-                field: "encoder",
-                value: "split".into(),
-                reason: "the model directory has no split encoder graphs (re-export it)",
-            });
-        }
-        // Every listed graph is verified, also those this mode does not run;
-        // the ones it runs are parsed from the bytes that were hashed.
-        let mut graphs = VerifiedGraphs::read(dir, &manifest, |f| {
-            f == FIELD_FILE
-                || if split {
-                    SPLIT_ENCODER_FILES.contains(&f)
-                } else {
-                    f == ENCODER_FILE
-                }
-        })?;
-        let executor = if options.threads == 1 {
-            Executor::SingleThread
-        } else {
-            Executor::multithread_with_name(options.threads, "neat-tract")
-        };
-        let enc_path = dir.join(ENCODER_FILE);
-        let field_path = dir.join(FIELD_FILE);
-
-        let encoder = if split {
-            let plans = build_split_plans(&mut graphs, &contract, &executor)?;
-            Encoder::Split(crate::encoder_par::ParallelEncoder::new(
-                plans.head,
-                plans.tail,
-                &plans.fusion,
-                cfg.num_images(),
-                cfg.crop_px as usize,
-                options.threads,
-            )?)
-        } else {
-            let enc_model = graphs.parse(ENCODER_FILE, &contract.encoder)?;
-            let enc_plan =
-                build_plan(&enc_model, &enc_path, &contract.encoder, 0, &executor, None)?;
-            Encoder::Whole(spawn(&enc_plan, &enc_path)?)
-        };
-
-        let fresh_plan = plan_grid(&cfg);
-        let light = light_grid(&cfg);
-        let q_plan = fresh_plan.len();
-        let q_light = light.len();
-        let field_model = graphs.parse(FIELD_FILE, &contract.field)?;
-        let full_plan = build_plan(
-            &field_model,
-            &field_path,
-            &contract.field,
-            q_plan + q_light,
-            &executor,
-            Some(HOT_FIELD_OUTPUTS),
-        )?;
-        let field_full = spawn(&full_plan, &field_path)?;
-        let field_plan = if cfg.plan_iters > 1 {
-            let p = build_plan(
-                &field_model,
-                &field_path,
-                &contract.field,
-                q_plan,
-                &executor,
-                Some(HOT_FIELD_OUTPUTS),
-            )?;
-            Some(spawn(&p, &field_path)?)
-        } else {
-            None
-        };
-
-        let shape = |name: &str, q: usize, g: &GraphContract| -> Vec<usize> {
-            g.inputs
-                .iter()
-                .find(|s| s.name == name)
-                .map(|s| s.concrete_shape(q))
-                .unwrap_or_default()
-        };
-        let mut queries_full = zeros(&shape(QUERIES, q_plan + q_light, &contract.field));
-        write_queries(&mut slice_mut(&mut queries_full)[3 * q_plan..], &light);
-        let k = cfg.num_class;
-        Ok(Self {
-            images: zeros(&shape(IMAGES, 0, &contract.encoder)),
-            velocity: zeros(&shape(VELOCITY, 0, &contract.encoder)),
-            target: zeros(&shape(TARGET_POINT, 0, &contract.field)),
-            queries_plan: zeros(&shape(QUERIES, q_plan, &contract.field)),
-            queries_full,
-            features: None,
-            plan: fresh_plan.clone(),
-            fresh_plan,
-
-            raw: RawOutputs {
-                plan_occupancy: vec![0.0; k * q_plan],
-                plan_offsets: vec![0.0; 2 * q_plan],
-                light_occupancy: vec![0.0; k * q_light],
-                q_plan,
-                q_light,
-            },
-            history_filled: false,
-            last_target_m: [0.0; 2],
-            last_speed_mps: 0.0,
-            cfg,
-            manifest,
-            contract,
-            dir: dir.to_path_buf(),
-            options,
-            encoder,
-            field_full,
-            field_plan,
-            field_model,
-            field_viz: None,
-            executor,
-        })
+    /// The tuning in use: whether a `tuning.json` applied, why not, and the
+    /// trunk forms the split encoder runs.
+    pub fn tuning(&self) -> &TuningReport {
+        &self.tuning
     }
 
     /// The network configuration from the manifest.
@@ -460,13 +310,11 @@ impl Perception {
                     &mut slice_mut(&mut self.queries_full)[..3 * q_plan],
                     &self.plan,
                 );
-                let outs = self.field_full.run(
-                    "field",
-                    tvec![
-                        features.clone(),
-                        TValue::from_const(self.target.clone()),
-                        TValue::from_const(self.queries_full.clone()),
-                    ],
+                let outs = run_field(
+                    &mut self.field_full,
+                    &features,
+                    &self.target,
+                    &self.queries_full,
                 )?;
                 (outs, q_full)
             } else {
@@ -476,14 +324,7 @@ impl Perception {
                     .field_plan
                     .as_mut()
                     .ok_or_else(|| PerceptionError::run("field", "plan-only field missing"))?;
-                let outs = graph.run(
-                    "field",
-                    tvec![
-                        features.clone(),
-                        TValue::from_const(self.target.clone()),
-                        TValue::from_const(self.queries_plan.clone()),
-                    ],
-                )?;
+                let outs = run_field(graph, &features, &self.target, &self.queries_plan)?;
                 (outs, q_plan)
             };
             let f1 = Instant::now();
@@ -651,6 +492,23 @@ impl Perception {
     pub fn last_inputs(&self) -> ([f32; 2], f32) {
         (self.last_target_m, self.last_speed_mps)
     }
+}
+
+/// One field pass: the encoder's tokens, the route target and a query list.
+fn run_field(
+    graph: &mut Graph,
+    features: &TValue,
+    target: &Arc<Tensor>,
+    queries: &Arc<Tensor>,
+) -> Result<TVec<TValue>, PerceptionError> {
+    graph.run(
+        "field",
+        tvec![
+            features.clone(),
+            TValue::from_const(target.clone()),
+            TValue::from_const(queries.clone()),
+        ],
+    )
 }
 
 fn check_finite(name: &'static str, value: f32) -> Result<(), PerceptionError> {

@@ -4,9 +4,8 @@
 //! output shapes), optimised once with concrete shapes.
 
 use crate::error::PerceptionError;
-use neat_models::contract::{
-    Dim, GraphContract, ENCODER_FUSION_FILE, ENCODER_HEAD_FILE, ENCODER_TAIL_FILE,
-};
+use crate::tuning::TrunkChoice;
+use neat_models::contract::{Dim, GraphContract, ENCODER_FUSION_FILE};
 use neat_models::grid::Query;
 use neat_models::{Manifest, ModelContract, TensorSpec};
 use std::path::{Path, PathBuf};
@@ -298,11 +297,12 @@ pub(crate) struct SplitPlans {
 }
 
 /// Parses and optimises the split encoder graphs against `contract`
-/// (derived from the manifest's config).
+/// (derived from the manifest's config); the trunks from the files of `trunks`.
 pub(crate) fn build_split_plans(
     graphs: &mut VerifiedGraphs,
     contract: &ModelContract,
     fusion_executor: &Executor,
+    trunks: &TrunkChoice,
 ) -> Result<SplitPlans, PerceptionError> {
     let split = contract
         .split_encoder
@@ -317,8 +317,8 @@ pub(crate) fn build_split_plans(
         build_plan(&model, &graphs.dir.join(file), c, 0, ex, None)
     };
     Ok(SplitPlans {
-        head: one(ENCODER_HEAD_FILE, &split.head, &Executor::SingleThread)?,
-        tail: one(ENCODER_TAIL_FILE, &split.tail, &Executor::SingleThread)?,
+        head: one(&trunks.head_file, &split.head, &Executor::SingleThread)?,
+        tail: one(&trunks.tail_file, &split.tail, &Executor::SingleThread)?,
         fusion: one(ENCODER_FUSION_FILE, &split.fusion, fusion_executor)?,
     })
 }

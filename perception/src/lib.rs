@@ -6,7 +6,10 @@
 //! - [`engine`]: [`Perception`], plans built once, states reused per frame.
 //! - [`encoder_par`]: the encoder as per-camera trunks on worker threads.
 //! - [`kernels`]: the instruction set and matrix-product kernels tract runs here.
+//! - [`tuning`]: `tuning.json`, the trunk forms measured fastest on this machine.
+//! - [`tune`]: the measurement that writes it (`neat-rt tune`).
 //! - [`source`]: [`FrameSource`] with a recorded-drive and a synthetic source.
+//! - [`accuracy`]: calibration and evaluation frame sets, a model measured against fp32.
 //! - [`viz`]: BEV semantic map, offset flow colours, attention over the cameras.
 //!
 //! ```no_run
@@ -23,6 +26,7 @@
 
 #![warn(missing_docs)]
 
+pub mod accuracy;
 pub mod encoder_par;
 pub mod engine;
 pub mod error;
@@ -31,6 +35,8 @@ pub mod kernels;
 pub mod output;
 pub mod preprocess;
 pub mod source;
+pub mod tune;
+pub mod tuning;
 pub mod viz;
 
 pub use engine::{
@@ -42,3 +48,4 @@ pub use error::PerceptionError;
 pub use image;
 pub use kernels::{KernelUse, TractMachine};
 pub use source::{CameraFrame, DatasetSource, FrameSource, Measurement, SyntheticSource};
+pub use tuning::{CpuSignature, Tuning, TuningReport};

@@ -171,12 +171,18 @@ mod tests {
         })
     }
 
+    /// The pattern image of `w` x `h` and its 256 px centre crop.
+    fn pattern_and_crop(w: u32, h: u32) -> (RgbImage, Vec<f32>) {
+        let img = pattern(w, h);
+        let mut out = vec![0.0; 3 * 256 * 256];
+        crop_into(&img, 256, "test", &mut out).unwrap();
+        (img, out)
+    }
+
     #[test]
     fn official_crop_of_400x300() {
         assert_eq!(crop_origin(400, 300, 256), (22, 72));
-        let img = pattern(400, 300);
-        let mut out = vec![0.0; 3 * 256 * 256];
-        crop_into(&img, 256, "front", &mut out).unwrap();
+        let (img, out) = pattern_and_crop(400, 300);
         // channel-first: out[c][y][x] = img[22 + y][72 + x][c]
         for &(y, x) in &[(0usize, 0usize), (0, 255), (255, 0), (255, 255), (100, 37)] {
             let p = img.get_pixel(72 + x as u32, 22 + y as u32);
@@ -192,9 +198,7 @@ mod tests {
     fn odd_sizes_use_integer_division() {
         // 301 x 257: rows 128-128 = 0 .. 256, cols 150-128 = 22 .. 278
         assert_eq!(crop_origin(301, 257, 256), (0, 22));
-        let img = pattern(301, 257);
-        let mut out = vec![0.0; 3 * 256 * 256];
-        crop_into(&img, 256, "x", &mut out).unwrap();
+        let (_, out) = pattern_and_crop(301, 257);
         assert_eq!(out[0], 22.0);
     }
 

@@ -370,12 +370,22 @@ mod tests {
         }
     }
 
+    /// A route of `n` frames (front camera folder `front`) in a new
+    /// directory, opened for `files`, and a frame to read into.
+    fn open_route(
+        front: &str,
+        n: u64,
+        files: std::ops::Range<u64>,
+    ) -> (tempfile::TempDir, DatasetSource, CameraFrame) {
+        let dir = tempfile::tempdir().unwrap();
+        write_route(dir.path(), front, n);
+        let src = DatasetSource::open(dir.path(), files).unwrap();
+        (dir, src, CameraFrame::blank(1, 1))
+    }
+
     #[test]
     fn dataset_reads_frames_in_range() {
-        let dir = tempfile::tempdir().unwrap();
-        write_route(dir.path(), "rgb", 4);
-        let mut src = DatasetSource::open(dir.path(), 1..3).unwrap();
-        let mut f = CameraFrame::blank(1, 1);
+        let (_dir, mut src, mut f) = open_route("rgb", 4, 1..3);
         assert_eq!(src.remaining(), Some(2));
         assert!(src.next_frame(&mut f).unwrap());
         assert_eq!(f.index, 1);
@@ -390,40 +400,34 @@ mod tests {
 
     #[test]
     fn dataset_errors_name_the_file() {
-        let dir = tempfile::tempdir().unwrap();
-        write_route(dir.path(), "rgb_front", 2);
-        let mut src = DatasetSource::open(dir.path(), 0..5).unwrap();
-        let mut f = CameraFrame::blank(1, 1);
+        let (dir, mut src, mut f) = open_route("rgb_front", 2, 0..5);
         src.next_frame(&mut f).unwrap();
         src.next_frame(&mut f).unwrap();
         let e = src.next_frame(&mut f).unwrap_err().to_string();
         assert!(e.contains("0002.json"), "{e}");
 
-        std::fs::write(
-            dir.path().join("measurements/0001.json"),
+        // The error of reading frame 1 with `json` as its measurements.
+        let frame_1_error = |json: &str, f: &mut CameraFrame| {
+            std::fs::write(dir.path().join("measurements/0001.json"), json).unwrap();
+            DatasetSource::open(dir.path(), 1..2)
+                .unwrap()
+                .next_frame(f)
+                .unwrap_err()
+                .to_string()
+        };
+        let e = frame_1_error(
             r#"{"x": 1.0, "y": 2.0, "theta": 0.0, "speed": 1.0, "x_command": 1.0}"#,
-        )
-        .unwrap();
-        let e = DatasetSource::open(dir.path(), 1..2)
-            .unwrap()
-            .next_frame(&mut f)
-            .unwrap_err()
-            .to_string();
+            &mut f,
+        );
         assert!(e.contains("0001.json") && e.contains("y_command"), "{e}");
         for (bad, needle) in [
             (r#""speed": -1e30, "x_command": 1.0"#, "MAX_SPEED_MPS"),
             (r#""speed": 1.0, "x_command": 1e30"#, "MAX_TARGET_M"),
         ] {
-            std::fs::write(
-                dir.path().join("measurements/0001.json"),
-                format!(r#"{{"x": 1.0, "y": 2.0, "theta": 0.0, {bad}, "y_command": 12.0}}"#),
-            )
-            .unwrap();
-            let e = DatasetSource::open(dir.path(), 1..2)
-                .unwrap()
-                .next_frame(&mut f)
-                .unwrap_err()
-                .to_string();
+            let e = frame_1_error(
+                &format!(r#"{{"x": 1.0, "y": 2.0, "theta": 0.0, {bad}, "y_command": 12.0}}"#),
+                &mut f,
+            );
             assert!(e.contains("0001.json") && e.contains(needle), "{e}");
         }
 

@@ -168,7 +168,7 @@ pub struct VehicleNode {
     cfg: NodeConfig,
     start_us: u64,
     actuation_rx: E2eReceiver,
-    last_command: Option<neat_can::Actuation>,
+    last_command: Option<Actuation>,
     speed: Publisher,
     heartbeat: Publisher,
     target: Publisher,
@@ -222,7 +222,7 @@ impl VehicleNode {
     }
 
     /// The last valid actuation command received, if any.
-    pub fn last_command(&self) -> Option<neat_can::Actuation> {
+    pub fn last_command(&self) -> Option<Actuation> {
         self.last_command
     }
 
@@ -237,10 +237,7 @@ impl VehicleNode {
             self.stats.foreign_frames = self.stats.foreign_frames.saturating_add(1);
             return;
         }
-        match self
-            .actuation_rx
-            .receive::<neat_can::Actuation>(frame, now_us)
-        {
+        match self.actuation_rx.receive::<Actuation>(frame, now_us) {
             Ok((cmd, _)) => {
                 self.last_command = Some(cmd);
                 self.stats.actuation_ok = self.stats.actuation_ok.saturating_add(1);
@@ -275,19 +272,14 @@ impl VehicleNode {
                 if valid && matches!(c.state, RuntimeState::Engaged | RuntimeState::SafeStop) =>
             {
                 self.following = true;
-                Actuation {
-                    steer: c.steer,
-                    throttle: c.throttle,
-                    brake: c.brake,
-                }
+                c
             }
             _ => {
                 self.following = false;
                 self.stats.fallback_polls = self.stats.fallback_polls.saturating_add(1);
                 Actuation {
-                    steer: 0.0,
-                    throttle: 0.0,
                     brake: self.cfg.fallback_brake,
+                    ..Actuation::default()
                 }
             }
         };

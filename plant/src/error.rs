@@ -1,5 +1,7 @@
 //! Errors of the plant model.
 
+use neat_models::check::{check_keys, Rule};
+
 /// Everything the plant refuses, each naming the offending thing.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlantError {
@@ -48,4 +50,10 @@ pub(crate) fn param(field: &'static str, value: impl ToString, reason: &'static 
         value: value.to_string(),
         reason,
     }
+}
+
+/// Checks `(field, value, rule)` rows in order; the first broken rule
+/// becomes a [`PlantError::Param`] (see [`neat_models::check`]).
+pub(crate) fn check_params(keys: &[(&'static str, f64, Rule)]) -> Result<(), PlantError> {
+    check_keys(keys, param)
 }

@@ -1,11 +1,12 @@
 //! The plant: vehicle + route + light, advanced by explicit time.
 
-use crate::error::{param, PlantError};
+use crate::error::{check_params, param, PlantError};
 use crate::frames::to_vehicle_ego;
 use crate::light::{LightPhase, TrafficLight};
 use crate::route::Route;
 use crate::vehicle::{self, wrap_angle, Actuation, VehicleParams, VehicleState};
 use neat_models::bev::EgoPointM;
+use neat_models::check::Rule;
 use neat_models::limits::{MAX_SPEED_MPS, MIN_SPEED_MPS};
 use neat_models::{Waypoints, MAX_PRED_LEN};
 
@@ -70,15 +71,15 @@ impl PlantConfig {
                 "must be in 1..=8",
             ));
         }
-        for (field, v) in [
-            ("target_ahead_m", self.target_ahead_m),
-            ("waypoint_dt_s", self.waypoint_dt_s),
-            ("light_detect_range_m", self.light_detect_range_m),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(param(field, v, "must be finite and > 0"));
-            }
-        }
+        check_params(&[
+            ("target_ahead_m", self.target_ahead_m, Rule::Positive),
+            ("waypoint_dt_s", self.waypoint_dt_s, Rule::Positive),
+            (
+                "light_detect_range_m",
+                self.light_detect_range_m,
+                Rule::Positive,
+            ),
+        ])?;
         if !(self.cruise_speed_mps >= MIN_SPEED_MPS && self.cruise_speed_mps <= MAX_SPEED_MPS) {
             return Err(param(
                 "cruise_speed_mps",
@@ -86,16 +87,23 @@ impl PlantConfig {
                 "must be in [0, 100] m/s (MIN_SPEED_MPS..=MAX_SPEED_MPS, the DBC range of VSP_Speed)",
             ));
         }
-        for (field, v) in [
-            ("stopped_below_mps", self.stopped_below_mps),
-            ("light_behind_tolerance_m", self.light_behind_tolerance_m),
-            ("rear_axle_to_front_m", self.rear_axle_to_front_m),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(param(field, v, "must be finite and >= 0"));
-            }
-        }
-        Ok(())
+        check_params(&[
+            (
+                "stopped_below_mps",
+                self.stopped_below_mps,
+                Rule::NonNegative,
+            ),
+            (
+                "light_behind_tolerance_m",
+                self.light_behind_tolerance_m,
+                Rule::NonNegative,
+            ),
+            (
+                "rear_axle_to_front_m",
+                self.rear_axle_to_front_m,
+                Rule::NonNegative,
+            ),
+        ])
     }
 }
 
@@ -195,7 +203,7 @@ impl Plant {
     /// Sets the command the actuators follow from now on; refused (and the
     /// previous command kept) when a value is NaN or out of range.
     pub fn set_command(&mut self, cmd: Actuation) -> Result<(), PlantError> {
-        cmd.validate()?;
+        vehicle::validate_command(&cmd)?;
         self.command = cmd;
         Ok(())
     }
@@ -360,6 +368,7 @@ mod tests {
             steer: steer as f32,
             throttle: (0.5 * e).clamp(0.0, 1.0) as f32,
             brake: if e < -1.0 { 0.5 } else { 0.0 },
+            ..Actuation::default()
         }
     }
 
@@ -371,7 +380,7 @@ mod tests {
         let ticks = (seconds * 1e9 / TICK_NS as f64) as u64;
         for _ in 0..ticks {
             let cmd = if p.tracking().finished {
-                Actuation::FULL_BRAKE
+                vehicle::FULL_BRAKE
             } else {
                 pure_pursuit(p, v_ref)
             };
@@ -444,7 +453,7 @@ mod tests {
         let mut s = *p.state();
         s.speed_mps = 10.0;
         p.set_state(s);
-        p.set_command(Actuation::FULL_BRAKE).unwrap();
+        p.set_command(vehicle::FULL_BRAKE).unwrap();
         let mut t_stop = None;
         for k in 1..=500 {
             p.advance(10_000_000).unwrap();
@@ -474,7 +483,7 @@ mod tests {
         let cmd = Actuation {
             steer: 0.1,
             throttle: 0.6,
-            brake: 0.0,
+            ..Actuation::default()
         };
         a.set_command(cmd).unwrap();
         b.set_command(cmd).unwrap();

@@ -5,8 +5,9 @@
 //! bicycle has no side slip; the NEAT ego frame of [`crate::frames`] is centred
 //! on it too.
 
-use crate::error::{param, PlantError};
+use crate::error::{check_params, param, PlantError};
 use nalgebra::{Point2, Vector2};
+use neat_models::check::Rule;
 
 /// Physical constants of the simulated vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -58,22 +59,10 @@ impl Default for VehicleParams {
 impl VehicleParams {
     /// Checks that every constant is finite and in a physical range.
     pub fn validate(&self) -> Result<(), PlantError> {
-        let pos = |field: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(param(field, v, "must be finite and > 0"))
-            }
-        };
-        let nonneg = |field: &'static str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(param(field, v, "must be finite and >= 0"))
-            }
-        };
-        pos("wheelbase_m", self.wheelbase_m)?;
-        pos("max_steer_rad", self.max_steer_rad)?;
+        check_params(&[
+            ("wheelbase_m", self.wheelbase_m, Rule::Positive),
+            ("max_steer_rad", self.max_steer_rad, Rule::Positive),
+        ])?;
         if self.max_steer_rad >= std::f64::consts::FRAC_PI_2 {
             return Err(param(
                 "max_steer_rad",
@@ -81,55 +70,62 @@ impl VehicleParams {
                 "must be below pi/2",
             ));
         }
-        pos("max_steer_rate_rad_s", self.max_steer_rate_rad_s)?;
-        nonneg("steer_tau_s", self.steer_tau_s)?;
-        nonneg("throttle_tau_s", self.throttle_tau_s)?;
-        nonneg("brake_tau_s", self.brake_tau_s)?;
-        pos("max_accel_mps2", self.max_accel_mps2)?;
-        pos("max_brake_decel_mps2", self.max_brake_decel_mps2)?;
-        nonneg("drag_per_m", self.drag_per_m)?;
-        nonneg("rolling_decel_mps2", self.rolling_decel_mps2)?;
-        pos("max_speed_mps", self.max_speed_mps)?;
-        Ok(())
+        check_params(&[
+            (
+                "max_steer_rate_rad_s",
+                self.max_steer_rate_rad_s,
+                Rule::Positive,
+            ),
+            ("steer_tau_s", self.steer_tau_s, Rule::NonNegative),
+            ("throttle_tau_s", self.throttle_tau_s, Rule::NonNegative),
+            ("brake_tau_s", self.brake_tau_s, Rule::NonNegative),
+            ("max_accel_mps2", self.max_accel_mps2, Rule::Positive),
+            (
+                "max_brake_decel_mps2",
+                self.max_brake_decel_mps2,
+                Rule::Positive,
+            ),
+            ("drag_per_m", self.drag_per_m, Rule::NonNegative),
+            (
+                "rolling_decel_mps2",
+                self.rolling_decel_mps2,
+                Rule::NonNegative,
+            ),
+            ("max_speed_mps", self.max_speed_mps, Rule::Positive),
+        ])
     }
 }
 
-/// One actuation command, in the NEAT / CARLA convention.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Actuation {
-    /// Normalised steering, -1 (full left) ..= 1 (full right).
-    pub steer: f32,
-    /// Throttle, 0 ..= 1.
-    pub throttle: f32,
-    /// Brake, 0 ..= 1.
-    pub brake: f32,
-}
+/// The command the vehicle executes: the bus contract's [`Actuation`]
+/// (steer, throttle and brake in the NEAT / CARLA convention; its runtime
+/// state is what the CAN node judges, the dynamics ignore it).
+pub use neat_can::Actuation;
 
-impl Actuation {
-    /// Full brake, no throttle, wheels straight: what a safe stop commands.
-    pub const FULL_BRAKE: Self = Self {
-        steer: 0.0,
-        throttle: 0.0,
-        brake: 1.0,
+/// Full brake, no throttle, wheels straight: what a safe stop commands.
+pub const FULL_BRAKE: Actuation = Actuation {
+    steer: 0.0,
+    throttle: 0.0,
+    brake: 1.0,
+    state: neat_can::RuntimeState::SafeStop,
+};
+
+/// Checks the ranges of a command; NaN and infinities are refused, naming
+/// the field.
+pub fn validate_command(cmd: &Actuation) -> Result<(), PlantError> {
+    let check = |field, v: f32, lo: f32, range| {
+        if v.is_finite() && (lo..=1.0).contains(&v) {
+            Ok(())
+        } else {
+            Err(PlantError::Actuation {
+                field,
+                value: v,
+                range,
+            })
+        }
     };
-
-    /// Checks ranges; NaN and infinities are refused, naming the field.
-    pub fn validate(&self) -> Result<(), PlantError> {
-        let check = |field, v: f32, lo: f32, range| {
-            if v.is_finite() && (lo..=1.0).contains(&v) {
-                Ok(())
-            } else {
-                Err(PlantError::Actuation {
-                    field,
-                    value: v,
-                    range,
-                })
-            }
-        };
-        check("steer", self.steer, -1.0, "[-1, 1]")?;
-        check("throttle", self.throttle, 0.0, "[0, 1]")?;
-        check("brake", self.brake, 0.0, "[0, 1]")
-    }
+    check("steer", cmd.steer, -1.0, "[-1, 1]")?;
+    check("throttle", cmd.throttle, 0.0, "[0, 1]")?;
+    check("brake", cmd.brake, 0.0, "[0, 1]")
 }
 
 /// The continuous state of the vehicle.
@@ -312,8 +308,7 @@ mod tests {
         s.steer_rad = -0.2; // left turn, held
         let cmd = Actuation {
             steer: (-0.2 / params.max_steer_rad) as f32,
-            throttle: 0.0,
-            brake: 0.0,
+            ..Default::default()
         };
         let mut params_no_resist = params;
         params_no_resist.drag_per_m = 0.0;
@@ -333,7 +328,7 @@ mod tests {
         let params = p();
         let mut s = VehicleState::at_rest(Point2::origin(), 0.0);
         for _ in 0..100 {
-            step(&params, &mut s, &Actuation::FULL_BRAKE, 0.01);
+            step(&params, &mut s, &FULL_BRAKE, 0.01);
         }
         assert_eq!(s.speed_mps, 0.0);
         assert_eq!(s.position_m, Point2::origin());
@@ -350,18 +345,16 @@ mod tests {
 
     #[test]
     fn bad_commands_and_params_are_named() {
-        let e = Actuation {
+        let e = validate_command(&Actuation {
             steer: f32::NAN,
             ..Default::default()
-        }
-        .validate()
+        })
         .unwrap_err();
         assert!(e.to_string().contains("`steer`"), "{e}");
-        let e = Actuation {
+        let e = validate_command(&Actuation {
             brake: 1.5,
             ..Default::default()
-        }
-        .validate()
+        })
         .unwrap_err();
         assert!(e.to_string().contains("`brake`"), "{e}");
         let mut params = p();

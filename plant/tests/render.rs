@@ -3,6 +3,7 @@
 //! bounds, and no allocation per frame.
 
 use nalgebra::{Point2, Point3};
+use neat_alloc_counter::counted;
 use neat_plant::render::camera::{CAMERA_HEIGHT_M, VIEW_FOV_DEG, VIEW_HEIGHT_PX, VIEW_WIDTH_PX};
 use neat_plant::render::scene::{
     EDGE_LINE_INSET_M, LIGHT_CENTRE_HEIGHT_M, LIGHT_OUTSIDE_ROAD_M, LIGHT_PAST_STOP_LINE_M,
@@ -15,58 +16,10 @@ use neat_plant::{
     CameraViews, LightPhase, Plant, PlantConfig, RenderPose, Renderer, Route, TrafficLight,
     VehicleParams, View,
 };
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::f64::consts::FRAC_PI_2;
 
-struct Counting;
-
-thread_local! {
-    static ON: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    let _ = ON.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: every call is forwarded unchanged to `System`; counting allocates nothing.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: the caller's contract for this call is passed on unchanged.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: the caller's contract for this call is passed on unchanged.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: the caller's contract for this call is passed on unchanged.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: the caller's contract for this call is passed on unchanged.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    COUNT.with(|c| c.set(0));
-    ON.with(|on| on.set(true));
-    let r = f();
-    ON.with(|on| on.set(false));
-    (r, COUNT.with(|c| c.get()))
-}
+static ALLOC: neat_alloc_counter::CountingAlloc = neat_alloc_counter::CountingAlloc;
 
 const W: usize = VIEW_WIDTH_PX as usize;
 const H: usize = VIEW_HEIGHT_PX as usize;

@@ -97,12 +97,21 @@ fn check_point(path: &Path, element: String, lat: f64, lon: f64) -> Result<GeoPo
     }
 }
 
-fn too_many(path: &Path, count: usize) -> RouteError {
-    RouteError::PointCount {
-        path: path.to_path_buf(),
-        count,
-        limit: MAX_ROUTE_POINTS,
+/// The route's points, one from each of `items` by `point` (given the
+/// item's index); more than [`MAX_ROUTE_POINTS`] items are refused first.
+fn route_points<T>(
+    path: &Path,
+    items: &[T],
+    point: impl FnMut((usize, &T)) -> Result<GeoPoint, RouteError>,
+) -> Result<Vec<GeoPoint>, RouteError> {
+    if items.len() > MAX_ROUTE_POINTS {
+        return Err(RouteError::PointCount {
+            path: path.to_path_buf(),
+            count: items.len(),
+            limit: MAX_ROUTE_POINTS,
+        });
     }
+    items.iter().enumerate().map(point).collect()
 }
 
 fn parse_gpx(path: &Path, bytes: &[u8]) -> Result<Vec<GeoPoint>, RouteError> {
@@ -124,17 +133,10 @@ fn parse_gpx(path: &Path, bytes: &[u8]) -> Result<Vec<GeoPoint>, RouteError> {
             what: "GPX holds no <rte> and no <trk>".into(),
         });
     };
-    if points.len() > MAX_ROUTE_POINTS {
-        return Err(too_many(path, points.len()));
-    }
-    points
-        .iter()
-        .enumerate()
-        .map(|(i, w)| {
-            let p = w.point();
-            check_point(path, format!("{tag} {i}"), p.y(), p.x())
-        })
-        .collect()
+    route_points(path, &points, |(i, w)| {
+        let p = w.point();
+        check_point(path, format!("{tag} {i}"), p.y(), p.x())
+    })
 }
 
 fn parse_geojson(path: &Path, bytes: &[u8]) -> Result<Vec<GeoPoint>, RouteError> {
@@ -189,23 +191,16 @@ fn parse_geojson(path: &Path, bytes: &[u8]) -> Result<Vec<GeoPoint>, RouteError>
             return Err(no_line(format!("geometry is a {name}, not a LineString")));
         }
     };
-    if coords.len() > MAX_ROUTE_POINTS {
-        return Err(too_many(path, coords.len()));
-    }
-    coords
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let element = format!("coordinates[{i}]");
-            if c.len() < 2 {
-                return Err(RouteError::BadPoint {
-                    path: path.to_path_buf(),
-                    element,
-                    reason: format!("{} values, a position needs [lon, lat]", c.len()),
-                });
-            }
-            // GeoJSON positions are [longitude, latitude(, altitude)].
-            check_point(path, element, c[1], c[0])
-        })
-        .collect()
+    route_points(path, &coords, |(i, c)| {
+        let element = format!("coordinates[{i}]");
+        if c.len() < 2 {
+            return Err(RouteError::BadPoint {
+                path: path.to_path_buf(),
+                element,
+                reason: format!("{} values, a position needs [lon, lat]", c.len()),
+            });
+        }
+        // GeoJSON positions are [longitude, latitude(, altitude)].
+        check_point(path, element, c[1], c[0])
+    })
 }

@@ -6,6 +6,21 @@
 //! The planner core is plain Rust: no I/O and no allocation per fix. Route
 //! files (GPX, GeoJSON LineString) are read by [`read_route_file`]; the
 //! `[route]` configuration section is [`RouteConfig`].
+//!
+//! ```
+//! use neat_route::{target_point, GeoPoint, RoutePlanner};
+//!
+//! // Waypoints 50 m apart, due north of the start.
+//! let route = [[0.0, 0.0], [50.0, 0.0], [100.0, 0.0]].map(GeoPoint::from_local);
+//! let mut planner = RoutePlanner::official(&route)?;
+//! let here = route[0].to_local();
+//! let next = planner.run_step(here);
+//! assert!((next[0] - 50.0).abs() < 1e-6);
+//! // Heading north (compass 0 rad): the waypoint in the network's target-point frame.
+//! let [x, y] = target_point(here, 0.0, next);
+//! assert!(x.abs() < 1e-6 && (y + 50.0).abs() < 1e-6);
+//! # Ok::<(), neat_route::RouteError>(())
+//! ```
 
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]

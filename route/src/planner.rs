@@ -45,6 +45,21 @@ fn dist_to_segment(p: LocalPoint, a: LocalPoint, b: LocalPoint) -> f64 {
     dist(p, [a[0] + t * ab[0], a[1] + t * ab[1]])
 }
 
+/// Indices `i` of the waypoints `live[i]` (segment `live[i-1]..live[i]`)
+/// within the look-ahead: the route length before `live[i - 1]`, counted
+/// from `live[0]`, is at most `max_distance_m` (the official planner's
+/// `max_distance` cut).
+fn look_ahead(live: &[LocalPoint], max_distance_m: f64) -> impl Iterator<Item = usize> + '_ {
+    let mut cumulative_m = 0.0;
+    (1..live.len()).take_while(move |&i| {
+        // Written as "not past the cut": a NaN length does not end the look-ahead.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        let inside = !(cumulative_m > max_distance_m);
+        cumulative_m += dist(live[i], live[i - 1]);
+        inside
+    })
+}
+
 impl RoutePlanner {
     /// A planner with the official distances ([`MIN_DISTANCE_M`],
     /// [`MAX_DISTANCE_M`]) over geodetic waypoints.
@@ -100,12 +115,7 @@ impl RoutePlanner {
         }
         let mut to_pop = 0;
         let mut farthest_in_range = f64::NEG_INFINITY;
-        let mut cumulative_m = 0.0;
-        for i in 1..live.len() {
-            if cumulative_m > self.max_distance_m {
-                break;
-            }
-            cumulative_m += dist(live[i], live[i - 1]);
+        for i in look_ahead(live, self.max_distance_m) {
             let d = dist(live[i], pos);
             if d <= self.min_distance_m && d > farthest_in_range {
                 farthest_in_range = d;
@@ -128,16 +138,9 @@ impl RoutePlanner {
         if live.len() == 1 {
             return dist(pos, live[0]);
         }
-        let mut best = f64::INFINITY;
-        let mut cumulative_m = 0.0;
-        for i in 1..live.len() {
-            if cumulative_m > self.max_distance_m {
-                break;
-            }
-            cumulative_m += dist(live[i], live[i - 1]);
-            best = best.min(dist_to_segment(pos, live[i - 1], live[i]));
-        }
-        best
+        look_ahead(live, self.max_distance_m)
+            .map(|i| dist_to_segment(pos, live[i - 1], live[i]))
+            .fold(f64::INFINITY, f64::min)
     }
 }
 

@@ -85,9 +85,9 @@ fn main() {
         "jitter: {} periods of {} ms, fifo={} mlocked={} pinned={}, perception frames {}",
         s.wake_latency.count(),
         period_ms,
-        s.granted.fifo,
-        s.granted.mlocked,
-        s.granted.pinned,
+        s.control.granted.fifo,
+        s.control.granted.mlocked,
+        s.control.granted.pinned,
         s.perception_frames
     );
     println!(
@@ -97,6 +97,6 @@ fn main() {
         p99 as f64 / 1e3,
         p999 as f64 / 1e3,
         max as f64 / 1e3,
-        s.overruns
+        s.control.overruns
     );
 }

@@ -12,7 +12,7 @@ use crate::canlog::CanTap;
 use crate::realtime::{Counters, RxItem, RX_SLOTS, TX_SLOTS};
 use crate::rt::monotonic_ns;
 use crate::supervise::{
-    inject, panic_message, Fallback, PanicInjection, Supervision, Task, TaskEnd,
+    inject, Fallback, PanicInjection, RuntimeError, Supervision, Task, TaskEnd,
 };
 use neat_can::{CanError, CanFrame, CanRx, CanTx, RxEvent};
 use std::sync::atomic::Ordering;
@@ -87,7 +87,7 @@ pub(crate) fn can_io<T, R, F>(
     open_bus: F,
     mut rx_q: RxProducer<'_>,
     mut tx_q: TxConsumer<'_>,
-    ready: std::sync::mpsc::Sender<Result<(), CanError>>,
+    ready: std::sync::mpsc::Sender<Result<(), RuntimeError>>,
     mut io: IoTask<'_>,
 ) -> bool
 where
@@ -100,8 +100,13 @@ where
         .build()
     {
         Ok(rt) => rt,
-        Err(_) => {
-            let _ = ready.send(Err(CanError::InterfaceDown));
+        Err(source) => {
+            // No reactor for the transport (file descriptors, memory): the
+            // task cannot start; the bus itself was never tried.
+            let _ = ready.send(Err(RuntimeError::Spawn {
+                task: Task::CanIo,
+                source,
+            }));
             return false;
         }
     };
@@ -111,7 +116,7 @@ where
             b
         }
         Err(e) => {
-            let _ = ready.send(Err(e));
+            let _ = ready.send(Err(RuntimeError::Bus(e)));
             return false;
         }
     };
@@ -122,7 +127,7 @@ where
         io.sup.mark(
             Task::CanIo,
             TaskEnd::Panicked,
-            &panic_message(payload.as_ref()),
+            panic_message::panic_message(&payload),
         );
         // The transport outlives the panic: forward what the control task
         // still queues (its safe-stop periods) until it is done.

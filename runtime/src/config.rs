@@ -10,36 +10,9 @@ use crate::supervisor::SupervisorConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Errors of the runtime configuration.
-#[derive(Debug, thiserror::Error)]
-pub enum RuntimeConfigError {
-    /// The file could not be read.
-    #[error("cannot read config {path}: {source}")]
-    Io {
-        /// File.
-        path: String,
-        /// Cause.
-        source: std::io::Error,
-    },
-    /// TOML syntax error or unknown field; the message names the key.
-    #[error("config {origin}: {message}")]
-    Parse {
-        /// File name.
-        origin: String,
-        /// Parser message.
-        message: String,
-    },
-    /// A field holds an unusable value.
-    #[error("config field `{field}` = {value}: {reason}")]
-    Invalid {
-        /// Dotted field path.
-        field: String,
-        /// Value found.
-        value: String,
-        /// Why.
-        reason: &'static str,
-    },
-}
+/// Errors of the runtime configuration: the file, its TOML, a field's
+/// value, as for the model's configuration.
+pub use neat_models::ConfigError as RuntimeConfigError;
 
 /// `[control]`: the control task.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -264,27 +237,24 @@ impl LoggingSection {
     /// Checks the limits, and that telemetry and log are different paths
     /// (the files themselves are checked by [`crate::recorder::preflight`]).
     pub fn validate(&self) -> Result<(), RuntimeConfigError> {
-        if !(10..=60_000).contains(&self.sync_period_ms) {
-            return Err(invalid(
-                "logging.sync_period_ms",
-                self.sync_period_ms,
-                "must be in [10, 60000] ms",
-            ));
-        }
-        if !(4096..=1 << 40).contains(&self.max_bytes) {
-            return Err(invalid(
-                "logging.max_bytes",
-                self.max_bytes,
-                "must be in [4096, 2^40] bytes",
-            ));
-        }
-        if !(1..=100_000).contains(&self.keep_files) {
-            return Err(invalid(
-                "logging.keep_files",
-                self.keep_files,
-                "must be in 1..=100000",
-            ));
-        }
+        in_bounds(
+            "logging.sync_period_ms",
+            self.sync_period_ms,
+            10..=60_000,
+            "must be in [10, 60000] ms",
+        )?;
+        in_bounds(
+            "logging.max_bytes",
+            self.max_bytes,
+            4096..=1 << 40,
+            "must be in [4096, 2^40] bytes",
+        )?;
+        in_bounds(
+            "logging.keep_files",
+            self.keep_files,
+            1..=100_000,
+            "must be in 1..=100000",
+        )?;
         if self.can && self.telemetry.is_none() && self.log.is_none() {
             return Err(invalid(
                 "logging.can",
@@ -345,6 +315,20 @@ fn invalid(field: &str, value: impl ToString, reason: &'static str) -> RuntimeCo
     }
 }
 
+/// `v` in `range`, else the field named with `reason`.
+fn in_bounds<T: PartialOrd + std::fmt::Display>(
+    field: &str,
+    v: T,
+    range: std::ops::RangeInclusive<T>,
+    reason: &'static str,
+) -> Result<(), RuntimeConfigError> {
+    if range.contains(&v) {
+        Ok(())
+    } else {
+        Err(invalid(field, v, reason))
+    }
+}
+
 /// `v` finite and in `[lo, hi]`, else the field named with `reason`.
 fn in_range(
     field: &str,
@@ -399,13 +383,12 @@ impl RuntimeConfig {
             10_000.0,
             "must be in [period_ms, 10000] ms",
         )?;
-        if c.overrun_limit == 0 || c.overrun_limit > 100 {
-            return Err(invalid(
-                "control.overrun_limit",
-                c.overrun_limit,
-                "must be in 1..=100",
-            ));
-        }
+        in_bounds(
+            "control.overrun_limit",
+            c.overrun_limit,
+            1..=100,
+            "must be in 1..=100",
+        )?;
         in_range(
             "control.max_waypoint_range_m",
             c.max_waypoint_range_m,
@@ -428,13 +411,12 @@ impl RuntimeConfig {
                 "must be a whole multiple of control.period_ms",
             ));
         }
-        if c.exit_safe_stop_periods < 3 || c.exit_safe_stop_periods > 1000 {
-            return Err(invalid(
-                "control.exit_safe_stop_periods",
-                c.exit_safe_stop_periods,
-                "must be in 3..=1000",
-            ));
-        }
+        in_bounds(
+            "control.exit_safe_stop_periods",
+            c.exit_safe_stop_periods,
+            3..=1000,
+            "must be in 3..=1000",
+        )?;
         self.supervisor
             .validate()
             .map_err(|e| RuntimeConfigError::Invalid {
@@ -450,13 +432,12 @@ impl RuntimeConfig {
                 reason: e.reason,
             })?;
         let i = &self.inputs;
-        if !(1..=14).contains(&i.max_delta_counter) {
-            return Err(invalid(
-                "inputs.max_delta_counter",
-                i.max_delta_counter,
-                "must be in 1..=14",
-            ));
-        }
+        in_bounds(
+            "inputs.max_delta_counter",
+            i.max_delta_counter,
+            1..=14,
+            "must be in 1..=14",
+        )?;
         if i.max_consecutive_errors == 0 {
             return Err(invalid(
                 "inputs.max_consecutive_errors",
@@ -464,13 +445,12 @@ impl RuntimeConfig {
                 "must be >= 1",
             ));
         }
-        if i.timeout_cycles == 0 || i.timeout_cycles > 100 {
-            return Err(invalid(
-                "inputs.timeout_cycles",
-                i.timeout_cycles,
-                "must be in 1..=100",
-            ));
-        }
+        in_bounds(
+            "inputs.timeout_cycles",
+            i.timeout_cycles,
+            1..=100,
+            "must be in 1..=100",
+        )?;
         in_range(
             "inputs.bus_error_hold_ms",
             i.bus_error_hold_ms,
@@ -546,13 +526,7 @@ impl RuntimeConfig {
                 ))
             }
         }
-        if p.threads == 0 || p.threads > 64 {
-            return Err(invalid(
-                "perception.threads",
-                p.threads,
-                "must be in 1..=64",
-            ));
-        }
+        in_bounds("perception.threads", p.threads, 1..=64, "must be in 1..=64")?;
         in_range(
             "perception.min_period_ms",
             p.min_period_ms,

@@ -345,6 +345,7 @@ impl ControlCore {
                             steer: out.steer,
                             throttle: out.throttle,
                             brake: out.brake,
+                            ..Actuation::default()
                         });
                     } else {
                         faults.insert(Faults::CONTROL_ERROR);
@@ -371,16 +372,17 @@ impl ControlCore {
             steer_override: hb.steering_override,
             command,
         });
+        let state = out.state();
         if out.engaged_now {
             self.controller.reset();
         }
         self.controller
             .set_integrators_frozen(out.freeze_integrators);
-        if out.state != before {
+        if state != before {
             log.log(
                 now,
                 rtlog::id::STATE,
-                &[before as u64, out.state as u64, faults.0 as u64],
+                &[before as u64, state as u64, faults.0 as u64],
             );
         }
         if faults != self.last_faults {
@@ -393,7 +395,7 @@ impl ControlCore {
 
         // 6. Frames.
         let mut frames = TickFrames::new();
-        match self.link.actuation_frame(&out.actuation, out.state) {
+        match self.link.actuation_frame(&out.actuation) {
             Ok(f) => {
                 let _ = frames.push(f);
             }
@@ -408,7 +410,7 @@ impl ControlCore {
             .is_multiple_of(u64::from(self.params.status_every.max(1)))
         {
             if let Ok(f) = self.link.status_frame(
-                out.state,
+                state,
                 faults,
                 self.overruns.count,
                 (rec.perception_age_ns / 1_000_000).min(u32::MAX as u64) as u32,
@@ -418,7 +420,7 @@ impl ControlCore {
                 let _ = frames.push(f);
             }
             if let Some(cs) = &self.camera_status {
-                if let Ok(f) = self.link.camera_status_frame(&cs.snapshot()) {
+                if let Ok(f) = self.link.camera_status_frame(&cs.take_report()) {
                     let _ = frames.push(f);
                 }
             }
@@ -440,7 +442,7 @@ impl ControlCore {
         rec.steer = out.actuation.steer;
         rec.throttle = out.actuation.throttle;
         rec.brake = out.actuation.brake;
-        rec.state = out.state as u8;
+        rec.state = state as u8;
         rec.faults = faults;
         rec.limited = out.limited;
         rec.overruns = self.overruns.count;

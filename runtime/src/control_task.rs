@@ -19,33 +19,71 @@ use crate::telemetry::TickRecord;
 use neat_can::CanFrame;
 use std::sync::atomic::Ordering;
 
-/// What the control task hands back.
-#[derive(Debug, Default)]
-pub(crate) struct ControlOut {
-    pub(crate) ticks: u64,
-    pub(crate) rx_events: u64,
-    pub(crate) overruns: u64,
-    pub(crate) granted: RtGranted,
-    pub(crate) elapsed_ns: u64,
-    pub(crate) ended_in_fault: Option<crate::Faults>,
+/// What the control task did in a run ([`crate::realtime::RunSummary::control`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ControlStats {
+    /// Control ticks run.
+    pub ticks: u64,
+    /// Receive events taken from the CAN I/O task.
+    pub rx_events: u64,
+    /// Deadline overruns.
+    pub overruns: u64,
+    /// Scheduling granted to the control thread.
+    pub granted: RtGranted,
+    /// Wall time of the control loop (start to its last tick), ns; the
+    /// tick rate is `ticks / elapsed_ns`.
+    pub elapsed_ns: u64,
+    /// The faults that had put the vehicle in a safe stop when the run's
+    /// end began (`None`: it was not in a fault safe stop).
+    pub ended_in_fault: Option<crate::Faults>,
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn control_task(
-    opts: &RunOptions,
-    rx: &mut heapless::spsc::Consumer<'_, (RxItem, u64), RX_SLOTS>,
-    tx: &mut heapless::spsc::Producer<'_, CanFrame, TX_SLOTS>,
-    tel: &mut heapless::spsc::Producer<'_, TickRecord, TELEMETRY_SLOTS>,
-    perception: &mut Subscriber<PerceptionResult>,
-    ego: &mut Publisher<EgoState>,
-    log: &mut RtLogger<'_>,
-    granted: RtGranted,
-    c: &Counters,
-    sup: &Supervision,
-    bell: Option<&TxDoorbell>,
-    camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
-    mut gnss: Option<(GnssLimits, &mut Subscriber<GnssFix>)>,
-) -> ControlOut {
+/// The control task's ends of the run's channels and shared state.
+pub(crate) struct ControlInputs<'q> {
+    /// The run's options.
+    pub opts: &'q RunOptions,
+    /// Receive events from the CAN I/O task.
+    pub rx: heapless::spsc::Consumer<'q, (RxItem, u64), RX_SLOTS>,
+    /// Frames to the CAN I/O task.
+    pub tx: heapless::spsc::Producer<'q, CanFrame, TX_SLOTS>,
+    /// Per-tick records to the logger.
+    pub tel: heapless::spsc::Producer<'q, TickRecord, TELEMETRY_SLOTS>,
+    /// The newest perception result.
+    pub perception: Subscriber<PerceptionResult>,
+    /// Speed and route target for perception.
+    pub ego: Publisher<EgoState>,
+    /// The control log.
+    pub log: RtLogger<'q>,
+    /// Run counters and the end flag.
+    pub c: &'q Counters,
+    /// Task liveness.
+    pub sup: &'q Supervision,
+    /// Rung after a tick's frames are queued (`None`: CAN I/O polls).
+    pub bell: Option<&'q TxDoorbell>,
+    /// Camera health for `NEAT_CameraStatus` (`None`: no V4L2 cameras).
+    pub camera_status: Option<std::sync::Arc<neat_cameras::SharedStatus>>,
+    /// GNSS limits and fixes (`None`: the route target comes over CAN).
+    pub gnss: Option<(GnssLimits, Subscriber<GnssFix>)>,
+}
+
+/// Runs the control loop until the run's end (a shutdown request,
+/// `max_ticks`, a dead task) and its safe-stop periods; `granted` is what
+/// the thread's scheduling obtained.
+pub(crate) fn control_task(inputs: ControlInputs<'_>, granted: RtGranted) -> ControlStats {
+    let ControlInputs {
+        opts,
+        mut rx,
+        mut tx,
+        mut tel,
+        mut perception,
+        mut ego,
+        mut log,
+        c,
+        sup,
+        bell,
+        camera_status,
+        mut gnss,
+    } = inputs;
     let p = opts.params;
     let start = monotonic_ns();
     let mut core = ControlCore::new(p, &opts.controller, start);
@@ -136,7 +174,7 @@ pub(crate) fn control_task(
             core.set_gnss_fix(fixes.latest());
         }
         core.set_log_degraded(c.recorder.degraded());
-        let (frames, rec) = core.tick(&input, &mut clock, log);
+        let (frames, rec) = core.tick(&input, &mut clock, &mut log);
         if core.state() == crate::State::SafeStop && before != crate::State::SafeStop {
             safe_stop_cause = rec.faults;
         }
@@ -168,7 +206,7 @@ pub(crate) fn control_task(
             }
         }
     }
-    ControlOut {
+    ControlStats {
         ticks: tick,
         rx_events,
         overruns: core.overruns().count,

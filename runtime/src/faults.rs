@@ -6,8 +6,6 @@
 //! exports is its flag's name in lower case (`SPEED_TIMEOUT` ->
 //! `speed_timeout`); [`Faults`]' `Display` joins the names with `|`.
 
-use core::fmt::Write as _;
-
 /// A set of active faults (bit set). `0` means healthy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
 pub struct Faults(pub u32);
@@ -71,18 +69,7 @@ impl core::fmt::Display for Faults {
     /// The names of the set faults, lower case, joined by `|`; `none` for
     /// the empty set. Bits without a name are not shown.
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        if self.is_empty() {
-            return f.write_str("none");
-        }
-        for (i, (name, _)) in self.iter_names().enumerate() {
-            if i > 0 {
-                f.write_char('|')?;
-            }
-            for c in name.chars() {
-                f.write_char(c.to_ascii_lowercase())?;
-            }
-        }
-        Ok(())
+        neat_cameras::health::write_flag_names(self, f)
     }
 }
 

@@ -21,6 +21,40 @@
 //! full disk); one followed by a good frame is corruption. Every complete
 //! frame before a cut decodes.
 
+/// Reads a file's bytes, refusing one over `limit` bytes before allocating.
+fn read_bounded(path: &std::path::Path, limit: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let f = std::fs::File::open(path)?;
+    let len = f.metadata()?.len();
+    if len > limit {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("{len} bytes is more than the {limit}-byte limit"),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    f.take(limit).read_to_end(&mut bytes)?;
+    Ok(bytes)
+}
+
+/// Reads a record file of at most `limit` bytes (a longer one is refused
+/// before it is read into memory) and decodes it with `decode`, which gets
+/// the bytes and the path as text to name in its errors; a failed read
+/// becomes `io_error(path, cause)`. The telemetry file and the real-time log
+/// open this way.
+pub(crate) fn open_record_file<T, E>(
+    path: &std::path::Path,
+    limit: u64,
+    io_error: impl FnOnce(String, std::io::Error) -> E,
+    decode: impl FnOnce(&[u8], &str) -> Result<T, E>,
+) -> Result<T, E> {
+    let origin = path.display().to_string();
+    match read_bounded(path, limit) {
+        Ok(bytes) => decode(&bytes, &origin),
+        Err(source) => Err(io_error(origin, source)),
+    }
+}
+
 /// Sync marker that starts every frame.
 pub const SYNC: [u8; 4] = [0xF7, b'N', b'R', 0x1C];
 /// Bytes of a frame before its payload.

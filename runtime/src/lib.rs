@@ -13,6 +13,7 @@
 //! - [`perception`]: results, sources (scripted), ego-motion compensation.
 //! - [`model`]: the NEAT network (`neat-perception`) as a perception source.
 //! - [`rt`]: SCHED_FIFO/mlockall/pinning, absolute-deadline timer, overruns.
+//! - [`tasks`]: the task set as data (thread, scheduling, CPU, start order).
 //! - [`realtime`], [`supervise`]: the real-time task set and its supervision
 //!   (task death, watchdog, safe-stop frames of a dead control task).
 //! - [`lockstep`]: simulated-clock mode.
@@ -21,6 +22,8 @@
 //! - [`framing`], [`recorder`], [`canlog`]: crash-safe framing, run header,
 //!   the recorder task (files per run, sync, rotation, write-error health)
 //!   and its candump log of the bus.
+//! - [`startup`]: a run from a config, with the gates of `neat-rt run`
+//!   (warm-up and freshness limit, perception, route, bus).
 //! - [`stats`]: fixed-size latency histograms and the percentile definition.
 //!
 //! ```
@@ -55,17 +58,22 @@ pub mod recorder;
 pub mod rt;
 pub mod rtlog;
 mod segments;
+pub mod startup;
 pub mod stats;
 pub mod supervise;
 pub mod supervisor;
+pub mod tasks;
 pub mod telemetry;
+#[cfg(test)]
+mod test_support;
 
 pub use control::{ControlCore, ControlParams, TickInput};
 pub use faults::Faults;
 pub use lockstep::Lockstep;
 #[cfg(feature = "model")]
-pub use model::{ModelPerception, ScriptedOnFrames};
+pub use model::{ModelPerception, OnFrames, ScriptedOnFrames};
 pub use perception::{EgoState, Perceived, PerceptionResult, PerceptionSource, ScriptedPerception};
+pub use startup::StartupError;
 pub use supervise::{PanicInjection, RuntimeError, Task};
 pub use supervisor::{Actuation, State, Supervisor, SupervisorConfig};
 pub use telemetry::TickRecord;

@@ -9,7 +9,7 @@
 
 use crate::faults::Faults;
 use crate::supervisor::{Actuation, State};
-use neat_can::codec::{AnyMessage, DriverHeartbeat, RouteTarget, RuntimeState, VehicleSpeed};
+use neat_can::codec::{AnyMessage, DriverHeartbeat, RouteTarget, VehicleSpeed};
 use neat_can::spec::{DRIVER_HEARTBEAT, ROUTE_TARGET, VEHICLE_SPEED};
 use neat_can::{CanError, CanFrame, E2eConfig, E2eSender, FaultCause, Health, Inbox, RxEvent};
 
@@ -68,15 +68,6 @@ const INPUT_SPECS: [&neat_can::MessageSpec; 3] = [&VEHICLE_SPEED, &ROUTE_TARGET,
 
 fn input_index(raw_id: u32) -> Option<usize> {
     INPUT_IDS.iter().position(|&id| u32::from(id) == raw_id)
-}
-
-fn state_to_wire(s: State) -> RuntimeState {
-    match s {
-        State::Init => RuntimeState::Init,
-        State::Standby => RuntimeState::Standby,
-        State::Engaged => RuntimeState::Engaged,
-        State::SafeStop => RuntimeState::SafeStop,
-    }
 }
 
 impl VehicleLink {
@@ -222,14 +213,9 @@ impl VehicleLink {
         self.inputs
     }
 
-    /// Seals an actuation frame for `a` in `state`.
-    pub fn actuation_frame(&mut self, a: &Actuation, state: State) -> Result<CanFrame, CanError> {
-        self.actuation_tx.protect(&neat_can::codec::Actuation {
-            steer: a.steer,
-            throttle: a.throttle,
-            brake: a.brake,
-            state: state_to_wire(state),
-        })
+    /// Seals an actuation frame for `a` (command and state).
+    pub fn actuation_frame(&mut self, a: &Actuation) -> Result<CanFrame, CanError> {
+        self.actuation_tx.protect(a)
     }
 
     /// Seals a runtime status frame.
@@ -243,7 +229,7 @@ impl VehicleLink {
         log_degraded: bool,
     ) -> Result<CanFrame, CanError> {
         self.status_tx.protect(&neat_can::codec::RuntimeStatus {
-            state: state_to_wire(state),
+            state,
             fault_bits: (faults.0 & 0xFFFF) as u16,
             deadline_misses: deadline_misses.min(u32::MAX as u64) as u32,
             perception_age_ms: perception_age_ms.min(1023),
@@ -258,7 +244,7 @@ impl VehicleLink {
         s: &neat_cameras::StatusSnapshot,
     ) -> Result<CanFrame, CanError> {
         self.camera_tx.protect(&neat_can::CameraStatus {
-            faults: s.faults.map(|f| f.0 & 0x3F),
+            faults: s.faults.map(|f| f.bits() & 0x3F),
             skew_01ms: s.skew_01ms,
             dropped_frames: (s.dropped % 256) as u8,
         })

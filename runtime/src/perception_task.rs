@@ -9,7 +9,7 @@
 use crate::cell::{Publisher, Subscriber};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
 use crate::realtime::Counters;
-use crate::rt::{apply_realtime, monotonic_ns, RtPolicy};
+use crate::rt::monotonic_ns;
 use crate::rtlog::{self, RtLogger};
 use crate::supervise::{inject, PanicInjection, Supervision, Task};
 use std::sync::atomic::Ordering;
@@ -26,7 +26,6 @@ pub const PERCEPTION_FAILURE_LOG_NS: u64 = 1_000_000_000;
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn perception_task<P: PerceptionSource>(
     mut perception: P,
-    policy: &RtPolicy,
     min_period_ns: u64,
     ego: &mut Subscriber<EgoState>,
     out: &mut Publisher<PerceptionResult>,
@@ -35,7 +34,6 @@ pub(crate) fn perception_task<P: PerceptionSource>(
     sup: &Supervision,
     inject_panic: Option<PanicInjection>,
 ) -> (u64, u64) {
-    let _ = apply_realtime(policy, "perception");
     let mut log = RtLogger::new(log_prod, &c.perception_log_dropped);
     let min_period_ns = min_period_ns.max(MIN_PERCEPTION_PERIOD_NS);
     let mut seq = 0u64;

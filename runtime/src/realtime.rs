@@ -7,7 +7,8 @@
 //! | perception | dedicated, pinned to another core | normal (or FIFO below control) | as fast as it can |
 //! | logger | dedicated, niced | lowest | drains rings every 20 ms |
 //!
-//! Tasks share data only through the channels in [`Channels`]; see
+//! The threads start from the task table ([`crate::tasks`]), in its order.
+//! Tasks share data only through bounded lock-free channels; see
 //! ARCHITECTURE.md ("Runtime tasks and channels") for writers, readers and
 //! capacities. The control loop allocates nothing and takes no lock.
 //!
@@ -19,15 +20,18 @@
 use crate::can_io::{can_io, IoTask};
 use crate::cell::{latest_cell, Spsc};
 use crate::control::ControlParams;
-use crate::control_task::control_task;
+pub use crate::control_task::ControlStats;
+use crate::control_task::{control_task, ControlInputs};
 use crate::gnss::GnssFix;
 pub use crate::gnss::{GnssOptions, GnssStats};
 use crate::gnss_task::{gnss_task, GnssCounters, GnssTask};
 use crate::perception::{EgoState, PerceptionResult, PerceptionSource};
 use crate::perception_task::perception_task;
-use crate::rt::{apply_realtime, CpuLatencyRequest, RtGranted, RtPolicy};
+use crate::rt::{CpuLatencyRequest, RtPolicy};
 use crate::rtlog::{LogRing, RtLogger};
 use crate::supervise::{inject, Fallback, PanicInjection, Supervision, Task, TaskEnd};
+pub use crate::tasks::can_io_policy;
+use crate::tasks::{start, task_set, Body, TaskOut};
 use crate::telemetry::TickRecord;
 use neat_can::{BusErrorFrame, CanError, CanFrame, CanRx, CanTx, RxEvent};
 use neat_models::ControllerConfig;
@@ -119,28 +123,55 @@ pub struct RunOptions {
     pub recording: crate::recorder::RecordingOptions,
 }
 
+impl RunOptions {
+    /// Normal scheduling for a thread: no SCHED_FIFO, no pinning, no mlockall.
+    pub const NO_REALTIME: RtPolicy = RtPolicy {
+        fifo_priority: 0,
+        cpu: None,
+        mlockall: false,
+    };
+
+    /// A run of `params` with the default controller constants and none of
+    /// the privileged or persistent parts: normal scheduling
+    /// ([`RunOptions::NO_REALTIME`]) for both threads, no CPU latency
+    /// request, no fault injection, nothing recorded, 3 safe-stop periods at
+    /// the end, until a signal; perception at most every 50 ms, its watchdog
+    /// 5 s. The base that tests and tools override field by field.
+    pub fn unprivileged(params: ControlParams) -> Self {
+        Self {
+            params,
+            controller: ControllerConfig::default(),
+            rt_control: Self::NO_REALTIME,
+            rt_perception: Self::NO_REALTIME,
+            cpu_latency_max_us: None,
+            perception_min_period_ns: 50_000_000,
+            perception_watchdog_ns: 5_000_000_000,
+            inject_panic: None,
+            exit_safe_stop_periods: 3,
+            max_ticks: None,
+            telemetry_path: None,
+            log_path: None,
+            recording: crate::recorder::RecordingOptions::default(),
+        }
+    }
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default)]
 pub struct RunSummary {
-    /// Control ticks run.
-    pub ticks: u64,
+    /// What the control task did (ticks, receive events, overruns,
+    /// scheduling granted, loop time, the fault it ended in).
+    pub control: ControlStats,
     /// Frames handed to the bus.
     pub frames_sent: u64,
     /// Frames refused by the transport.
     pub tx_errors: u64,
     /// Transmit-queue overflows (frames dropped before the bus).
     pub tx_dropped: u64,
-    /// Receive events taken by the control task.
-    pub rx_events: u64,
     /// Receive events dropped because the queue was full.
     pub rx_dropped: u64,
     /// Perception results published.
     pub perception_frames: u64,
-    /// Wall time of the control loop (start to its last tick), ns; the
-    /// tick rate is `ticks / elapsed_ns`.
-    pub elapsed_ns: u64,
-    /// Deadline overruns.
-    pub overruns: u64,
     /// Wake-up latencies of every tick, ns (fixed-size histogram).
     pub wake_latency: crate::stats::LatencyHistogram,
     /// Age of the perception result each tick used (tick wake-up minus the
@@ -151,13 +182,8 @@ pub struct RunSummary {
     pub faults_seen: crate::Faults,
     /// Final state.
     pub final_state: Option<crate::State>,
-    /// The faults that had put the vehicle in a safe stop when the run's
-    /// end began (`None`: it was not in a fault safe stop).
-    pub ended_in_fault: Option<crate::Faults>,
     /// Perception frames that failed (published as errors).
     pub perception_failures: u64,
-    /// Scheduling granted to the control thread.
-    pub granted: RtGranted,
     /// The CPU wake-up latency bound held during the run, us (`None`: not
     /// requested, or refused with a warning).
     pub cpu_latency_held_us: Option<u32>,
@@ -240,17 +266,43 @@ impl Drop for SetOnDrop<'_> {
     }
 }
 
-/// Spawns a task's thread in `s`, naming the task in the error.
-fn spawn<'s, T: Send + 's>(
-    s: &'s std::thread::Scope<'s, '_>,
-    name: &str,
-    task: Task,
-    f: impl FnOnce() -> T + Send + 's,
-) -> Result<std::thread::ScopedJoinHandle<'s, T>, RuntimeError> {
-    std::thread::Builder::new()
-        .name(name.into())
-        .spawn_scoped(s, f)
-        .map_err(|source| RuntimeError::Spawn { task, source })
+/// Sets the end flag and wakes the CAN I/O task: the tasks started end.
+fn end_run(c: &Counters, bell: Option<&TxDoorbell>) {
+    c.done.store(true, Ordering::SeqCst);
+    if let Some(b) = bell {
+        b.ring();
+    }
+}
+
+/// Ends the run when dropped (also when the control thread unwinds).
+struct EndsRun<'a> {
+    c: &'a Counters,
+    bell: Option<&'a TxDoorbell>,
+}
+
+impl Drop for EndsRun<'_> {
+    fn drop(&mut self) {
+        end_run(self.c, self.bell);
+    }
+}
+
+/// What the tasks handed back, gathered as they are joined.
+#[derive(Default)]
+struct Outputs {
+    control: ControlStats,
+    perception: (u64, u64),
+    logger: crate::recorder::RecorderOut,
+}
+
+impl Outputs {
+    fn take(&mut self, joined: std::thread::Result<Option<TaskOut>>) {
+        match joined {
+            Ok(Some(TaskOut::Control(s))) => self.control = s,
+            Ok(Some(TaskOut::Perception(n))) => self.perception = n,
+            Ok(Some(TaskOut::Logger(r))) => self.logger = *r,
+            _ => {}
+        }
+    }
 }
 
 /// Runs the task set until `max_ticks` or a shutdown signal, then sends
@@ -259,17 +311,11 @@ fn spawn<'s, T: Send + 's>(
 /// A task that panics or exits early ends the run the same way (safe-stop
 /// periods, `task_failed` set) and makes it return
 /// [`RuntimeError::TaskPanicked`] / [`RuntimeError::TaskExited`].
-pub fn run<T, R, P, F>(
+pub fn run<T: CanTx + 'static, R: CanRx + 'static>(
     opts: &RunOptions,
-    open_bus: F,
-    perception: P,
-) -> Result<RunSummary, RuntimeError>
-where
-    T: CanTx + 'static,
-    R: CanRx + 'static,
-    P: PerceptionSource + 'static,
-    F: FnOnce() -> Result<(T, R), CanError> + Send,
-{
+    open_bus: impl FnOnce() -> Result<(T, R), CanError> + Send,
+    perception: impl PerceptionSource + 'static,
+) -> Result<RunSummary, RuntimeError> {
     run_with_gnss(opts, None, open_bus, perception)
 }
 
@@ -294,19 +340,19 @@ where
     let mut clog: LogRing = LogRing::new();
     let mut plog: LogRing = LogRing::new();
     let mut can_log: crate::canlog::CanLogRing = Spsc::new();
-    let (mut pub_perc, mut sub_perc) = latest_cell(PerceptionResult::NONE);
+    let (mut pub_perc, sub_perc) = latest_cell(PerceptionResult::NONE);
     // Camera health for `NEAT_CameraStatus`, taken before the source moves
     // to its thread.
     let camera_status = perception.camera_status();
-    let (mut pub_ego, mut sub_ego) = latest_cell(EgoState::default());
-    let (pub_gnss, mut sub_gnss) = latest_cell(GnssFix::default());
+    let (pub_ego, mut sub_ego) = latest_cell(EgoState::default());
+    let (pub_gnss, sub_gnss) = latest_cell(GnssFix::default());
     let gnss_counters = GnssCounters::default();
     let gnss_limits = gnss.as_ref().map(|g| g.limits);
     let c = Counters::default();
     let sup = Supervision::new();
-    let (rx_prod, mut rx_cons) = rx_q.split();
-    let (mut tx_prod, tx_cons) = tx_q.split();
-    let (mut tel_prod, mut tel_cons) = tel_q.split();
+    let (rx_prod, rx_cons) = rx_q.split();
+    let (tx_prod, tx_cons) = tx_q.split();
+    let (tel_prod, mut tel_cons) = tel_q.split();
     let (clog_prod, mut clog_cons) = clog.split();
     let (plog_prod, mut plog_cons) = plog.split();
     let (can_log_prod, mut can_log_cons) = can_log.split();
@@ -321,7 +367,7 @@ where
     });
 
     // Open the bus first so that a missing interface is an error, not a hang.
-    let (bus_ok_tx, bus_ok_rx) = std::sync::mpsc::channel::<Result<(), CanError>>();
+    let (bus_ok_tx, bus_ok_rx) = std::sync::mpsc::channel::<Result<(), RuntimeError>>();
     let bell = TxDoorbell::new();
     if bell.is_none() {
         tracing::warn!(
@@ -330,18 +376,12 @@ where
     }
     let bell = bell.as_ref();
 
+    let tasks = task_set(&opts.rt_control, &opts.rt_perception, gnss.is_some());
+    let gnss_on = gnss.is_some();
     let result = std::thread::scope(|s| {
         let (c, sup) = (&c, &sup);
         let inject_panic = opts.inject_panic;
-        // Ends the tasks already started when a later one cannot start.
-        let abort = |e: RuntimeError| {
-            c.done.store(true, Ordering::SeqCst);
-            if let Some(b) = bell {
-                b.ring();
-            }
-            e
-        };
-        // --- CAN I/O: tokio current-thread runtime.
+        // --- The bodies of the table's rows.
         let io_task = IoTask {
             c,
             sup,
@@ -355,160 +395,160 @@ where
                 crate::canlog::CanTap::new(can_log_prod, &c.can_log_dropped, o.sent_frames_echoed)
             }),
         };
-        let io = spawn(s, "neat-can-io", Task::CanIo, move || {
+        let can_io_body: Body<'_> = Box::new(move |_| {
             let _done = SetOnDrop(&c.can_io_done);
-            sup.supervise(Task::CanIo, || {
-                let _ = apply_realtime(&can_io_policy(&opts.rt_control), "CAN I/O");
-                if can_io(open_bus, rx_prod, tx_cons, bus_ok_tx, io_task)
-                    && !c.done.load(Ordering::SeqCst)
-                {
-                    sup.mark(
-                        Task::CanIo,
-                        TaskEnd::Exited,
-                        "returned while the control task still ran",
-                    );
-                }
-            })
-        })?;
-        match bus_ok_rx.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => {
-                let _ = io.join();
-                return Err(RuntimeError::Bus(e));
-            }
-            Err(_) => {
-                let _ = io.join();
-                return Err(sup
-                    .error()
-                    .unwrap_or(RuntimeError::Bus(CanError::InterfaceDown)));
-            }
-        }
-
-        // --- Perception.
-        let popts = opts.rt_perception;
-        let pmin = opts.perception_min_period_ns;
-        let perc = spawn(s, "neat-perception", Task::Perception, move || {
-            sup.supervise(Task::Perception, || {
-                perception_task(
-                    perception,
-                    &popts,
-                    pmin,
-                    &mut sub_ego,
-                    &mut pub_perc,
-                    plog_prod,
-                    c,
-                    sup,
-                    inject_panic,
-                )
-            })
-        })
-        .map_err(abort)?;
-
-        // --- GNSS (gpsd client and route planner).
-        let gnss_thread = match gnss {
-            Some(g) => {
-                let counters = &gnss_counters;
-                let done = &c.done;
-                // Not a supervised task: without it no fix arrives and the
-                // vehicle stays stopped on `route_timeout`.
-                std::thread::Builder::new()
-                    .name("neat-gnss".into())
-                    .spawn_scoped(s, move || {
-                        gnss_task(GnssTask {
-                            addr: g.gpsd,
-                            planner: g.planner,
-                            out: pub_gnss,
-                            counters,
-                            done,
-                        })
-                    })
-                    .map_err(|e| tracing::error!(error = %e, "cannot start the GNSS thread"))
-                    .ok()
-            }
-            None => None,
-        };
-
-        // --- Logger (lowest priority).
-        let logger = spawn(s, "neat-logger", Task::Logger, move || {
-            sup.supervise(Task::Logger, || {
-                if let Some(i) = inject_panic.filter(|i| i.task == Task::Logger) {
-                    // Armed for the logger: it waits for the trigger and
-                    // dies there, with all it had not yet written.
-                    while !c.done.load(Ordering::SeqCst) {
-                        inject(Some(&i), Task::Logger, sup.ticks());
-                        std::thread::sleep(std::time::Duration::from_millis(5));
-                    }
-                }
-                let out = crate::recorder::recorder_task(
-                    opts.telemetry_path.as_deref(),
-                    opts.log_path.as_deref(),
-                    &opts.recording,
-                    crate::recorder::Inputs {
-                        tel: &mut tel_cons,
-                        clog: &mut clog_cons,
-                        plog: &mut plog_cons,
-                        done: &c.done,
-                        can: &mut can_log_cons,
-                        can_dropped: &c.can_log_dropped,
-                        can_io_done: &c.can_io_done,
-                        control_dropped: &c.control_log_dropped,
-                        perception_dropped: &c.perception_log_dropped,
-                        health: &c.recorder,
-                    },
+            if can_io(open_bus, rx_prod, tx_cons, bus_ok_tx, io_task)
+                && !c.done.load(Ordering::SeqCst)
+            {
+                sup.mark(
+                    Task::CanIo,
+                    TaskEnd::Exited,
+                    "returned while the control task still ran",
                 );
-                if !c.done.load(Ordering::SeqCst) {
-                    sup.mark(
-                        Task::Logger,
-                        TaskEnd::Exited,
-                        "returned while the control task still ran",
-                    );
-                }
-                out
+            }
+            TaskOut::Done
+        });
+        let pmin = opts.perception_min_period_ns;
+        let perception_body: Body<'_> = Box::new(move |_| {
+            TaskOut::Perception(perception_task(
+                perception,
+                pmin,
+                &mut sub_ego,
+                &mut pub_perc,
+                plog_prod,
+                c,
+                sup,
+                inject_panic,
+            ))
+        });
+        let counters = &gnss_counters;
+        // Not a supervised task: without it no fix arrives and the vehicle
+        // stays stopped on `route_timeout`.
+        let gnss_body = gnss.map(|g| -> Body<'_> {
+            Box::new(move |_| {
+                gnss_task(GnssTask {
+                    addr: g.gpsd,
+                    planner: g.planner,
+                    out: pub_gnss,
+                    counters,
+                    done: &c.done,
+                });
+                TaskOut::Done
             })
-        })
-        .map_err(abort)?;
-
-        // --- Control (this scope's highest-priority thread).
-        let control = spawn(s, "neat-control", Task::Control, move || {
-            let out = sup.supervise(Task::Control, || {
-                let granted = apply_realtime(&opts.rt_control, "control");
-                let mut logger = RtLogger::new(clog_prod, &c.control_log_dropped);
-                control_task(
-                    opts,
-                    &mut rx_cons,
-                    &mut tx_prod,
-                    &mut tel_prod,
-                    &mut sub_perc,
-                    &mut pub_ego,
-                    &mut logger,
-                    granted,
-                    c,
-                    sup,
-                    bell,
-                    camera_status,
-                    gnss_limits.map(|l| (l, &mut sub_gnss)),
-                )
-            });
+        });
+        let logger_body: Body<'_> = Box::new(move |_| {
+            if let Some(i) = inject_panic.filter(|i| i.task == Task::Logger) {
+                // Armed for the logger: it waits for the trigger and
+                // dies there, with all it had not yet written.
+                while !c.done.load(Ordering::SeqCst) {
+                    inject(Some(&i), Task::Logger, sup.ticks());
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+            }
+            let out = crate::recorder::recorder_task(
+                opts.telemetry_path.as_deref(),
+                opts.log_path.as_deref(),
+                &opts.recording,
+                crate::recorder::Inputs {
+                    tel: &mut tel_cons,
+                    clog: &mut clog_cons,
+                    plog: &mut plog_cons,
+                    done: &c.done,
+                    can: &mut can_log_cons,
+                    can_dropped: &c.can_log_dropped,
+                    can_io_done: &c.can_io_done,
+                    control_dropped: &c.control_log_dropped,
+                    perception_dropped: &c.perception_log_dropped,
+                    health: &c.recorder,
+                },
+            );
+            if !c.done.load(Ordering::SeqCst) {
+                sup.mark(
+                    Task::Logger,
+                    TaskEnd::Exited,
+                    "returned while the control task still ran",
+                );
+            }
+            TaskOut::Logger(Box::new(out))
+        });
+        let control_inputs = ControlInputs {
+            opts,
+            rx: rx_cons,
+            tx: tx_prod,
+            tel: tel_prod,
+            perception: sub_perc,
+            ego: pub_ego,
+            log: RtLogger::new(clog_prod, &c.control_log_dropped),
+            c,
+            sup,
+            bell,
+            camera_status,
+            gnss: gnss_limits.map(|l| (l, sub_gnss)),
+        };
+        let control_body: Body<'_> = Box::new(move |granted| {
             // Also after a panic: the CAN I/O task, woken, sends the
             // safe-stop periods itself ([`Fallback`]) and ends.
-            c.done.store(true, Ordering::SeqCst);
-            if let Some(b) = bell {
-                b.ring();
+            let _end = EndsRun { c, bell };
+            TaskOut::Control(control_task(control_inputs, granted))
+        });
+        let mut bodies = [
+            (Some(Task::CanIo), Some(can_io_body)),
+            (Some(Task::Perception), Some(perception_body)),
+            (None, gnss_body),
+            (Some(Task::Logger), Some(logger_body)),
+            (Some(Task::Control), Some(control_body)),
+        ];
+
+        // --- The threads, in the table's order.
+        let mut started = Vec::with_capacity(tasks.len());
+        for spec in &tasks {
+            let Some(body) = bodies
+                .iter_mut()
+                .find(|(t, _)| *t == spec.task)
+                .and_then(|(_, b)| b.take())
+            else {
+                continue;
+            };
+            let handle = match (start(s, *spec, sup, body), spec.task) {
+                (Ok(h), _) => h,
+                (Err(e), None) => {
+                    tracing::error!(error = %e, "cannot start the {} thread", spec.what);
+                    continue;
+                }
+                (Err(source), Some(task)) => {
+                    // Ends the tasks already started.
+                    end_run(c, bell);
+                    return Err(RuntimeError::Spawn { task, source });
+                }
+            };
+            if spec.opens_bus {
+                // Open the bus first so that a missing interface is an error, not a hang.
+                let refused = match bus_ok_rx.recv() {
+                    Ok(Ok(())) => None,
+                    Ok(Err(e)) => Some(e),
+                    // The task ended without a word: it died opening the bus.
+                    Err(_) => Some(sup.error().unwrap_or(RuntimeError::TaskExited {
+                        task: spec.task.unwrap_or(Task::CanIo),
+                    })),
+                };
+                if let Some(e) = refused {
+                    let _ = handle.join();
+                    return Err(e);
+                }
             }
-            out
-        })
-        .map_err(abort)?;
-        let ctl = control.join().ok().flatten();
-        c.done.store(true, Ordering::SeqCst);
-        if let Some(b) = bell {
-            b.ring();
+            started.push((spec.task, handle));
         }
-        let _ = io.join();
-        let (perception_frames, perception_failures) =
-            perc.join().ok().flatten().unwrap_or_default();
-        let rec = logger.join().ok().flatten().unwrap_or_default();
-        let gnss = gnss_thread.map(|h| {
-            let _ = h.join();
+
+        // --- The end: control first, the others run until it is done.
+        let mut outs = Outputs::default();
+        if let Some(i) = started.iter().position(|(t, _)| *t == Some(Task::Control)) {
+            outs.take(started.remove(i).1.join());
+        }
+        end_run(c, bell);
+        for (_, h) in started {
+            outs.take(h.join());
+        }
+        let gnss = gnss_on.then(|| {
             let n = |a: &AtomicU64| a.load(Ordering::SeqCst);
             let g = &gnss_counters;
             GnssStats {
@@ -521,24 +561,20 @@ where
         if let Some(e) = sup.error() {
             return Err(e);
         }
-        let ctl = ctl.unwrap_or_default();
+        let (perception_frames, perception_failures) = outs.perception;
+        let rec = outs.logger;
         Ok(RunSummary {
-            ticks: ctl.ticks,
+            control: outs.control,
             frames_sent: c.frames_sent.load(Ordering::SeqCst),
             tx_errors: c.tx_errors.load(Ordering::SeqCst),
             tx_dropped: c.tx_dropped.load(Ordering::SeqCst),
-            rx_events: ctl.rx_events,
             rx_dropped: c.rx_dropped.load(Ordering::SeqCst),
             perception_frames,
-            elapsed_ns: ctl.elapsed_ns,
-            overruns: ctl.overruns,
             wake_latency: rec.wake,
             perception_age: rec.perception_age,
             faults_seen: rec.faults,
             final_state: rec.state,
-            ended_in_fault: ctl.ended_in_fault,
             perception_failures,
-            granted: ctl.granted,
             cpu_latency_held_us: latency.as_ref().map(CpuLatencyRequest::max_us),
             log_dropped: c.control_log_dropped.load(Ordering::SeqCst)
                 + c.perception_log_dropped.load(Ordering::SeqCst),
@@ -548,23 +584,6 @@ where
     });
     drop(latency);
     result
-}
-
-/// The CAN I/O task's scheduling: static priority just below the control
-/// task (SCHED_FIFO control - 10) when control runs SCHED_FIFO, so that input
-/// frames reach the control task and its frames reach the bus on a busy
-/// machine; unpinned, normal scheduling otherwise. It sleeps in epoll between
-/// events, so it never starves lower tasks.
-pub fn can_io_policy(control: &RtPolicy) -> RtPolicy {
-    RtPolicy {
-        fifo_priority: if control.fifo_priority > 10 {
-            control.fifo_priority - 10
-        } else {
-            control.fifo_priority.min(1)
-        },
-        cpu: None,
-        mlockall: false,
-    }
 }
 
 /// `TASK_FAILED` log events: the kind of a watchdog trip (next to

@@ -245,8 +245,6 @@ pub(crate) fn recorder_task(
     opts: &RecordingOptions,
     io: Inputs<'_, '_>,
 ) -> RecorderOut {
-    // SAFETY: plain syscall; lowers this thread's priority only.
-    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 10) };
     let run_anchor = ClockAnchor::now();
     let started = run_anchor.realtime_ns;
     let mut tsink = telemetry_path.map(|p| Sink::new(p, started, telemetry::file_preamble));
@@ -333,7 +331,7 @@ mod tests {
 
     #[test]
     fn same_or_unwritable_paths_are_refused_by_key() {
-        let dir = tempfile::tempdir().unwrap();
+        let (dir, file) = crate::test_support::dir_with_file("plain", b"");
         let p = dir.path().join("x.bin");
         let same = LoggingSection {
             telemetry: Some(p.clone()),
@@ -345,8 +343,6 @@ mod tests {
             e.contains("logging.log") && e.contains("different files"),
             "{e}"
         );
-        let file = dir.path().join("plain");
-        std::fs::write(&file, b"").unwrap();
         let under_file = LoggingSection {
             telemetry: Some(file.join("t.bin")),
             ..Default::default()

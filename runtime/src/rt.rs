@@ -475,9 +475,7 @@ mod tests {
 
     #[test]
     fn cpu_latency_request_writes_one_native_s32_and_names_a_bad_path() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("cpu_dma_latency");
-        std::fs::write(&path, b"").unwrap();
+        let (dir, path) = crate::test_support::dir_with_file("cpu_dma_latency", b"");
         let held = CpuLatencyRequest::hold_at(&path, 20).unwrap();
         assert_eq!(held.max_us(), 20);
         assert_eq!(std::fs::read(&path).unwrap(), 20i32.to_ne_bytes());
@@ -496,9 +494,7 @@ mod tests {
 
     #[test]
     fn require_realtime_names_each_refusal() {
-        let dir = tempfile::tempdir().unwrap();
-        let latency = dir.path().join("cpu_dma_latency");
-        std::fs::write(&latency, b"").unwrap();
+        let (dir, latency) = crate::test_support::dir_with_file("cpu_dma_latency", b"");
         let none = RtPolicy {
             fifo_priority: 0,
             cpu: None,

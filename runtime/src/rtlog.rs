@@ -94,151 +94,66 @@ pub struct Callsite {
     pub fields: &'static [(&'static str, Kind)],
 }
 
-/// Callsite ids (index into [`CALLSITES`]).
-pub mod id {
-    /// Runtime started.
-    pub const START: u16 = 0;
-    /// State transition.
-    pub const STATE: u16 = 1;
-    /// Fault set changed.
-    pub const FAULTS: u16 = 2;
-    /// Deadline overrun.
-    pub const OVERRUN: u16 = 3;
-    /// Stale perception result.
-    pub const PERCEPTION_STALE: u16 = 4;
-    /// Non-finite model output.
-    pub const PERCEPTION_NAN: u16 = 5;
-    /// Controller error.
-    pub const CONTROL_ERROR: u16 = 6;
-    /// Transmit failure.
-    pub const TX_ERROR: u16 = 7;
-    /// Events lost because a ring was full (written by the drainer).
-    pub const DROPPED: u16 = 8;
-    /// Perception frame finished (perception thread).
-    pub const PERCEPTION_DONE: u16 = 9;
-    /// Shutdown requested.
-    pub const SHUTDOWN: u16 = 10;
-    /// Finite waypoints beyond the plausible range.
-    pub const PERCEPTION_IMPLAUSIBLE: u16 = 11;
-    /// A task failed: task (`neat_runtime::Task` as u8), how (2 panicked,
-    /// 3 exited, 4 watchdog).
-    pub const TASK_FAILED: u16 = 12;
-    /// Perception frames failed (logged at most once per second).
-    pub const PERCEPTION_FAILED: u16 = 13;
-    /// The perception source is exhausted; the perception task ends.
-    pub const PERCEPTION_ENDED: u16 = 14;
-    /// GNSS route fault set changed (no fix, stale fix, off route).
-    pub const GNSS_FAULT: u16 = 15;
+/// Defines the callsites in one list: each row's id (its place in the list)
+/// in [`id`], its level, message and fields in [`CALLSITES`].
+macro_rules! callsites {
+    ($( $(#[$doc:meta])* $id:ident = $level:ident $message:literal ($($field:ident: $kind:ident),*); )*) => {
+        /// The place of each callsite in the list.
+        #[allow(non_camel_case_types, clippy::upper_case_acronyms)]
+        #[repr(u16)]
+        enum Place {
+            $($id),*
+        }
+
+        /// Callsite ids (index into [`CALLSITES`]).
+        pub mod id {
+            $( $(#[$doc])* pub const $id: u16 = super::Place::$id as u16; )*
+        }
+
+        /// The callsite table; index = id.
+        pub static CALLSITES: &[Callsite] = &[$(Callsite {
+            level: Level::$level,
+            message: $message,
+            fields: &[$((stringify!($field), Kind::$kind)),*],
+        }),*];
+    };
 }
 
-/// The callsite table; index = id.
-pub static CALLSITES: &[Callsite] = &[
-    Callsite {
-        level: Level::Info,
-        message: "runtime started",
-        fields: &[
-            ("period_ns", Kind::U),
-            ("fifo", Kind::U),
-            ("mlocked", Kind::U),
-        ],
-    },
-    Callsite {
-        level: Level::Info,
-        message: "state change",
-        fields: &[
-            ("from", Kind::State),
-            ("to", Kind::State),
-            ("faults", Kind::Faults),
-        ],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "faults changed",
-        fields: &[("faults", Kind::Faults), ("previous", Kind::Faults)],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "deadline overrun",
-        fields: &[
-            ("tick", Kind::U),
-            ("late_ns", Kind::U),
-            ("consecutive", Kind::U),
-        ],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "perception stale",
-        fields: &[("age_ns", Kind::U), ("seq", Kind::U)],
-    },
-    Callsite {
-        level: Level::Error,
-        message: "perception output not finite",
-        fields: &[("seq", Kind::U)],
-    },
-    Callsite {
-        level: Level::Error,
-        message: "controller refused input",
-        fields: &[("tick", Kind::U)],
-    },
-    Callsite {
-        level: Level::Error,
-        message: "transmit failed",
-        fields: &[("tick", Kind::U), ("can_id", Kind::U)],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "log events dropped (ring full)",
-        fields: &[("ring", Kind::U), ("dropped_total", Kind::U)],
-    },
-    Callsite {
-        level: Level::Info,
-        message: "perception frame",
-        fields: &[
-            ("seq", Kind::U),
-            ("latency_ns", Kind::U),
-            ("red_light", Kind::U),
-        ],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "shutdown requested",
-        fields: &[("tick", Kind::U)],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "implausible waypoints",
-        fields: &[("seq", Kind::U), ("farthest_cm", Kind::U)],
-    },
-    Callsite {
-        level: Level::Error,
-        message: "task failed",
-        fields: &[("task", Kind::U), ("how", Kind::U)],
-    },
-    Callsite {
-        level: Level::Error,
-        message: "perception frames failed",
-        fields: &[
-            ("seq", Kind::U),
-            ("since_last_report", Kind::U),
-            ("total", Kind::U),
-        ],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "perception source exhausted",
-        fields: &[("results", Kind::U), ("failures", Kind::U)],
-    },
-    Callsite {
-        level: Level::Warn,
-        message: "gnss route fault",
-        fields: &[
-            ("no_fix", Kind::U),
-            ("stale", Kind::U),
-            ("off_route", Kind::U),
-            ("fix_age_ms", Kind::U),
-        ],
-    },
-];
+callsites! {
+    /// Runtime started.
+    START = Info "runtime started" (period_ns: U, fifo: U, mlocked: U);
+    /// State transition.
+    STATE = Info "state change" (from: State, to: State, faults: Faults);
+    /// Fault set changed.
+    FAULTS = Warn "faults changed" (faults: Faults, previous: Faults);
+    /// Deadline overrun.
+    OVERRUN = Warn "deadline overrun" (tick: U, late_ns: U, consecutive: U);
+    /// Stale perception result.
+    PERCEPTION_STALE = Warn "perception stale" (age_ns: U, seq: U);
+    /// Non-finite model output.
+    PERCEPTION_NAN = Error "perception output not finite" (seq: U);
+    /// Controller error.
+    CONTROL_ERROR = Error "controller refused input" (tick: U);
+    /// Transmit failure.
+    TX_ERROR = Error "transmit failed" (tick: U, can_id: U);
+    /// Events lost because a ring was full (written by the drainer).
+    DROPPED = Warn "log events dropped (ring full)" (ring: U, dropped_total: U);
+    /// Perception frame finished (perception thread).
+    PERCEPTION_DONE = Info "perception frame" (seq: U, latency_ns: U, red_light: U);
+    /// Shutdown requested.
+    SHUTDOWN = Warn "shutdown requested" (tick: U);
+    /// Finite waypoints beyond the plausible range.
+    PERCEPTION_IMPLAUSIBLE = Warn "implausible waypoints" (seq: U, farthest_cm: U);
+    /// A task failed: task (`neat_runtime::Task` as u8), how (2 panicked,
+    /// 3 exited, 4 watchdog).
+    TASK_FAILED = Error "task failed" (task: U, how: U);
+    /// Perception frames failed (logged at most once per second).
+    PERCEPTION_FAILED = Error "perception frames failed" (seq: U, since_last_report: U, total: U);
+    /// The perception source is exhausted; the perception task ends.
+    PERCEPTION_ENDED = Warn "perception source exhausted" (results: U, failures: U);
+    /// GNSS route fault set changed (no fix, stale fix, off route).
+    GNSS_FAULT = Warn "gnss route fault" (no_fix: U, stale: U, off_route: U, fix_age_ms: U);
+}
 
 /// One binary event.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -468,7 +383,7 @@ fn show(kind: Kind, raw: u64) -> String {
         Kind::I => (raw as i64).to_string(),
         Kind::F => f32::from_bits(raw as u32).to_string(),
         Kind::Faults => crate::Faults(raw as u32).to_string(),
-        Kind::State => crate::State::from_u8(raw as u8)
+        Kind::State => crate::State::from_raw(raw as u8)
             .map(|s| s.name().to_string())
             .unwrap_or_else(|| format!("state?{raw}")),
     }
@@ -476,14 +391,12 @@ fn show(kind: Kind, raw: u64) -> String {
 
 /// Reads and decodes a log file (see [`decode`]).
 pub fn open_file(path: &std::path::Path) -> Result<DecodedLog, LogDecodeError> {
-    let p = path.display().to_string();
-    let bytes = crate::telemetry::read_bounded(path, MAX_FILE_BYTES).map_err(|source| {
-        LogDecodeError::Io {
-            path: p.clone(),
-            source,
-        }
-    })?;
-    decode(&bytes, &p)
+    framing::open_record_file(
+        path,
+        MAX_FILE_BYTES,
+        |path, source| LogDecodeError::Io { path, source },
+        decode,
+    )
 }
 
 /// Decodes a log file's good events (damage skipped; see [`open_file`] for

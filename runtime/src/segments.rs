@@ -369,9 +369,7 @@ mod tests {
 
     #[test]
     fn rotation_keeps_the_newest_files_and_links_the_last() {
-        let dir = tempfile::tempdir().unwrap();
-        let link = dir.path().join("t.bin");
-        std::fs::write(&link, b"an older run").unwrap();
+        let (_dir, link) = crate::test_support::dir_with_file("t.bin", b"an older run");
         let opts = RecordingOptions {
             sync_period_ms: 1000,
             max_bytes: 600,

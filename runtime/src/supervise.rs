@@ -90,7 +90,7 @@ impl TaskEnd {
 /// Errors of a real-time run ([`crate::realtime::run`]).
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
-    /// A task's thread could not be started.
+    /// A task's thread (or the CAN I/O task's reactor) could not be started.
     #[error("cannot start the {task} task: {source}")]
     Spawn {
         /// The task.
@@ -98,7 +98,7 @@ pub enum RuntimeError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// The CAN bus could not be opened or its I/O runtime not built.
+    /// The CAN bus could not be opened.
     #[error("CAN bus: {0}")]
     Bus(#[from] CanError),
     /// A task panicked; the run ended in safe-stop periods.
@@ -230,7 +230,11 @@ impl Supervision {
                 Some(v)
             }
             Err(payload) => {
-                self.mark(task, TaskEnd::Panicked, &panic_message(payload.as_ref()));
+                self.mark(
+                    task,
+                    TaskEnd::Panicked,
+                    panic_message::panic_message(&payload),
+                );
                 None
             }
         }
@@ -279,17 +283,6 @@ fn install_panic_hook() {
             previous(info);
         }));
     });
-}
-
-/// The text of a panic payload (`panic!` with a literal or a format string).
-pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "(non-text panic payload)".to_string()
-    }
 }
 
 /// HIL fault injection: makes one task panic on purpose, to prove on a bench

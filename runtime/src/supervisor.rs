@@ -16,57 +16,25 @@
 //!   requests engagement.
 //! - Driver override (brake pedal or steering) disengages at once to `Standby`
 //!   from `Engaged` or `SafeStop`: the driver has the vehicle.
+//! - `Fault` (the wire's latched fault state) is never entered here; a
+//!   supervisor in it stays there and brakes as in `SafeStop`.
+//!
+//! The state is the wire's [`RuntimeState`] and every output command an
+//! [`Actuation`] carrying it, so what is sent is what was decided.
 
 use crate::faults::Faults;
+use neat_models::check::{check_keys, Rule};
 use serde::{Deserialize, Serialize};
 
-/// Runtime state (sent in the actuation and status frames).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum State {
-    /// Starting; inputs not yet healthy.
-    Init = 0,
-    /// Healthy, not engaged.
-    Standby = 1,
-    /// Driving.
-    Engaged = 2,
-    /// Stopping the vehicle after a fault (latched).
-    SafeStop = 3,
-}
+/// The runtime state: the bus contract's [`RuntimeState`], sent in the
+/// actuation and status frames. The supervisor moves between `Init`,
+/// `Standby`, `Engaged` and `SafeStop`; it never enters `Fault` on its own.
+pub type State = RuntimeState;
 
-impl State {
-    /// Decodes the wire value.
-    pub fn from_u8(v: u8) -> Option<State> {
-        match v {
-            0 => Some(State::Init),
-            1 => Some(State::Standby),
-            2 => Some(State::Engaged),
-            3 => Some(State::SafeStop),
-            _ => None,
-        }
-    }
-
-    /// Lower-case name, for logs and reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            State::Init => "init",
-            State::Standby => "standby",
-            State::Engaged => "engaged",
-            State::SafeStop => "safe_stop",
-        }
-    }
-}
-
-/// An actuation command: steer in [-1, 1], throttle and brake in [0, 1].
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Actuation {
-    /// Normalised steering, positive to the right (NEAT/CARLA convention).
-    pub steer: f32,
-    /// Normalised throttle.
-    pub throttle: f32,
-    /// Normalised brake.
-    pub brake: f32,
-}
+/// An actuation command (steer in [-1, 1], throttle and brake in [0, 1])
+/// with the runtime state it was computed in: the bus contract's type, sent
+/// as `NEAT_Actuation`.
+pub use neat_can::codec::{Actuation, RuntimeState};
 
 /// Limits of the supervisor, per control tick.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -111,7 +79,7 @@ impl Default for SupervisorConfig {
 
 /// A usable limit: finite and in (0, 1].
 fn in_unit(v: f32) -> bool {
-    v.is_finite() && v > 0.0 && v <= 1.0
+    Rule::UnitOpenBelow.holds(f64::from(v))
 }
 
 /// A field of [`SupervisorConfig`] holding an unusable value.
@@ -129,30 +97,34 @@ pub struct SupervisorConfigError {
 impl SupervisorConfig {
     /// Checks every limit is finite and in its range.
     pub fn validate(&self) -> Result<(), SupervisorConfigError> {
-        let unit = [
-            ("max_steer", self.max_steer),
-            ("max_throttle", self.max_throttle),
-            ("max_brake", self.max_brake),
-            ("safe_stop_brake", self.safe_stop_brake),
-            ("max_steer_delta_per_tick", self.max_steer_delta_per_tick),
-            (
-                "safe_stop_brake_ramp_per_tick",
-                self.safe_stop_brake_ramp_per_tick,
-            ),
-            (
-                "safe_stop_steer_delta_per_tick",
-                self.safe_stop_steer_delta_per_tick,
-            ),
-        ];
-        for (field, value) in unit {
-            if !in_unit(value) {
-                return Err(SupervisorConfigError {
-                    field,
-                    value,
-                    reason: "must be in (0, 1]",
-                });
-            }
-        }
+        check_keys(
+            &[
+                ("max_steer", self.max_steer, Rule::UnitOpenBelow),
+                ("max_throttle", self.max_throttle, Rule::UnitOpenBelow),
+                ("max_brake", self.max_brake, Rule::UnitOpenBelow),
+                ("safe_stop_brake", self.safe_stop_brake, Rule::UnitOpenBelow),
+                (
+                    "max_steer_delta_per_tick",
+                    self.max_steer_delta_per_tick,
+                    Rule::UnitOpenBelow,
+                ),
+                (
+                    "safe_stop_brake_ramp_per_tick",
+                    self.safe_stop_brake_ramp_per_tick,
+                    Rule::UnitOpenBelow,
+                ),
+                (
+                    "safe_stop_steer_delta_per_tick",
+                    self.safe_stop_steer_delta_per_tick,
+                    Rule::UnitOpenBelow,
+                ),
+            ],
+            |field, value, reason| SupervisorConfigError {
+                field,
+                value,
+                reason,
+            },
+        )?;
         if self.safe_stop_brake > self.max_brake {
             return Err(SupervisorConfigError {
                 field: "safe_stop_brake",
@@ -194,16 +166,16 @@ pub struct SupervisorInput {
     pub brake_override: bool,
     /// Driver steering override.
     pub steer_override: bool,
-    /// The controller's command, if it produced one this tick.
+    /// The controller's command, if it produced one this tick (its `state`
+    /// is not read: the supervisor decides the state).
     pub command: Option<Actuation>,
 }
 
 /// The supervisor's decision for one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SupervisorOutput {
-    /// State after this tick.
-    pub state: State,
-    /// The command to transmit (always within limits).
+    /// The command to transmit (always within limits), carrying the state
+    /// after this tick.
     pub actuation: Actuation,
     /// True if the controller's integrators must be frozen.
     pub freeze_integrators: bool,
@@ -211,6 +183,13 @@ pub struct SupervisorOutput {
     pub engaged_now: bool,
     /// True if a limit changed the controller's command this tick.
     pub limited: bool,
+}
+
+impl SupervisorOutput {
+    /// State after this tick (the one the command carries).
+    pub const fn state(&self) -> State {
+        self.actuation.state
+    }
 }
 
 /// The transmit-path supervisor; no allocation, no panics.
@@ -307,6 +286,8 @@ impl Supervisor {
                     State::SafeStop
                 }
             }
+            // Latched: the supervisor does not enter it, and nothing leaves it.
+            State::Fault => State::Fault,
         };
         let engaged_now = self.state == State::Engaged && before != State::Engaged;
         let entered_safe_stop = self.state == State::SafeStop && before != State::SafeStop;
@@ -316,7 +297,7 @@ impl Supervisor {
         }
 
         let mut limited = false;
-        let actuation = match self.state {
+        let mut actuation = match self.state {
             State::Init | State::Standby => Actuation::default(),
             State::Engaged => match input.command {
                 Some(cmd) => {
@@ -326,11 +307,11 @@ impl Supervisor {
                 }
                 None => self.safe_stop_step(),
             },
-            State::SafeStop => self.safe_stop_step(),
+            State::SafeStop | State::Fault => self.safe_stop_step(),
         };
+        actuation.state = self.state;
         self.last = actuation;
         SupervisorOutput {
-            state: self.state,
             actuation,
             freeze_integrators: self.state != State::Engaged,
             engaged_now,
@@ -357,6 +338,7 @@ impl Supervisor {
             steer,
             throttle,
             brake,
+            state: cmd.state,
         };
         (out, out != cmd)
     }
@@ -379,6 +361,7 @@ impl Supervisor {
             steer,
             throttle: 0.0,
             brake,
+            state: self.last.state,
         }
     }
 }

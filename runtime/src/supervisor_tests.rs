@@ -15,21 +15,31 @@ fn inp(faults: Faults, engage: bool, cmd: Option<Actuation>) -> SupervisorInput 
     }
 }
 
+/// A controller command (the supervisor does not read its state).
 const DRIVE: Actuation = Actuation {
     steer: 0.05,
     throttle: 0.5,
     brake: 0.0,
+    state: State::Init,
 };
+
+/// The zero command of `Standby`.
+fn standby() -> Actuation {
+    Actuation {
+        state: State::Standby,
+        ..Actuation::default()
+    }
+}
 
 /// Brings a supervisor to Engaged.
 fn engaged() -> Supervisor {
     let mut s = sup();
     assert_eq!(
-        s.update(&inp(Faults::NONE, false, None)).state,
+        s.update(&inp(Faults::NONE, false, None)).state(),
         State::Standby
     );
     let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
-    assert_eq!(o.state, State::Engaged);
+    assert_eq!(o.state(), State::Engaged);
     assert!(o.engaged_now && !o.freeze_integrators);
     s
 }
@@ -61,11 +71,11 @@ fn config_validation_names_field() {
 fn init_stays_until_healthy_and_sends_zero() {
     let mut s = sup();
     let o = s.update(&inp(Faults::SPEED_TIMEOUT, true, Some(DRIVE)));
-    assert_eq!(o.state, State::Init);
+    assert_eq!(o.state(), State::Init);
     assert_eq!(o.actuation, Actuation::default());
     assert!(o.freeze_integrators);
     assert_eq!(
-        s.update(&inp(Faults::NONE, false, None)).state,
+        s.update(&inp(Faults::NONE, false, None)).state(),
         State::Standby
     );
 }
@@ -77,20 +87,20 @@ fn standby_needs_rising_edge_and_health() {
     s.update(&inp(Faults::NONE, true, None));
     assert_eq!(s.state(), State::Standby);
     assert_eq!(
-        s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+        s.update(&inp(Faults::NONE, true, Some(DRIVE))).state(),
         State::Standby
     );
     // Faulty: press refused.
     s.update(&inp(Faults::NONE, false, None));
     assert_eq!(
         s.update(&inp(Faults::ROUTE_TIMEOUT, true, Some(DRIVE)))
-            .state,
+            .state(),
         State::Standby
     );
     // Release and press again while healthy: engages.
     s.update(&inp(Faults::NONE, false, None));
     assert_eq!(
-        s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+        s.update(&inp(Faults::NONE, true, Some(DRIVE))).state(),
         State::Engaged
     );
 }
@@ -101,15 +111,21 @@ fn standby_refuses_engage_during_override() {
     s.update(&inp(Faults::NONE, false, None));
     let mut i = inp(Faults::NONE, true, Some(DRIVE));
     i.brake_override = true;
-    assert_eq!(s.update(&i).state, State::Standby);
+    assert_eq!(s.update(&i).state(), State::Standby);
 }
 
 #[test]
 fn engaged_passes_command_within_limits() {
     let mut s = engaged();
     let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
-    assert_eq!(o.state, State::Engaged);
-    assert_eq!(o.actuation, DRIVE);
+    assert_eq!(o.state(), State::Engaged);
+    assert_eq!(
+        o.actuation,
+        Actuation {
+            state: State::Engaged,
+            ..DRIVE
+        }
+    );
     assert!(!o.limited);
 }
 
@@ -129,6 +145,7 @@ fn absolute_limits() {
         steer: 3.0,
         throttle: 2.0,
         brake: 0.0,
+        ..DRIVE
     };
     let o = s.update(&inp(Faults::NONE, true, Some(wild)));
     assert_eq!(o.actuation.steer, 0.5);
@@ -141,6 +158,7 @@ fn absolute_limits() {
             steer: -3.0,
             throttle: -1.0,
             brake: 5.0,
+            ..DRIVE
         }),
     ));
     assert_eq!(o.actuation.steer, -0.5);
@@ -153,6 +171,7 @@ fn absolute_limits() {
             steer: 0.0,
             throttle: 0.0,
             brake: -2.0,
+            ..DRIVE
         }),
     ));
     assert_eq!(o.actuation.brake, 0.0);
@@ -198,6 +217,7 @@ fn throttle_and_brake_never_both_nonzero() {
             steer: 0.0,
             throttle: 0.6,
             brake: 0.3,
+            ..DRIVE
         }),
     ));
     assert_eq!(o.actuation.throttle, 0.0);
@@ -214,6 +234,7 @@ fn non_finite_command_fails_closed() {
             steer: f32::NAN,
             throttle: f32::INFINITY,
             brake: f32::NAN,
+            ..DRIVE
         }),
     ));
     assert!(o.actuation.steer.is_finite());
@@ -239,7 +260,7 @@ fn fault_while_engaged_safe_stops_with_ramp() {
     let mut brake = 0.0f32;
     for tick in 0..40 {
         let o = s.update(&inp(Faults::PERCEPTION_STALE, true, Some(DRIVE)));
-        assert_eq!(o.state, State::SafeStop);
+        assert_eq!(o.state(), State::SafeStop);
         assert!(o.freeze_integrators);
         assert_eq!(o.actuation.throttle, 0.0);
         assert!(o.actuation.brake > 0.0, "brake applied from the first tick");
@@ -261,7 +282,7 @@ fn fault_while_engaged_safe_stops_with_ramp() {
 fn missing_command_while_engaged_safe_stops() {
     let mut s = engaged();
     assert_eq!(
-        s.update(&inp(Faults::NONE, true, None)).state,
+        s.update(&inp(Faults::NONE, true, None)).state(),
         State::SafeStop
     );
 }
@@ -273,20 +294,20 @@ fn safe_stop_is_latched_until_faults_clear_and_new_request() {
     // Faults clear but the request is still the old one: stays latched.
     for _ in 0..5 {
         assert_eq!(
-            s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+            s.update(&inp(Faults::NONE, true, Some(DRIVE))).state(),
             State::SafeStop
         );
     }
     // Fault present during a fresh press: stays.
     s.update(&inp(Faults::OVERRUN, false, None));
     assert_eq!(
-        s.update(&inp(Faults::OVERRUN, true, None)).state,
+        s.update(&inp(Faults::OVERRUN, true, None)).state(),
         State::SafeStop
     );
     // Release while faulty, press while healthy: re-engages.
     s.update(&inp(Faults::OVERRUN, false, None));
     let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
-    assert_eq!(o.state, State::Engaged);
+    assert_eq!(o.state(), State::Engaged);
     assert!(o.engaged_now);
 }
 
@@ -295,14 +316,14 @@ fn safe_stop_to_standby_when_clear_and_released() {
     let mut s = engaged();
     s.update(&inp(Faults::BUS_ERROR, true, Some(DRIVE)));
     assert_eq!(
-        s.update(&inp(Faults::BUS_ERROR, false, None)).state,
+        s.update(&inp(Faults::BUS_ERROR, false, None)).state(),
         State::SafeStop
     );
     let o = s.update(&inp(Faults::NONE, false, None));
-    assert_eq!(o.state, State::Standby);
-    assert_eq!(o.actuation, Actuation::default());
+    assert_eq!(o.state(), State::Standby);
+    assert_eq!(o.actuation, standby());
     assert_eq!(
-        s.update(&inp(Faults::NONE, true, Some(DRIVE))).state,
+        s.update(&inp(Faults::NONE, true, Some(DRIVE))).state(),
         State::Engaged
     );
 }
@@ -315,15 +336,15 @@ fn driver_override_disengages_at_once() {
         i.brake_override = brake;
         i.steer_override = !brake;
         let o = s.update(&i);
-        assert_eq!(o.state, State::Standby);
-        assert_eq!(o.actuation, Actuation::default());
+        assert_eq!(o.state(), State::Standby);
+        assert_eq!(o.actuation, standby());
         // Also out of a safe stop.
         let mut s = engaged();
         s.update(&inp(Faults::SPEED_TIMEOUT, true, None));
         let mut i = inp(Faults::SPEED_TIMEOUT, true, None);
         i.brake_override = brake;
         i.steer_override = !brake;
-        assert_eq!(s.update(&i).state, State::Standby);
+        assert_eq!(s.update(&i).state(), State::Standby);
     }
 }
 
@@ -331,7 +352,7 @@ fn driver_override_disengages_at_once() {
 fn engage_release_goes_to_standby() {
     let mut s = engaged();
     assert_eq!(
-        s.update(&inp(Faults::NONE, false, Some(DRIVE))).state,
+        s.update(&inp(Faults::NONE, false, Some(DRIVE))).state(),
         State::Standby
     );
 }
@@ -340,17 +361,57 @@ fn engage_release_goes_to_standby() {
 fn shutdown_fault_safe_stops() {
     let mut s = engaged();
     let o = s.update(&inp(Faults::SHUTDOWN, true, Some(DRIVE)));
-    assert_eq!(o.state, State::SafeStop);
+    assert_eq!(o.state(), State::SafeStop);
     assert_eq!(o.actuation.throttle, 0.0);
     assert!(o.actuation.brake > 0.0);
 }
 
 #[test]
 fn state_wire_roundtrip() {
-    for s in [State::Init, State::Standby, State::Engaged, State::SafeStop] {
-        assert_eq!(State::from_u8(s as u8), Some(s));
+    for s in [
+        State::Init,
+        State::Standby,
+        State::Engaged,
+        State::SafeStop,
+        State::Fault,
+    ] {
+        assert_eq!(State::from_raw(s as u8), Some(s));
     }
-    assert_eq!(State::from_u8(9), None);
+    assert_eq!(State::from_raw(5), None);
+    assert_eq!(State::SafeStop.name(), "safe_stop");
+}
+
+#[test]
+fn the_sent_command_carries_the_state_after_the_tick() {
+    let mut s = engaged();
+    let o = s.update(&inp(Faults::NONE, true, Some(DRIVE)));
+    assert_eq!(o.state(), State::Engaged);
+    assert_eq!(s.last_actuation(), o.actuation);
+    let o = s.update(&inp(Faults::SPEED_TIMEOUT, true, Some(DRIVE)));
+    assert_eq!((o.state(), o.actuation.throttle), (State::SafeStop, 0.0));
+    // A command's own state is not read, and does not count as a limit.
+    let mut s = engaged();
+    let asked = Actuation {
+        steer: 0.0,
+        state: State::Fault,
+        ..DRIVE
+    };
+    let o = s.update(&inp(Faults::NONE, true, Some(asked)));
+    assert_eq!(o.state(), State::Engaged);
+    assert!(!o.limited, "{o:?}");
+}
+
+#[test]
+fn fault_is_latched_and_brakes() {
+    let mut s = engaged();
+    s.state = State::Fault;
+    for engage in [true, false, true] {
+        let o = s.update(&inp(Faults::NONE, engage, Some(DRIVE)));
+        assert_eq!(o.state(), State::Fault);
+        assert_eq!(o.actuation.throttle, 0.0);
+        assert!(o.actuation.brake > 0.0, "{o:?}");
+        assert!(o.freeze_integrators);
+    }
 }
 
 #[test]

@@ -14,61 +14,151 @@ pub const MAGIC: &[u8; 8] = b"NRTTEL02";
 /// Record type of a [`TickRecord`] frame.
 pub const TYPE_TICK: u8 = 2;
 
-/// One control tick. `Copy`, fixed size, no heap.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct TickRecord {
-    /// Tick index.
-    pub tick: u64,
-    /// Scheduled deadline (tick release time), monotonic ns.
-    pub deadline_ns: u64,
-    /// Actual wake-up, monotonic ns.
-    pub woke_ns: u64,
-    /// Inputs drained and supervised, ns.
-    pub inputs_done_ns: u64,
-    /// Controller finished, ns.
-    pub control_done_ns: u64,
-    /// Frames handed to the transmit queue, ns.
-    pub tx_done_ns: u64,
-    /// Age of the perception result used (now - capture), ns; 0 if none.
-    pub perception_age_ns: u64,
-    /// Capture-to-result latency of that result, ns.
-    pub perception_latency_ns: u64,
-    /// Sequence number of the perception result used.
-    pub perception_seq: u64,
-    /// Overruns since start.
-    pub overruns: u64,
-    /// Vehicle speed used, m/s.
-    pub speed_mps: f32,
-    /// Yaw rate used, rad/s.
-    pub yaw_rate_rps: f32,
-    /// Controller's steer (before the supervisor), NaN if it did not run.
-    pub ctrl_steer: f32,
-    /// Controller's throttle.
-    pub ctrl_throttle: f32,
-    /// Controller's brake.
-    pub ctrl_brake: f32,
-    /// Steer sent.
-    pub steer: f32,
-    /// Throttle sent.
-    pub throttle: f32,
-    /// Brake sent.
-    pub brake: f32,
-    /// Desired speed of the control law, m/s (NaN if it did not run).
-    pub desired_speed_mps: f32,
-    /// Active faults.
-    pub faults: Faults,
-    /// State after the tick.
-    pub state: u8,
-    /// Red light in the perception result used.
-    pub red_light: bool,
-    /// A limit changed the controller's command.
-    pub limited: bool,
+/// A field type of a wire record: its little-endian size and bytes.
+trait Wire: Sized {
+    /// Encoded size in bytes.
+    const SIZE: usize;
+    /// Writes the value into `out` (exactly [`Wire::SIZE`] bytes).
+    fn put(&self, out: &mut [u8]);
+    /// Reads a value from `b` (exactly [`Wire::SIZE`] bytes).
+    fn get(b: &[u8]) -> Self;
+}
+
+/// [`Wire`] for the number types, in their little-endian bytes.
+macro_rules! wire_number {
+    ($($ty:ty),*) => {$(
+        impl Wire for $ty {
+            const SIZE: usize = std::mem::size_of::<$ty>();
+            fn put(&self, out: &mut [u8]) {
+                out.copy_from_slice(&self.to_le_bytes());
+            }
+            fn get(b: &[u8]) -> Self {
+                <$ty>::from_le_bytes(b.try_into().unwrap_or([0; std::mem::size_of::<$ty>()]))
+            }
+        }
+    )*};
+}
+wire_number!(u64, u32, f32, u8);
+
+impl Wire for bool {
+    const SIZE: usize = 1;
+    fn put(&self, out: &mut [u8]) {
+        u8::from(*self).put(out);
+    }
+    fn get(b: &[u8]) -> Self {
+        u8::get(b) != 0
+    }
+}
+
+impl Wire for Faults {
+    const SIZE: usize = u32::SIZE;
+    fn put(&self, out: &mut [u8]) {
+        self.0.put(out);
+    }
+    fn get(b: &[u8]) -> Self {
+        Faults(u32::get(b))
+    }
+}
+
+/// Declares a record struct whose wire form is its fields in declaration
+/// order, each in its [`Wire`] bytes, with `SIZE`, `encode` and `decode`: the
+/// layout is written once, in the struct.
+macro_rules! wire_record {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident {
+            $($(#[$field_meta:meta])* pub $field:ident: $ty:ty,)*
+        }
+    ) => {
+        $(#[$meta])*
+        pub struct $name {
+            $($(#[$field_meta])* pub $field: $ty,)*
+        }
+
+        impl $name {
+            /// Encoded size in bytes.
+            pub const SIZE: usize = 0 $(+ <$ty as Wire>::SIZE)*;
+
+            /// Little-endian encoding.
+            pub fn encode(&self) -> [u8; Self::SIZE] {
+                let mut b = [0u8; Self::SIZE];
+                let mut o = 0;
+                $(
+                    Wire::put(&self.$field, &mut b[o..o + <$ty as Wire>::SIZE]);
+                    o += <$ty as Wire>::SIZE;
+                )*
+                debug_assert_eq!(o, Self::SIZE);
+                b
+            }
+
+            /// Decodes [`Self::encode`]'s bytes.
+            pub fn decode(b: &[u8; Self::SIZE]) -> Self {
+                let mut o = 0;
+                $(
+                    let $field = <$ty as Wire>::get(&b[o..o + <$ty as Wire>::SIZE]);
+                    o += <$ty as Wire>::SIZE;
+                )*
+                debug_assert_eq!(o, Self::SIZE);
+                Self { $($field),* }
+            }
+        }
+    };
+}
+
+wire_record! {
+    /// One control tick. `Copy`, fixed size, no heap.
+    #[derive(Debug, Clone, Copy, PartialEq, Default)]
+    pub struct TickRecord {
+        /// Tick index.
+        pub tick: u64,
+        /// Scheduled deadline (tick release time), monotonic ns.
+        pub deadline_ns: u64,
+        /// Actual wake-up, monotonic ns.
+        pub woke_ns: u64,
+        /// Inputs drained and supervised, ns.
+        pub inputs_done_ns: u64,
+        /// Controller finished, ns.
+        pub control_done_ns: u64,
+        /// Frames handed to the transmit queue, ns.
+        pub tx_done_ns: u64,
+        /// Age of the perception result used (now - capture), ns; 0 if none.
+        pub perception_age_ns: u64,
+        /// Capture-to-result latency of that result, ns.
+        pub perception_latency_ns: u64,
+        /// Sequence number of the perception result used.
+        pub perception_seq: u64,
+        /// Overruns since start.
+        pub overruns: u64,
+        /// Vehicle speed used, m/s.
+        pub speed_mps: f32,
+        /// Yaw rate used, rad/s.
+        pub yaw_rate_rps: f32,
+        /// Controller's steer (before the supervisor), NaN if it did not run.
+        pub ctrl_steer: f32,
+        /// Controller's throttle.
+        pub ctrl_throttle: f32,
+        /// Controller's brake.
+        pub ctrl_brake: f32,
+        /// Steer sent.
+        pub steer: f32,
+        /// Throttle sent.
+        pub throttle: f32,
+        /// Brake sent.
+        pub brake: f32,
+        /// Desired speed of the control law, m/s (NaN if it did not run).
+        pub desired_speed_mps: f32,
+        /// Active faults.
+        pub faults: Faults,
+        /// State after the tick.
+        pub state: u8,
+        /// Red light in the perception result used.
+        pub red_light: bool,
+        /// A limit changed the controller's command.
+        pub limited: bool,
+    }
 }
 
 impl TickRecord {
-    /// Encoded size in bytes.
-    pub const SIZE: usize = 10 * 8 + 9 * 4 + 4 + 3;
-
     /// Wake-up latency, ns.
     pub fn wake_latency_ns(&self) -> u64 {
         self.woke_ns.saturating_sub(self.deadline_ns)
@@ -81,83 +171,7 @@ impl TickRecord {
 
     /// State after the tick.
     pub fn state(&self) -> Option<State> {
-        State::from_u8(self.state)
-    }
-
-    /// Little-endian encoding.
-    pub fn encode(&self) -> [u8; Self::SIZE] {
-        let mut b = [0u8; Self::SIZE];
-        let mut o = 0;
-        for v in [
-            self.tick,
-            self.deadline_ns,
-            self.woke_ns,
-            self.inputs_done_ns,
-            self.control_done_ns,
-            self.tx_done_ns,
-            self.perception_age_ns,
-            self.perception_latency_ns,
-            self.perception_seq,
-            self.overruns,
-        ] {
-            b[o..o + 8].copy_from_slice(&v.to_le_bytes());
-            o += 8;
-        }
-        for v in [
-            self.speed_mps,
-            self.yaw_rate_rps,
-            self.ctrl_steer,
-            self.ctrl_throttle,
-            self.ctrl_brake,
-            self.steer,
-            self.throttle,
-            self.brake,
-            self.desired_speed_mps,
-        ] {
-            b[o..o + 4].copy_from_slice(&v.to_le_bytes());
-            o += 4;
-        }
-        b[o..o + 4].copy_from_slice(&self.faults.0.to_le_bytes());
-        o += 4;
-        b[o] = self.state;
-        b[o + 1] = self.red_light as u8;
-        b[o + 2] = self.limited as u8;
-        b
-    }
-
-    /// Decodes [`Self::encode`]'s bytes.
-    pub fn decode(b: &[u8; Self::SIZE]) -> Self {
-        let u = |i: usize| u64::from_le_bytes(b[i * 8..i * 8 + 8].try_into().unwrap_or([0; 8]));
-        let f = |i: usize| {
-            let o = 80 + i * 4;
-            f32::from_le_bytes(b[o..o + 4].try_into().unwrap_or([0; 4]))
-        };
-        let o = 80 + 36;
-        Self {
-            tick: u(0),
-            deadline_ns: u(1),
-            woke_ns: u(2),
-            inputs_done_ns: u(3),
-            control_done_ns: u(4),
-            tx_done_ns: u(5),
-            perception_age_ns: u(6),
-            perception_latency_ns: u(7),
-            perception_seq: u(8),
-            overruns: u(9),
-            speed_mps: f(0),
-            yaw_rate_rps: f(1),
-            ctrl_steer: f(2),
-            ctrl_throttle: f(3),
-            ctrl_brake: f(4),
-            steer: f(5),
-            throttle: f(6),
-            brake: f(7),
-            desired_speed_mps: f(8),
-            faults: Faults(u32::from_le_bytes(b[o..o + 4].try_into().unwrap_or([0; 4]))),
-            state: b[o + 4],
-            red_light: b[o + 5] != 0,
-            limited: b[o + 6] != 0,
-        }
+        State::from_raw(self.state)
     }
 }
 
@@ -215,30 +229,14 @@ pub fn push_record(out: &mut Vec<u8>, r: &TickRecord) {
     framing::push_frame(out, TYPE_TICK, &r.encode());
 }
 
-/// Reads a file's bytes, refusing one over `limit` bytes before allocating.
-pub(crate) fn read_bounded(path: &std::path::Path, limit: u64) -> std::io::Result<Vec<u8>> {
-    use std::io::Read;
-    let f = std::fs::File::open(path)?;
-    let len = f.metadata()?.len();
-    if len > limit {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidData,
-            format!("{len} bytes is more than the {limit}-byte limit"),
-        ));
-    }
-    let mut bytes = Vec::with_capacity(len as usize);
-    f.take(limit).read_to_end(&mut bytes)?;
-    Ok(bytes)
-}
-
 /// Reads and decodes a telemetry file (see [`parse`]).
 pub fn open_file(path: &std::path::Path) -> Result<TelemetryFile, TelemetryError> {
-    let p = path.display().to_string();
-    let bytes = read_bounded(path, MAX_FILE_BYTES).map_err(|source| TelemetryError::Io {
-        path: p.clone(),
-        source,
-    })?;
-    parse(&bytes, &p)
+    framing::open_record_file(
+        path,
+        MAX_FILE_BYTES,
+        |path, source| TelemetryError::Io { path, source },
+        parse,
+    )
 }
 
 /// Reads a telemetry file's good records (damage skipped; see [`open_file`]
@@ -282,6 +280,31 @@ pub fn parse(bytes: &[u8], origin: &str) -> Result<TelemetryFile, TelemetryError
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn record_layout_is_the_file_format() {
+        // NRTTEL02: ten u64, nine f32, the fault bits (u32), three bytes.
+        assert_eq!(TickRecord::SIZE, 123);
+        let r = TickRecord {
+            tick: 0x0102_0304_0506_0708,
+            overruns: 9,
+            speed_mps: 1.5,
+            desired_speed_mps: -2.0,
+            faults: Faults(0xA0B0_C0D0),
+            state: 4,
+            red_light: true,
+            limited: false,
+            ..Default::default()
+        };
+        let b = r.encode();
+        assert_eq!(b[0..8], 0x0102_0304_0506_0708u64.to_le_bytes());
+        assert_eq!(b[72..80], 9u64.to_le_bytes());
+        assert_eq!(b[80..84], 1.5f32.to_le_bytes());
+        assert_eq!(b[112..116], (-2.0f32).to_le_bytes());
+        assert_eq!(b[116..120], 0xA0B0_C0D0u32.to_le_bytes());
+        assert_eq!(b[120..123], [4, 1, 0]);
+        assert_eq!(TickRecord::decode(&b), r);
+    }
 
     #[test]
     fn record_roundtrip_and_file_parse() {

@@ -10,8 +10,10 @@ use neat_runtime::gnss_task::{GnssCounters, GnssReports};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, UNIX_EPOCH};
 
-mod counting_alloc;
-use counting_alloc::{ALLOCS, COUNTING};
+use neat_alloc_counter::set_counting;
+
+#[global_allocator]
+static ALLOC: neat_alloc_counter::CountingAlloc = neat_alloc_counter::CountingAlloc;
 
 const EPOCHS: usize = 1000;
 
@@ -63,7 +65,7 @@ fn gnss_report_path_allocates_nothing_per_report() {
         let t = t0 + Duration::from_millis(100 * i as u64 + 5);
         reports.feed(e, 1 + i as u64 * 100_000_000, t, &mut out, &counters);
     }
-    COUNTING.with(|c| c.set(true));
+    let a0 = set_counting(true);
     for (i, e) in epochs[10..].iter().enumerate() {
         let k = i + 10;
         let read_ns = 1 + k as u64 * 100_000_000;
@@ -73,8 +75,7 @@ fn gnss_report_path_allocates_nothing_per_report() {
         reports.feed(&e[..cut], read_ns, t, &mut out, &counters);
         reports.feed(&e[cut..], read_ns, t, &mut out, &counters);
     }
-    COUNTING.with(|c| c.set(false));
-    let allocs = ALLOCS.load(Ordering::Relaxed);
+    let allocs = set_counting(false) - a0;
     assert_eq!(
         allocs, 0,
         "{allocs} allocations over {EPOCHS} epochs of gpsd reports"

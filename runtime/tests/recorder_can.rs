@@ -11,7 +11,6 @@ use neat_can::{CanFrame, CanTx, RxEvent, VirtualBus};
 use neat_runtime::canlog::CanLogOptions;
 use neat_runtime::realtime::{self, RunOptions};
 use neat_runtime::recorder::RecordingOptions;
-use neat_runtime::rt::RtPolicy;
 use neat_runtime::{ControlParams, EgoState, Perceived, ScriptedPerception};
 use runtime_common::SimVehicle;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -61,31 +60,11 @@ fn can_log_holds_every_frame_the_bus_tap_saw_in_order() {
         let v = v2.lock().unwrap();
         v.scripted(4.0, None, &EgoState { now_ns: 0, ..*ego })
     });
-    let no_rt = RtPolicy {
-        fifo_priority: 0,
-        cpu: None,
-        mlockall: false,
-    };
     let can_log = dir.path().join("can.log");
     let opts = RunOptions {
-        params: ControlParams {
-            period_ns: 20_000_000,
-            max_perception_age_ns: 200_000_000,
-            overrun_limit: 50,
-            status_every: 5,
-            ..Default::default()
-        },
-        controller: neat_models::ControllerConfig::default(),
-        rt_control: no_rt,
-        rt_perception: no_rt,
-        cpu_latency_max_us: None,
-        perception_min_period_ns: 50_000_000,
-        perception_watchdog_ns: 5_000_000_000,
-        inject_panic: None,
         exit_safe_stop_periods: 4,
         max_ticks: Some(100),
         telemetry_path: Some(dir.path().join("telemetry.bin")),
-        log_path: None,
         recording: RecordingOptions {
             can_log: Some(CanLogOptions {
                 path: can_log.clone(),
@@ -94,6 +73,13 @@ fn can_log_holds_every_frame_the_bus_tap_saw_in_order() {
             }),
             ..Default::default()
         },
+        ..RunOptions::unprivileged(ControlParams {
+            period_ns: 20_000_000,
+            max_perception_age_ns: 200_000_000,
+            overrun_limit: 50,
+            status_every: 5,
+            ..Default::default()
+        })
     };
     let t_start_us = realtime_now_us();
     let b2 = bus.clone();

@@ -3,7 +3,11 @@
 //! ticks' own timestamps against the kill time), and both files decode.
 //!
 //! The child is this test binary re-run with `NEAT_RECORDER_CHILD` set: it
-//! runs `realtime::run` (scripted perception, virtual bus) until killed.
+//! runs `realtime::run` (scripted perception, virtual bus) until killed, with
+//! the product's scheduling where the process may use it (control SCHED_FIFO,
+//! which puts the logger at the lowest real-time priority): the bound is then
+//! the recorder's, whatever else the machine runs. Where SCHED_FIFO is
+//! refused, both run with normal scheduling and a busy machine can delay them.
 
 use neat_runtime::realtime::{self, RunOptions};
 use neat_runtime::rt::{monotonic_ns, RtPolicy};
@@ -21,28 +25,18 @@ fn recorder_kill_child() {
         return;
     };
     let dir = Path::new(&dir);
-    let no_rt = RtPolicy {
-        fifo_priority: 0,
-        cpu: None,
-        mlockall: false,
-    };
     let opts = RunOptions {
-        params: ControlParams {
-            period_ns: PERIOD_NS,
-            ..Default::default()
-        },
-        controller: neat_models::ControllerConfig::default(),
-        rt_control: no_rt,
-        rt_perception: no_rt,
-        cpu_latency_max_us: None,
-        perception_min_period_ns: 50_000_000,
-        perception_watchdog_ns: 5_000_000_000,
-        inject_panic: None,
-        exit_safe_stop_periods: 3,
-        max_ticks: None,
         telemetry_path: Some(dir.join("telemetry.bin")),
         log_path: Some(dir.join("rt.log")),
-        recording: Default::default(),
+        rt_control: RtPolicy {
+            fifo_priority: 80,
+            cpu: None,
+            mlockall: false,
+        },
+        ..RunOptions::unprivileged(ControlParams {
+            period_ns: PERIOD_NS,
+            ..Default::default()
+        })
     };
     let perception = ScriptedPerception::new(|_: &EgoState| -> Perceived {
         let mut waypoints = neat_models::Waypoints::new();

@@ -12,10 +12,12 @@ use neat_runtime::perception::{EgoState, Perceived, PerceptionResult};
 use neat_runtime::rtlog::{self, RtLogger};
 use neat_runtime::{State, TickRecord};
 use runtime_common::SimVehicle;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::AtomicU64;
 
-mod counting_alloc;
-use counting_alloc::{ALLOCS, COUNTING};
+use neat_alloc_counter::{allocations_here, set_counting};
+
+#[global_allocator]
+static ALLOC: neat_alloc_counter::CountingAlloc = neat_alloc_counter::CountingAlloc;
 
 #[test]
 fn control_tick_allocates_nothing_over_1e4_ticks() {
@@ -39,6 +41,7 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
     // Fault injection inside the measured run: the speed frames stop for a
     // while (safe stop), come back (driver re-engages by releasing and pressing).
     veh.mute_speed_from_ns = Some(300 * 50_000_000);
+    let a0 = allocations_here();
     while tick < ticks {
         t += 10_000_000;
         veh.advance(0.01);
@@ -62,7 +65,7 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
             perception = PerceptionResult::from_perceived(seq, t, t, &p);
             assert!(matches!(p, Perceived::Ok { .. }));
         }
-        COUNTING.with(|c| c.set(true));
+        set_counting(true);
         for f in &frames_in {
             core.link_mut().on_event(Ok(RxEvent::Frame(*f)), t);
         }
@@ -84,7 +87,7 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
             let _ = tel_tx.enqueue(rec);
             ran = Some(frames);
         }
-        COUNTING.with(|c| c.set(false));
+        set_counting(false);
         if let Some(frames) = ran {
             for f in &frames {
                 veh.on_runtime_frame(f);
@@ -97,7 +100,7 @@ fn control_tick_allocates_nothing_over_1e4_ticks() {
         }
     }
     assert_eq!(
-        ALLOCS.load(Ordering::SeqCst),
+        allocations_here() - a0,
         0,
         "allocations in the control tick"
     );

@@ -9,7 +9,6 @@ mod runtime_common;
 use neat_can::codec::{Actuation, RuntimeState};
 use neat_can::{CanTx, RxEvent, VirtualBus};
 use neat_runtime::realtime::{self, RunOptions};
-use neat_runtime::rt::RtPolicy;
 use neat_runtime::{ControlParams, EgoState, Perceived, ScriptedPerception, State};
 use runtime_common::SimVehicle;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -56,11 +55,6 @@ fn realtime_run_on_virtual_bus() {
         let e = EgoState { now_ns: 0, ..*ego };
         v.scripted(4.0, None, &e)
     });
-    let no_rt = RtPolicy {
-        fifo_priority: 0,
-        cpu: None,
-        mlockall: false,
-    };
     let params = ControlParams {
         period_ns: 20_000_000,
         max_perception_age_ns: 200_000_000,
@@ -69,21 +63,13 @@ fn realtime_run_on_virtual_bus() {
         status_every: 5,
         ..Default::default()
     };
+    // No CPU latency request: a test leaves the host's power management alone.
     let opts = RunOptions {
-        params,
-        controller: neat_models::ControllerConfig::default(),
-        rt_control: no_rt,
-        rt_perception: no_rt,
-        // A test leaves the host's power management alone.
-        cpu_latency_max_us: None,
-        perception_min_period_ns: 50_000_000,
-        perception_watchdog_ns: 5_000_000_000,
-        inject_panic: None,
         exit_safe_stop_periods: 4,
         max_ticks: Some(150),
         telemetry_path: Some(dir.join("telemetry.bin")),
         log_path: Some(dir.join("rt.log")),
-        recording: Default::default(),
+        ..RunOptions::unprivileged(params)
     };
     let b2 = bus.clone();
     let summary = realtime::run(&opts, move || Ok(b2.open(&[], true)), perception).unwrap();
@@ -91,15 +77,15 @@ fn realtime_run_on_virtual_bus() {
     stop.store(true, Ordering::SeqCst);
     vthread.join().unwrap();
 
-    assert_eq!(summary.ticks, 150 + 4);
-    assert_eq!(summary.wake_latency.count(), summary.ticks);
+    assert_eq!(summary.control.ticks, 150 + 4);
+    assert_eq!(summary.wake_latency.count(), summary.control.ticks);
     assert_eq!(summary.cpu_latency_held_us, None);
     assert!(summary.perception_frames > 5, "{summary:?}");
-    assert!(summary.rx_events > 100, "{summary:?}");
-    assert!(summary.frames_sent >= summary.ticks, "{summary:?}");
+    assert!(summary.control.rx_events > 100, "{summary:?}");
+    assert!(summary.frames_sent >= summary.control.ticks, "{summary:?}");
     assert_eq!(summary.final_state, Some(State::SafeStop));
     // Engaged until the shutdown: a clean stop, not a fault safe stop.
-    assert_eq!(summary.ended_in_fault, None, "{summary:?}");
+    assert_eq!(summary.control.ended_in_fault, None, "{summary:?}");
     assert_eq!(summary.perception_failures, 0);
     let acts = sent.lock().unwrap().clone();
     assert!(
@@ -116,7 +102,7 @@ fn realtime_run_on_virtual_bus() {
     }
     // Telemetry and log files decode.
     let recs = neat_runtime::telemetry::read_file(&dir.join("telemetry.bin")).unwrap();
-    assert_eq!(recs.len() as u64, summary.ticks);
+    assert_eq!(recs.len() as u64, summary.control.ticks);
     assert!(recs
         .windows(2)
         .all(|w| w[1].deadline_ns - w[0].deadline_ns >= 20_000_000));

@@ -11,7 +11,6 @@ mod runtime_common;
 use neat_can::codec::{Actuation, RuntimeState, RuntimeStatus};
 use neat_can::{CanTx, RxEvent, VirtualBus};
 use neat_runtime::realtime::{self, RunOptions, RunSummary, RuntimeError};
-use neat_runtime::rt::RtPolicy;
 use neat_runtime::{
     ControlParams, EgoState, Faults, PanicInjection, Perceived, PerceptionSource,
     ScriptedPerception, Task,
@@ -102,33 +101,22 @@ impl Seen {
 }
 
 fn options(inject_panic: Option<PanicInjection>, dir: &std::path::Path) -> RunOptions {
-    let no_rt = RtPolicy {
-        fifo_priority: 0,
-        cpu: None,
-        mlockall: false,
-    };
     RunOptions {
-        params: ControlParams {
-            period_ns: PERIOD_NS,
-            max_perception_age_ns: 200_000_000,
-            // A loaded CI machine may miss deadlines; do not safe-stop for it here.
-            overrun_limit: 50,
-            status_every: 5,
-            ..Default::default()
-        },
-        controller: neat_models::ControllerConfig::default(),
-        rt_control: no_rt,
-        rt_perception: no_rt,
-        cpu_latency_max_us: None,
         perception_min_period_ns: 20_000_000,
-        perception_watchdog_ns: 5_000_000_000,
         inject_panic,
         exit_safe_stop_periods: EXIT_PERIODS,
         // Far beyond the injection: a run that reaches it did not end on the panic.
         max_ticks: Some(400),
         telemetry_path: Some(dir.join("telemetry.bin")),
         log_path: Some(dir.join("rt.log")),
-        recording: Default::default(),
+        ..RunOptions::unprivileged(ControlParams {
+            period_ns: PERIOD_NS,
+            max_perception_age_ns: 200_000_000,
+            // A loaded CI machine may miss deadlines; do not safe-stop for it here.
+            overrun_limit: 50,
+            status_every: 5,
+            ..Default::default()
+        })
     }
 }
 
@@ -337,7 +325,10 @@ fn the_perception_watchdog_flags_a_hung_thread_and_clears_when_it_returns() {
         "{texts:?}"
     );
     // The hang safe-stopped the engaged vehicle: the run ended in a fault stop.
-    let cause = summary.ended_in_fault.expect("ended in a fault safe stop");
+    let cause = summary
+        .control
+        .ended_in_fault
+        .expect("ended in a fault safe stop");
     assert!(
         cause.contains(Faults::TASK_FAILED) || cause.contains(Faults::PERCEPTION_STALE),
         "{cause}"
@@ -418,7 +409,10 @@ fn an_exhausted_source_ends_perception_and_the_vehicle_safe_stops_on_staleness()
         !summary.faults_seen.contains(Faults::TASK_FAILED),
         "{summary:?}"
     );
-    let cause = summary.ended_in_fault.expect("ended in a fault safe stop");
+    let cause = summary
+        .control
+        .ended_in_fault
+        .expect("ended in a fault safe stop");
     assert!(cause.contains(Faults::PERCEPTION_STALE), "{cause}");
     let texts = seen.log_texts();
     assert!(

@@ -7,7 +7,7 @@
 //! Everything is computed before the first file is written; each PNG is
 //! written atomically.
 
-use crate::cli::infer::{parse_finite, parse_point, single_frame};
+use crate::cli::infer::{parse_finite, parse_point, single_frame_and_model, CameraFiles};
 use anyhow::{bail, Context};
 use neat_models::bev::ego_m_to_bev_px;
 use neat_models::manifest::write_atomic;
@@ -16,7 +16,6 @@ use neat_perception::viz::{
     attention_over_cameras, bev_grid, draw_disc, ego_m_to_image, flow_image, png_bytes,
     semantic_image, upscale,
 };
-use neat_perception::{Perception, PerceptionOptions, PlanStart};
 use std::path::PathBuf;
 
 /// Arguments of `neat-rt bev`.
@@ -83,22 +82,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .as_deref()
         .map(|s| parse_finite("--attend-t", s))
         .transpose()?;
-    // The cheap checks first; the model build verifies every graph's hash.
-    let manifest = neat_models::Manifest::load(&args.model)?;
-    let frame = single_frame(
-        &args.front,
-        &args.left,
-        &args.right,
+    let cameras = CameraFiles {
+        front: &args.front,
+        left: &args.left,
+        right: &args.right,
+    };
+    let (frame, mut perception) = single_frame_and_model(
+        &args.model,
+        args.threads,
+        cameras,
         &args.speed,
         &args.target,
-        manifest.config.crop_px,
-    )?;
-    let mut perception = Perception::load(
-        &args.model,
-        PerceptionOptions {
-            threads: args.threads,
-            plan_start: PlanStart::Fresh,
-        },
     )?;
     let cfg = perception.config().clone();
     let out = perception.run(&frame)?;

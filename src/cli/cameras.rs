@@ -14,15 +14,9 @@ use neat_perception::{CameraFrame, FrameSource};
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// Arguments of `neat-rt cameras`.
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    cmd: Cmd,
-}
-
+/// Subcommands of `neat-rt cameras`.
 #[derive(clap::Subcommand)]
-enum Cmd {
+pub enum Args {
     /// Video devices, their formats, sizes and frame rates.
     List {
         /// Print JSON instead of text.
@@ -186,7 +180,11 @@ fn monitor(config: &Option<PathBuf>, duration_s: Option<f64>) -> anyhow::Result<
         if last.elapsed().as_secs_f64() >= 1.0 {
             let dt = last.elapsed().as_secs_f64();
             let s = status.snapshot();
-            let faults: Vec<String> = s.faults.iter().map(|f| format!("{:#04x}", f.0)).collect();
+            let faults: Vec<String> = s
+                .faults
+                .iter()
+                .map(|f| format!("{:#04x}", f.bits()))
+                .collect();
             println!(
                 "{:6.1}  {:6.2}  {:9.2}  {:7.1}  {}  {errors} {}",
                 start.elapsed().as_secs_f64(),
@@ -207,9 +205,9 @@ fn monitor(config: &Option<PathBuf>, duration_s: Option<f64>) -> anyhow::Result<
 
 /// Runs `neat-rt cameras`.
 pub fn run(a: Args) -> anyhow::Result<()> {
-    match a.cmd {
-        Cmd::List { json } => list(json),
-        Cmd::Snap { config, out } => snap(&config, &out),
-        Cmd::Monitor { config, duration_s } => monitor(&config, duration_s),
+    match a {
+        Args::List { json } => list(json),
+        Args::Snap { config, out } => snap(&config, &out),
+        Args::Monitor { config, duration_s } => monitor(&config, duration_s),
     }
 }

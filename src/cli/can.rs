@@ -18,15 +18,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 mod log;
 use log::*;
 
-/// Arguments of `neat-rt can`.
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    cmd: Cmd,
-}
-
+/// Subcommands of `neat-rt can`.
 #[derive(clap::Subcommand)]
-enum Cmd {
+pub enum Args {
     /// List the contract's messages and signals (IDs, cycle times, scaling, ranges).
     List,
     /// Print the DBC file (the single source of truth).
@@ -87,16 +81,16 @@ enum Cmd {
 
 /// Runs `neat-rt can`.
 pub fn run(args: Args) -> Result<()> {
-    match args.cmd {
-        Cmd::List => {
+    match args {
+        Args::List => {
             list();
             Ok(())
         }
-        Cmd::Dbc => {
+        Args::Dbc => {
             print!("{DBC_TEXT}");
             Ok(())
         }
-        Cmd::Encode {
+        Args::Encode {
             message,
             signals,
             counter,
@@ -105,7 +99,7 @@ pub fn run(args: Args) -> Result<()> {
             println!("{}", v.encode(check_counter(counter)?)?);
             Ok(())
         }
-        Cmd::Send {
+        Args::Send {
             iface,
             message,
             signals,
@@ -125,7 +119,7 @@ pub fn run(args: Args) -> Result<()> {
             )?;
             runtime()?.block_on(send(&iface, v, count, period, counter))
         }
-        Cmd::Decode { frames, log, quiet } => match log {
+        Args::Decode { frames, log, quiet } => match log {
             Some(p) => decode_log(&p, quiet),
             None => {
                 if frames.is_empty() {
@@ -141,7 +135,7 @@ pub fn run(args: Args) -> Result<()> {
                 Ok(())
             }
         },
-        Cmd::Monitor {
+        Args::Monitor {
             iface,
             duration_s,
             record,

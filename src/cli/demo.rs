@@ -33,9 +33,9 @@ use neat_plant::{Plant, PlantConfig, Route, TrafficLight, VehicleParams};
 use neat_plant::{RenderPose, Renderer};
 use neat_runtime::config::RuntimeConfig;
 use neat_runtime::perception::{EgoState, Perceived, PerceptionSource, ScriptedPerception};
-use neat_runtime::realtime;
 use neat_runtime::rt::{monotonic_ns, sleep_until_ns, RtPolicy};
 use neat_runtime::ModelPerception;
+use neat_runtime::{realtime, startup};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -131,7 +131,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .unwrap_or_else(|| args.out.join("model-seed1"));
         ensure_seeded_model(&dir)?;
         let t0 = std::time::Instant::now();
-        let mut engine = super::run::load_perception(&dir, args.threads, perception_cpu)
+        let mut engine = startup::load_perception(&dir, args.threads, perception_cpu)
             .with_context(|| format!("loading the model {}", dir.display()))?;
         println!(
             "model              {} loaded in {:.1} s ({} attention iterations, {} thread(s))",
@@ -140,7 +140,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             engine.config().attention_iters,
             args.threads
         );
-        let warm = super::run::warm_up(&mut engine)?;
+        println!("tuning             {}", engine.tuning().describe());
+        let warm = startup::warm_up(&mut engine)?;
         (Some(engine), Some(warm))
     } else {
         (None, None)
@@ -174,7 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(age) = args.max_perception_age_ms {
         cfg.control.max_perception_age_ms = age;
         if let Some(w) = &warm {
-            super::run::check_perception_age(age, w).context("--max-perception-age-ms")?;
+            startup::check_perception_age(age, w).context("--max-perception-age-ms")?;
         }
     } else if let Some(w) = &warm {
         let warm_latency_ms = w.slowest_ms;
@@ -198,7 +199,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.validate()?;
     neat_runtime::recorder::preflight(&cfg.logging)?;
     let ticks = (args.seconds * 1e3 / cfg.control.period_ms) as u64;
-    let mut opts = super::run::options_from_config(&cfg, controller, Some(ticks), None);
+    let mut opts = startup::options_from_config(&cfg, controller, Some(ticks), None);
     opts.perception_min_period_ns = 50_000_000;
     // Ask for real-time scheduling; refusals are warnings.
     opts.rt_control = RtPolicy {

@@ -3,8 +3,8 @@
 
 use anyhow::Context;
 use neat_export::export::WeightsInput;
-use neat_export::{export_model, ConvForm, ExportOptions, FieldForm};
-use neat_models::NeatConfig;
+use neat_export::{export_model_with_trunk_forms, ConvForm, ExportOptions, FieldForm};
+use neat_models::{NeatConfig, Precision};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -41,12 +41,32 @@ pub struct Args {
     #[arg(long, default_value = "factored")]
     pub field_form: String,
     /// Encoder convolution form: `winograd` (default: Winograd F(2x2,3x3) for the
-    /// stride-1 3x3 convolutions of `layer2`-`layer4`) or `direct` (every conv one `Conv`).
+    /// stride-1 3x3 convolutions of `layer2`-`layer4`), `winograd4` (F(4x4,3x3) there)
+    /// or `direct` (every conv one `Conv`).
     #[arg(long, default_value = "winograd")]
     pub conv_form: String,
+    /// Also write the split encoder's trunk graphs in these conv forms
+    /// (comma-separated, or `all`), as `encoder_head.<form>.onnx` and
+    /// `encoder_tail.<form>.onnx`, for `neat-rt tune` to choose from per
+    /// stage on the machine that runs them. Off by default: the F(4x4,3x3)
+    /// tail holds 4x the weights of the direct one.
+    #[arg(long, value_name = "FORMS")]
+    pub trunk_forms: Option<String>,
     /// Skip loading and optimising the graphs in tract before committing the directory.
     #[arg(long)]
     pub no_verify: bool,
+    /// Precision of the encoder trunks: `fp32` (default) or `int8` (needs
+    /// `--calibration`; refused unless it meets the accuracy contract against fp32).
+    #[arg(long, default_value = "fp32")]
+    pub precision: String,
+    /// Calibration frames of `--precision int8`: a recorded drive, a directory
+    /// of rendered views (`plant --render-out`) or a file naming such directories.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Evaluation frames of `--precision int8` (same forms as `--calibration`);
+    /// without it the calibration set's second half evaluates.
+    #[arg(long, requires = "calibration")]
+    pub evaluation: Option<PathBuf>,
 }
 
 fn load_config(args: &Args) -> anyhow::Result<NeatConfig> {
@@ -67,6 +87,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let field_form: FieldForm = args.field_form.parse()?;
     let conv_form: ConvForm = args.conv_form.parse()?;
+    let trunk_forms = match args.trunk_forms.as_deref() {
+        None => Vec::new(),
+        Some("all") => neat_export::export::TRUNK_FORMS.to_vec(),
+        Some(list) => list
+            .split(',')
+            .map(|f| f.trim().parse::<ConvForm>())
+            .collect::<Result<Vec<_>, _>>()
+            .context("--trunk-forms")?,
+    };
+    let precision: Precision = args
+        .precision
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("--precision: {e}"))?;
+    if precision == Precision::Int8 && args.calibration.is_none() {
+        anyhow::bail!("--precision int8 needs --calibration DIR|FILE (frames to calibrate on)");
+    }
+    if precision == Precision::Fp32 && args.calibration.is_some() {
+        anyhow::bail!("--calibration is for --precision int8");
+    }
+    if precision == Precision::Int8 && !trunk_forms.is_empty() {
+        anyhow::bail!("--trunk-forms is for --precision fp32 (int8 trunks have one form)");
+    }
     let input = match (
         &args.encoder_checkpoint,
         &args.decoder_checkpoint,
@@ -93,8 +135,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             conv_form,
             verify_with_tract: !args.no_verify,
         };
-        let manifest = export_model(&weights, source, &cfg, out, opts)
-            .with_context(|| format!("exporting to {}", out.display()))?;
+        let manifest = match &args.calibration {
+            Some(calibration) => crate::cli::export_int8::export_int8(
+                &weights,
+                source,
+                &cfg,
+                out,
+                opts,
+                crate::cli::export_int8::Int8Frames {
+                    calibration,
+                    evaluation: args.evaluation.as_deref(),
+                    threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+                },
+            ),
+            None => export_model_with_trunk_forms(&weights, source, &cfg, out, opts, &trunk_forms)
+                .map_err(Into::into),
+        }
+        .with_context(|| format!("exporting to {}", out.display()))?;
         for g in &manifest.graphs {
             println!(
                 "{} ({} bytes, sha256 {})",
@@ -104,11 +161,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
         println!(
-            "attention_iters {}, field form {}, conv form {}",
+            "attention_iters {}, field form {}, conv form {}, precision {}",
             cfg.attention_iters,
             field_form.as_str(),
-            conv_form.as_str()
+            manifest.exporter.conv_form,
+            manifest.precision
         );
+        if let Some(q) = &manifest.quantization {
+            println!(
+                "int8 against fp32 on {}: {}",
+                q.evaluation_source, q.figures
+            );
+        }
     }
     if let Some(p) = &args.save_weights {
         weights

@@ -71,6 +71,8 @@ struct TimingMs {
 struct Record {
     #[serde(skip_serializing_if = "Option::is_none")]
     frame: Option<u64>,
+    /// Precision of the model's encoder trunks (manifest).
+    precision: neat_models::Precision,
     waypoints: Vec<[f32; 2]>,
     red_light_count: usize,
     red_light: bool,
@@ -153,25 +155,39 @@ pub(crate) fn load_camera(
     Ok(img)
 }
 
-/// Reads the single-frame inputs of `infer`/`bev` (images, speed, target).
-pub(crate) fn single_frame(
-    front: &Path,
-    left: &Path,
-    right: &Path,
+/// The three camera images of a single frame.
+pub(crate) struct CameraFiles<'a> {
+    pub front: &'a Path,
+    pub left: &'a Path,
+    pub right: &'a Path,
+}
+
+/// The single frame of `infer`/`bev` (images, speed, target) and the model
+/// for it, built fresh: the cheap inputs (numbers, manifest, images) are
+/// checked before the slow model build, which verifies every graph's hash.
+pub(crate) fn single_frame_and_model(
+    model: &Path,
+    threads: usize,
+    cameras: CameraFiles<'_>,
     speed: &str,
     target: &str,
-    crop_px: u32,
-) -> anyhow::Result<CameraFrame> {
+) -> anyhow::Result<(CameraFrame, Perception)> {
     let (speed_mps, target_point_m) = ego_inputs(speed, target)?;
-    Ok(CameraFrame {
+    let crop_px = neat_models::Manifest::load(model)?.config.crop_px;
+    let frame = CameraFrame {
         index: 0,
-        front: load_camera(front, crop_px)?,
-        left: load_camera(left, crop_px)?,
-        right: load_camera(right, crop_px)?,
+        front: load_camera(cameras.front, crop_px)?,
+        left: load_camera(cameras.left, crop_px)?,
+        right: load_camera(cameras.right, crop_px)?,
         speed_mps,
         target_point_m,
         capture_ns: None,
-    })
+    };
+    let options = PerceptionOptions {
+        threads,
+        plan_start: PlanStart::Fresh,
+    };
+    Ok((frame, Perception::load(model, options)?))
 }
 
 fn ms(d: std::time::Duration) -> f64 {
@@ -208,6 +224,7 @@ fn record(
     let r = perception.raw();
     Ok(Record {
         frame: index,
+        precision: perception.manifest().precision,
         waypoints: out.waypoints_m.iter().copied().collect(),
         red_light_count: out.red_light_count,
         red_light: out.red_light,
@@ -229,6 +246,7 @@ fn record(
 }
 
 fn print_text(rec: &Record) {
+    println!("precision: {}", rec.precision);
     println!("waypoints (m, NEAT ego frame: x right, y forward negative):");
     for (i, w) in rec.waypoints.iter().enumerate() {
         println!("  t+{}: x {:8.4}  y {:8.4}", i + 1, w[0], w[1]);
@@ -299,18 +317,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     ) else {
         bail!("give --front, --left, --right, --speed and --target, or --dataset with --frames");
     };
-    // Check the cheap inputs (numbers, manifest, images) before the slow model
-    // build, which verifies every graph's hash.
-    ego_inputs(speed, target)?;
-    let manifest = neat_models::Manifest::load(&args.model)?;
-    let frame = single_frame(front, left, right, speed, target, manifest.config.crop_px)?;
-    let mut perception = Perception::load(
-        &args.model,
-        PerceptionOptions {
-            threads: args.threads,
-            plan_start: PlanStart::Fresh,
-        },
-    )?;
+    let cameras = CameraFiles { front, left, right };
+    let (frame, mut perception) =
+        single_frame_and_model(&args.model, args.threads, cameras, speed, target)?;
     let out = perception.run(&frame)?;
     let cfg = perception.config().controller;
     let mut controller = NeatController::new(&cfg, ControllerOptions::default());

@@ -5,13 +5,6 @@
 use crate::logexport;
 use std::path::PathBuf;
 
-/// Arguments of `neat-rt log`.
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    command: LogCommand,
-}
-
 /// Output format of `neat-rt log export`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
@@ -23,8 +16,9 @@ pub enum Format {
     Json,
 }
 
+/// Subcommands of `neat-rt log`.
 #[derive(clap::Subcommand)]
-enum LogCommand {
+pub enum Args {
     /// Decode a binary log written by `neat-rt run` (`[logging] log = ...`).
     Decode {
         /// The log file (or the configured path linking to the newest).
@@ -59,8 +53,8 @@ fn warn_damage(warnings: &[String]) {
 
 /// Runs `neat-rt log`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.command {
-        LogCommand::Decode { file } => {
+    match args {
+        Args::Decode { file } => {
             let log = neat_runtime::rtlog::open_file(&file)?;
             let warnings: Vec<String> = log
                 .damage
@@ -76,7 +70,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             warn_damage(&warnings);
             Ok(())
         }
-        LogCommand::Export {
+        Args::Export {
             format,
             telemetry,
             log,

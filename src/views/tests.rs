@@ -108,11 +108,48 @@ fn a_strip_is_the_three_views_with_the_vote_on_the_front() {
             .project_ego(View::Front, EgoPointM::new(0.0, -3.0 * 2.0))
             .unwrap();
         let drawn = strip.get_pixel(x0 + p.x as u32, p.y as u32).0;
-        let want = [WAYPOINT_RGB.0, WAYPOINT_RGB.1, WAYPOINT_RGB.2];
+        let want = WAYPOINT_RGB;
         if matches!(vote, Vote::Ok { .. }) {
             assert_eq!(drawn, want);
         } else {
             assert_ne!(drawn, want);
+        }
+    }
+}
+
+/// Marks at the front view's edge are cut there: a waypoint whose dot
+/// reaches past the front view's right edge leaves the right view as rendered.
+#[test]
+fn marks_stay_inside_the_front_view() {
+    let node = node();
+    let renderer = Renderer::for_plant(node.lock().unwrap().plant()).unwrap();
+    let pose = RenderPose::of(node.lock().unwrap().plant());
+    let views = views_of(&renderer, &pose);
+    // A ground point ahead that the front camera sees within 2 px of its right edge.
+    let edge = (-2000..2000)
+        .map(|k| EgoPointM::new(k as f32 * 0.01, -6.0))
+        .find(|&e| {
+            renderer.project_ego(View::Front, e).is_some_and(|p| {
+                p.x >= f64::from(VIEW_WIDTH_PX - 2) && p.x < f64::from(VIEW_WIDTH_PX)
+            })
+        })
+        .expect("a ground point at the front view's right edge");
+    let mut waypoints = Waypoints::new();
+    waypoints.push([edge.x, edge.y]).unwrap();
+    let vote = Vote::Ok {
+        waypoints,
+        red_light: false,
+    };
+    let strip = compose_strip(&renderer, &views, &vote, "t 0.0 s").unwrap();
+    let x0 = 2 * VIEW_WIDTH_PX;
+    for v in 0..VIEW_HEIGHT_PX {
+        for u in 0..8 {
+            let i = ((v * VIEW_WIDTH_PX + u) * 3) as usize;
+            assert_eq!(
+                strip.get_pixel(x0 + u, v).0,
+                views.view(View::Right)[i..i + 3],
+                "right view ({u}, {v})"
+            );
         }
     }
 }
@@ -136,11 +173,8 @@ fn the_writer_writes_the_views_named_by_plant_time() {
     let files = w.finish().unwrap();
     let want = views_of(&renderer, &pose);
     assert_eq!(files.len(), 3);
-    for (view, name) in [
-        (View::Front, "front"),
-        (View::Left, "left"),
-        (View::Right, "right"),
-    ] {
+    for view in View::ALL {
+        let name = view.name();
         let path = dir.path().join(format!("{name}-t00002.5s.png"));
         let img = image::open(&path).unwrap().to_rgb8();
         assert_eq!(img.as_raw(), want.view(view), "{}", path.display());

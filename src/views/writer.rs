@@ -172,11 +172,8 @@ fn write_jobs(
                 written.push(png);
             }
             None => {
-                for (view, name) in [
-                    (View::Front, "front"),
-                    (View::Left, "left"),
-                    (View::Right, "right"),
-                ] {
+                for view in View::ALL {
+                    let name = view.name();
                     let img = image::RgbImage::from_raw(
                         rig.width_px,
                         rig.height_px,

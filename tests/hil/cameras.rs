@@ -153,13 +153,7 @@ impl Outcome {
                     st.last()
                 )
             });
-        let name = neat_cameras::CamFaults::NAMES
-            .iter()
-            .enumerate()
-            .filter(|(b, _)| s.faults[camera] & (1 << b) != 0)
-            .map(|(_, n)| *n)
-            .collect::<Vec<_>>()
-            .join("|");
+        let name = neat_cameras::CamFaults::from_bits_retain(s.faults[camera]).to_string();
         report(&format!(
             "{what}: camera status names {} {name} {:.1} ms after the injection (skew {:.1} ms, dropped {})",
             neat_cameras::CAMERAS[camera],

@@ -47,8 +47,8 @@ impl Outcome {
             report(&format!(
                 "{}: ticks {} overruns {} wake-up latency us min {:.0} p50 {:.0} p99 {:.0} max {:.0}; frames sent {} tx errors {} rx dropped {} perception {} results; fifo={}; vehicle accepted {} actuation frames",
                 self.name,
-                s.ticks,
-                s.overruns,
+                s.control.ticks,
+                s.control.overruns,
                 min as f64 / 1e3,
                 p50 as f64 / 1e3,
                 p99 as f64 / 1e3,
@@ -57,7 +57,7 @@ impl Outcome {
                 s.tx_errors,
                 s.rx_dropped,
                 s.perception_frames,
-                s.granted.fifo,
+                s.control.granted.fifo,
                 self.vehicle_actuation_ok,
             ));
             report(&format!(
@@ -187,10 +187,10 @@ impl Outcome {
         );
         if let Some(s) = &self.summary {
             assert!(
-                s.ticks >= 3,
+                s.control.ticks >= 3,
                 "{}: control task ran {} ticks",
                 self.name,
-                s.ticks
+                s.control.ticks
             );
         }
         let (a, b) = self.log.span_us();

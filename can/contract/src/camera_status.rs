@@ -1,8 +1,13 @@
 //! `NEAT_CameraStatus` (0x320): the V4L2 cameras' health at 10 Hz, sent
 //! only when the runtime reads cameras.
 
-use crate::codec::{get, put, Message};
-use crate::spec::{MessageSpec, CAMERA_STATUS};
+use crate::codec::Message;
+use crate::spec::camera_status::{
+    DROPPED_FRAMES, FRONT_FORMAT, FRONT_GONE, FRONT_MISSING, FRONT_RECOVERING, FRONT_SKEW,
+    FRONT_STALLED, LEFT_FORMAT, LEFT_GONE, LEFT_MISSING, LEFT_RECOVERING, LEFT_SKEW, LEFT_STALLED,
+    RIGHT_FORMAT, RIGHT_GONE, RIGHT_MISSING, RIGHT_RECOVERING, RIGHT_SKEW, RIGHT_STALLED, SKEW_MS,
+};
+use crate::spec::{MessageSpec, SignalSpec, CAMERA_STATUS};
 use crate::CanError;
 
 /// Fault bits of one camera on the wire (bit order of the signals).
@@ -20,37 +25,58 @@ pub struct CameraStatus {
     pub dropped_frames: u8,
 }
 
-/// Index of the first data signal (after CRC and counter).
-const FIRST: usize = 2;
+/// The fault signals of front, left and right, in bit order.
+const FAULT_SIGNALS: [[SignalSpec; CAMERA_FAULT_BITS]; 3] = [
+    [
+        FRONT_MISSING,
+        FRONT_STALLED,
+        FRONT_SKEW,
+        FRONT_FORMAT,
+        FRONT_GONE,
+        FRONT_RECOVERING,
+    ],
+    [
+        LEFT_MISSING,
+        LEFT_STALLED,
+        LEFT_SKEW,
+        LEFT_FORMAT,
+        LEFT_GONE,
+        LEFT_RECOVERING,
+    ],
+    [
+        RIGHT_MISSING,
+        RIGHT_STALLED,
+        RIGHT_SKEW,
+        RIGHT_FORMAT,
+        RIGHT_GONE,
+        RIGHT_RECOVERING,
+    ],
+];
 
 impl Message for CameraStatus {
     const SPEC: &'static MessageSpec = &CAMERA_STATUS;
     fn write_signals(&self, mut w: u64) -> Result<u64, CanError> {
-        for (cam, bits) in self.faults.iter().enumerate() {
-            for b in 0..CAMERA_FAULT_BITS {
-                let idx = FIRST + cam * CAMERA_FAULT_BITS + b;
-                w = put(Self::SPEC, idx, w, f64::from((bits >> b) & 1))?;
+        for (bits, signals) in self.faults.iter().zip(&FAULT_SIGNALS) {
+            for (b, s) in signals.iter().enumerate() {
+                w = s.put(w, f64::from((bits >> b) & 1))?;
             }
         }
-        let n = FIRST + 3 * CAMERA_FAULT_BITS;
-        w = put(Self::SPEC, n, w, f64::from(self.skew_01ms) * 0.1)?;
-        put(Self::SPEC, n + 1, w, f64::from(self.dropped_frames))
+        w = SKEW_MS.put(w, f64::from(self.skew_01ms) * 0.1)?;
+        DROPPED_FRAMES.put(w, f64::from(self.dropped_frames))
     }
     fn read_signals(w: u64) -> Result<Self, CanError> {
         let mut faults = [0u8; 3];
-        for (cam, bits) in faults.iter_mut().enumerate() {
-            for b in 0..CAMERA_FAULT_BITS {
-                let idx = FIRST + cam * CAMERA_FAULT_BITS + b;
-                if get(Self::SPEC, idx, w)? != 0.0 {
+        for (bits, signals) in faults.iter_mut().zip(&FAULT_SIGNALS) {
+            for (b, s) in signals.iter().enumerate() {
+                if s.decode(w)? != 0.0 {
                     *bits |= 1 << b;
                 }
             }
         }
-        let n = FIRST + 3 * CAMERA_FAULT_BITS;
         Ok(Self {
             faults,
-            skew_01ms: libm::round(get(Self::SPEC, n, w)? * 10.0) as u16,
-            dropped_frames: get(Self::SPEC, n + 1, w)? as u8,
+            skew_01ms: libm::round(SKEW_MS.decode(w)? * 10.0) as u16,
+            dropped_frames: DROPPED_FRAMES.decode(w)? as u8,
         })
     }
 }

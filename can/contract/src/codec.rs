@@ -9,18 +9,23 @@
 use crate::crc::e2e_crc;
 use crate::frame::{CanFrame, CanId};
 use crate::spec::{
-    message_for_id, MessageSpec, SignalRole, ACTUATION, DRIVER_HEARTBEAT, GNSS_STATUS,
-    ROUTE_TARGET, RUNTIME_STATUS, VEHICLE_SPEED,
+    actuation, driver_heartbeat, message_for_id, route_target, runtime_status, vehicle_speed,
+    MessageKind, MessageSpec, SignalRole, SignalSpec, ACTUATION, DRIVER_HEARTBEAT, ROUTE_TARGET,
+    RUNTIME_STATUS, VEHICLE_SPEED,
 };
 use crate::CanError;
 
+pub use crate::camera_status::CameraStatus;
 pub use crate::gnss_status::GnssStatus;
 
 /// Most signals any contract message has (for fixed-size value arrays).
 pub const MAX_SIGNALS: usize = 24;
 
-/// State of the NEAT runtime, as sent in actuation and status frames.
+/// State of the NEAT runtime: the supervisor's state machine, and the value
+/// sent in actuation and status frames (the `VAL_` table of
+/// `ACT_RuntimeState` / `STS_RuntimeState`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[repr(u8)]
 pub enum RuntimeState {
     /// Starting up, no command yet.
     #[default]
@@ -31,7 +36,8 @@ pub enum RuntimeState {
     Engaged = 2,
     /// Bringing the vehicle to a controlled stop after a fault or disengage.
     SafeStop = 3,
-    /// Latched fault; the vehicle must not follow commands.
+    /// Latched fault; the vehicle must not follow commands. The supervisor
+    /// never enters it on its own; it is part of the wire contract.
     Fault = 4,
 }
 
@@ -48,6 +54,17 @@ impl RuntimeState {
         }
     }
 
+    /// Lower-case name, for logs, telemetry and reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Init => "init",
+            Self::Standby => "standby",
+            Self::Engaged => "engaged",
+            Self::SafeStop => "safe_stop",
+            Self::Fault => "fault",
+        }
+    }
+
     /// The DBC value-table label.
     pub const fn label(self) -> &'static str {
         match self {
@@ -60,7 +77,11 @@ impl RuntimeState {
     }
 }
 
-/// `NEAT_Actuation`: the command of one control tick.
+/// `NEAT_Actuation`: the command of one control tick and the runtime state
+/// it was computed in. The one actuation type of the workspace: the
+/// controller's request, the supervisor's limited output, the frame sent and
+/// the command the plant executes (steer, throttle and brake are normalised,
+/// without a unit).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Actuation {
     /// Steering, -1 (full left) .. 1 (full right).
@@ -73,7 +94,8 @@ pub struct Actuation {
     pub state: RuntimeState,
 }
 
-/// `NEAT_RuntimeStatus`: runtime health at 10 Hz.
+/// `NEAT_RuntimeStatus`: runtime health at 10 Hz. Counts and times
+/// saturate at their field maximum on the wire instead of failing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RuntimeStatus {
     /// Current runtime state.
@@ -139,138 +161,110 @@ pub trait Message: Sized + Copy {
     fn read_signals(word: u64) -> Result<Self, CanError>;
 }
 
-#[inline]
-pub(crate) fn put(
-    spec: &'static MessageSpec,
-    idx: usize,
-    word: u64,
-    value: f64,
-) -> Result<u64, CanError> {
-    let s = &spec.signals[idx];
-    Ok(s.insert_raw(word, s.to_raw(value)?))
+/// A field of a typed message and the physical value of its signal.
+pub(crate) trait Field: Sized {
+    /// Writes the field into the payload word, range-checked.
+    fn write(self, signal: &SignalSpec, word: u64) -> Result<u64, CanError>;
+    /// Reads the field from the payload word, range-checked.
+    fn read(signal: &SignalSpec, word: u64) -> Result<Self, CanError>;
 }
 
-#[inline]
-pub(crate) fn get(spec: &'static MessageSpec, idx: usize, word: u64) -> Result<f64, CanError> {
-    spec.signals[idx].decode(word)
-}
-
-#[inline]
-fn get_state(spec: &'static MessageSpec, idx: usize, word: u64) -> Result<RuntimeState, CanError> {
-    let s = &spec.signals[idx];
-    let raw = s.extract_raw(word);
-    RuntimeState::from_raw(raw as u8).ok_or(CanError::InvalidEnum {
-        signal: s.name,
-        raw: raw as u64,
-    })
-}
-
-#[inline]
-fn saturate(v: u32, max: u32) -> f64 {
-    f64::from(v.min(max))
-}
-
-impl Message for Actuation {
-    const SPEC: &'static MessageSpec = &ACTUATION;
-    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
-        let w = put(Self::SPEC, 2, w, self.state as u8 as f64)?;
-        let w = put(Self::SPEC, 3, w, f64::from(self.steer))?;
-        let w = put(Self::SPEC, 4, w, f64::from(self.throttle))?;
-        put(Self::SPEC, 5, w, f64::from(self.brake))
+impl Field for f32 {
+    fn write(self, signal: &SignalSpec, word: u64) -> Result<u64, CanError> {
+        signal.put(word, f64::from(self))
     }
-    fn read_signals(w: u64) -> Result<Self, CanError> {
-        Ok(Self {
-            state: get_state(Self::SPEC, 2, w)?,
-            steer: get(Self::SPEC, 3, w)? as f32,
-            throttle: get(Self::SPEC, 4, w)? as f32,
-            brake: get(Self::SPEC, 5, w)? as f32,
+    fn read(signal: &SignalSpec, word: u64) -> Result<Self, CanError> {
+        Ok(signal.decode(word)? as f32)
+    }
+}
+
+impl Field for bool {
+    fn write(self, signal: &SignalSpec, word: u64) -> Result<u64, CanError> {
+        signal.put(word, f64::from(u8::from(self)))
+    }
+    fn read(signal: &SignalSpec, word: u64) -> Result<Self, CanError> {
+        Ok(signal.decode(word)? != 0.0)
+    }
+}
+
+/// Counts and times saturate at their signal's maximum instead of failing.
+macro_rules! saturating_field {
+    ($($t:ty),+) => {$(
+        impl Field for $t {
+            fn write(self, signal: &SignalSpec, word: u64) -> Result<u64, CanError> {
+                signal.put(word, f64::from(self).min(signal.max))
+            }
+            fn read(signal: &SignalSpec, word: u64) -> Result<Self, CanError> {
+                Ok(signal.decode(word)? as $t)
+            }
+        }
+    )+};
+}
+saturating_field!(u8, u16, u32);
+
+impl Field for RuntimeState {
+    fn write(self, signal: &SignalSpec, word: u64) -> Result<u64, CanError> {
+        signal.put(word, f64::from(self as u8))
+    }
+    fn read(signal: &SignalSpec, word: u64) -> Result<Self, CanError> {
+        let raw = signal.extract_raw(word);
+        RuntimeState::from_raw(raw as u8).ok_or(CanError::InvalidEnum {
+            signal: signal.name,
+            raw: raw as u64,
         })
     }
 }
 
-impl Message for RuntimeStatus {
-    const SPEC: &'static MessageSpec = &RUNTIME_STATUS;
-    /// Counters and times saturate at their field maximum instead of failing.
-    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
-        let w = put(Self::SPEC, 2, w, self.state as u8 as f64)?;
-        let w = put(Self::SPEC, 3, w, f64::from(self.fault_bits))?;
-        let w = put(Self::SPEC, 4, w, saturate(self.deadline_misses, 2047))?;
-        let w = put(Self::SPEC, 5, w, f64::from(u8::from(self.log_degraded)))?;
-        let w = put(Self::SPEC, 6, w, saturate(self.perception_age_ms, 1023))?;
-        put(Self::SPEC, 7, w, saturate(self.perception_latency_ms, 1023))
-    }
-    fn read_signals(w: u64) -> Result<Self, CanError> {
-        Ok(Self {
-            state: get_state(Self::SPEC, 2, w)?,
-            fault_bits: get(Self::SPEC, 3, w)? as u16,
-            deadline_misses: get(Self::SPEC, 4, w)? as u32,
-            log_degraded: get(Self::SPEC, 5, w)? != 0.0,
-            perception_age_ms: get(Self::SPEC, 6, w)? as u32,
-            perception_latency_ms: get(Self::SPEC, 7, w)? as u32,
-        })
-    }
+/// Implements [`Message`] for a struct whose fields map one to one onto the
+/// named data signals, listed in DBC order (the order values are checked in).
+macro_rules! field_message {
+    ($ty:ty, $spec:expr, { $($field:ident: $signal:expr),+ $(,)? }) => {
+        impl Message for $ty {
+            const SPEC: &'static MessageSpec = &$spec;
+            fn write_signals(&self, word: u64) -> Result<u64, CanError> {
+                let mut word = word;
+                $(word = Field::write(self.$field, &$signal, word)?;)+
+                Ok(word)
+            }
+            fn read_signals(word: u64) -> Result<Self, CanError> {
+                Ok(Self { $($field: Field::read(&$signal, word)?,)+ })
+            }
+        }
+    };
 }
 
-impl Message for VehicleSpeed {
-    const SPEC: &'static MessageSpec = &VEHICLE_SPEED;
-    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
-        let w = put(Self::SPEC, 2, w, f64::from(self.speed_mps))?;
-        put(Self::SPEC, 3, w, f64::from(self.yaw_rate_radps))
-    }
-    fn read_signals(w: u64) -> Result<Self, CanError> {
-        Ok(Self {
-            speed_mps: get(Self::SPEC, 2, w)? as f32,
-            yaw_rate_radps: get(Self::SPEC, 3, w)? as f32,
-        })
-    }
-}
+field_message!(Actuation, ACTUATION, {
+    state: actuation::RUNTIME_STATE,
+    steer: actuation::STEER,
+    throttle: actuation::THROTTLE,
+    brake: actuation::BRAKE,
+});
 
-impl Message for RouteTarget {
-    const SPEC: &'static MessageSpec = &ROUTE_TARGET;
-    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
-        let w = put(Self::SPEC, 2, w, f64::from(self.x_m))?;
-        put(Self::SPEC, 3, w, f64::from(self.y_m))
-    }
-    fn read_signals(w: u64) -> Result<Self, CanError> {
-        Ok(Self {
-            x_m: get(Self::SPEC, 2, w)? as f32,
-            y_m: get(Self::SPEC, 3, w)? as f32,
-        })
-    }
-}
+field_message!(RuntimeStatus, RUNTIME_STATUS, {
+    state: runtime_status::RUNTIME_STATE,
+    fault_bits: runtime_status::FAULT_BITS,
+    deadline_misses: runtime_status::DEADLINE_MISSES,
+    log_degraded: runtime_status::LOG_DEGRADED,
+    perception_age_ms: runtime_status::PERCEPTION_AGE,
+    perception_latency_ms: runtime_status::PERCEPTION_LATENCY,
+});
 
-impl Message for DriverHeartbeat {
-    const SPEC: &'static MessageSpec = &DRIVER_HEARTBEAT;
-    fn write_signals(&self, w: u64) -> Result<u64, CanError> {
-        let w = put(Self::SPEC, 2, w, f64::from(u8::from(self.engage_request)))?;
-        let w = put(
-            Self::SPEC,
-            3,
-            w,
-            f64::from(u8::from(self.brake_pedal_override)),
-        )?;
-        let w = put(
-            Self::SPEC,
-            4,
-            w,
-            f64::from(u8::from(self.steering_override)),
-        )?;
-        put(
-            Self::SPEC,
-            5,
-            w,
-            f64::from(u8::from(self.accelerator_override)),
-        )
-    }
-    fn read_signals(w: u64) -> Result<Self, CanError> {
-        Ok(Self {
-            engage_request: get(Self::SPEC, 2, w)? != 0.0,
-            brake_pedal_override: get(Self::SPEC, 3, w)? != 0.0,
-            steering_override: get(Self::SPEC, 4, w)? != 0.0,
-            accelerator_override: get(Self::SPEC, 5, w)? != 0.0,
-        })
-    }
-}
+field_message!(VehicleSpeed, VEHICLE_SPEED, {
+    speed_mps: vehicle_speed::SPEED,
+    yaw_rate_radps: vehicle_speed::YAW_RATE,
+});
+
+field_message!(RouteTarget, ROUTE_TARGET, {
+    x_m: route_target::TARGET_X,
+    y_m: route_target::TARGET_Y,
+});
+
+field_message!(DriverHeartbeat, DRIVER_HEARTBEAT, {
+    engage_request: driver_heartbeat::ENGAGE_REQUEST,
+    brake_pedal_override: driver_heartbeat::BRAKE_PEDAL_OVERRIDE,
+    steering_override: driver_heartbeat::STEERING_OVERRIDE,
+    accelerator_override: driver_heartbeat::ACCELERATOR_OVERRIDE,
+});
 
 /// Finishes a payload word into a protected frame: sets the alive counter
 /// (low nibble of byte 1) and the E2E CRC (byte 0).
@@ -352,27 +346,34 @@ pub enum AnyMessage {
     /// `NEAT_RuntimeStatus`.
     RuntimeStatus(RuntimeStatus),
     /// `NEAT_CameraStatus`.
-    CameraStatus(crate::camera_status::CameraStatus),
+    CameraStatus(CameraStatus),
     /// `NEAT_GnssStatus`.
     GnssStatus(GnssStatus),
 }
 
+/// Reads the data signals of a payload word as message `kind`: the one
+/// identifier dispatch, exhaustive over the DBC's messages.
+pub fn read_any(kind: MessageKind, word: u64) -> Result<AnyMessage, CanError> {
+    Ok(match kind {
+        MessageKind::DriverHeartbeat => {
+            AnyMessage::DriverHeartbeat(DriverHeartbeat::read_signals(word)?)
+        }
+        MessageKind::VehicleSpeed => AnyMessage::VehicleSpeed(VehicleSpeed::read_signals(word)?),
+        MessageKind::Actuation => AnyMessage::Actuation(Actuation::read_signals(word)?),
+        MessageKind::RouteTarget => AnyMessage::RouteTarget(RouteTarget::read_signals(word)?),
+        MessageKind::RuntimeStatus => AnyMessage::RuntimeStatus(RuntimeStatus::read_signals(word)?),
+        MessageKind::CameraStatus => AnyMessage::CameraStatus(CameraStatus::read_signals(word)?),
+        MessageKind::GnssStatus => AnyMessage::GnssStatus(GnssStatus::read_signals(word)?),
+    })
+}
+
 /// Identifies and decodes any contract frame (no counter check). Returns the
-/// message and its alive counter.
+/// message and its alive counter; an identifier outside the contract is
+/// [`CanError::UnknownId`].
 pub fn decode_any(frame: &CanFrame) -> Result<(AnyMessage, u8), CanError> {
     let spec = message_for_id(frame.id())?;
     let word = check_frame(spec, frame)?;
-    let c = counter_of(spec, word);
-    let m = match spec.id {
-        0x0A0 => AnyMessage::DriverHeartbeat(DriverHeartbeat::read_signals(word)?),
-        0x0B0 => AnyMessage::VehicleSpeed(VehicleSpeed::read_signals(word)?),
-        0x120 => AnyMessage::Actuation(Actuation::read_signals(word)?),
-        0x200 => AnyMessage::RouteTarget(RouteTarget::read_signals(word)?),
-        0x320 => AnyMessage::CameraStatus(crate::camera_status::CameraStatus::read_signals(word)?),
-        id if id == GNSS_STATUS.id => AnyMessage::GnssStatus(GnssStatus::read_signals(word)?),
-        _ => AnyMessage::RuntimeStatus(RuntimeStatus::read_signals(word)?),
-    };
-    Ok((m, c))
+    Ok((read_any(spec.kind, word)?, counter_of(spec, word)))
 }
 
 /// Physical values of every signal of a message, in DBC order (generic view
@@ -395,7 +396,7 @@ impl SignalValues {
     }
 
     /// Iterates (signal, physical value) pairs.
-    pub fn iter(&self) -> impl Iterator<Item = (&'static crate::spec::SignalSpec, f64)> + '_ {
+    pub fn iter(&self) -> impl Iterator<Item = (&'static SignalSpec, f64)> + '_ {
         self.spec.signals.iter().zip(self.values)
     }
 

@@ -176,7 +176,7 @@ fn range_checks_on_encode() {
 #[test]
 fn range_checks_on_decode() {
     // A correctly sealed frame whose steer raw value is 12000 (1.2).
-    let word = ACTUATION.signals[3].insert_raw(0, 12000);
+    let word = actuation::STEER.insert_raw(0, 12000);
     let f = seal(&ACTUATION, word, 0);
     let e = decode::<Actuation>(&f).unwrap_err();
     assert!(
@@ -190,7 +190,7 @@ fn range_checks_on_decode() {
         "{e}"
     );
     // Runtime state 9 is not in the value table.
-    let word = ACTUATION.signals[2].insert_raw(0, 9);
+    let word = actuation::RUNTIME_STATE.insert_raw(0, 9);
     let e = decode::<Actuation>(&seal(&ACTUATION, word, 0)).unwrap_err();
     assert_eq!(
         e,
@@ -276,4 +276,39 @@ fn counter_lives_in_low_nibble_of_byte1() {
     // Bits above 4 are ignored, not carried into the next field.
     let f = encode(&Actuation::default(), 0x1F).unwrap();
     assert_eq!(f.data()[1], 0x0F);
+}
+
+fn kind_of(m: &AnyMessage) -> MessageKind {
+    match m {
+        AnyMessage::DriverHeartbeat(_) => MessageKind::DriverHeartbeat,
+        AnyMessage::VehicleSpeed(_) => MessageKind::VehicleSpeed,
+        AnyMessage::Actuation(_) => MessageKind::Actuation,
+        AnyMessage::RouteTarget(_) => MessageKind::RouteTarget,
+        AnyMessage::RuntimeStatus(_) => MessageKind::RuntimeStatus,
+        AnyMessage::CameraStatus(_) => MessageKind::CameraStatus,
+        AnyMessage::GnssStatus(_) => MessageKind::GnssStatus,
+    }
+}
+
+#[test]
+fn every_message_decodes_as_its_own_kind() {
+    for m in MESSAGES {
+        assert_eq!(m.kind.spec(), m, "{}", m.name);
+        let f = SignalValues::zeroed(m).encode(7).unwrap();
+        let (any, counter) = decode_any(&f).unwrap();
+        assert_eq!((kind_of(&any), counter), (m.kind, 7), "{}", m.name);
+    }
+}
+
+#[test]
+fn runtime_state_is_the_dbc_value_table() {
+    for signal in [actuation::RUNTIME_STATE, runtime_status::RUNTIME_STATE] {
+        for &(raw, label) in signal.values {
+            let s = RuntimeState::from_raw(raw as u8).unwrap();
+            assert_eq!((s as u64, s.label()), (raw, label), "{}", signal.name);
+        }
+        let last = signal.values.len() as u8;
+        assert_eq!(RuntimeState::from_raw(last), None, "{}", signal.name);
+    }
+    assert_eq!(RuntimeState::SafeStop.name(), "safe_stop");
 }

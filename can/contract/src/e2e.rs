@@ -15,8 +15,7 @@
 //! caller, so a lockstep simulation drives the receivers exactly like the
 //! real clock does. No method allocates, locks or formats.
 
-use crate::codec::AnyMessage;
-use crate::codec::{check_frame, counter_of, encode, Message};
+use crate::codec::{check_frame, counter_of, encode, read_any, AnyMessage, Message};
 use crate::frame::CanFrame;
 use crate::spec::{MessageSpec, Node, SendType, MESSAGES};
 use crate::CanError;
@@ -345,22 +344,8 @@ impl E2eReceiver {
         frame: &CanFrame,
         now_us: u64,
     ) -> Result<(AnyMessage, CheckStatus), CanError> {
-        use crate::codec::*;
         let (status, word) = self.check(frame, now_us)?;
-        let msg = match self.spec.id {
-            0x0A0 => DriverHeartbeat::read_signals(word).map(AnyMessage::DriverHeartbeat),
-            0x0B0 => VehicleSpeed::read_signals(word).map(AnyMessage::VehicleSpeed),
-            0x120 => Actuation::read_signals(word).map(AnyMessage::Actuation),
-            0x200 => RouteTarget::read_signals(word).map(AnyMessage::RouteTarget),
-            0x320 => {
-                crate::camera_status::CameraStatus::read_signals(word).map(AnyMessage::CameraStatus)
-            }
-            id if id == crate::spec::GNSS_STATUS.id => {
-                GnssStatus::read_signals(word).map(AnyMessage::GnssStatus)
-            }
-            _ => RuntimeStatus::read_signals(word).map(AnyMessage::RuntimeStatus),
-        }
-        .map_err(|e| self.error(e))?;
+        let msg = read_any(self.spec.kind, word).map_err(|e| self.error(e))?;
         self.accept(status, now_us);
         Ok((msg, status))
     }

@@ -1,7 +1,8 @@
 //! `NEAT_GnssStatus`: the GNSS route planner's health, next to
 //! `NEAT_RuntimeStatus` (whose fault bits are full).
 
-use crate::codec::Message;
+use crate::codec::{Field, Message};
+use crate::spec::gnss_status::{DIST_TO_ROUTE, FIX_AGE, FIX_MODE, FIX_STALE, NO_FIX, OFF_ROUTE};
 use crate::spec::{MessageSpec, GNSS_STATUS};
 use crate::CanError;
 
@@ -22,40 +23,31 @@ pub struct GnssStatus {
     pub off_route: bool,
 }
 
-fn put(idx: usize, word: u64, value: f64) -> Result<u64, CanError> {
-    let s = &GNSS_STATUS.signals[idx];
-    Ok(s.insert_raw(word, s.to_raw(value)?))
-}
-
-fn get(idx: usize, word: u64) -> Result<f64, CanError> {
-    GNSS_STATUS.signals[idx].decode(word)
-}
-
 impl Message for GnssStatus {
     const SPEC: &'static MessageSpec = &GNSS_STATUS;
     /// Mode, age and distance saturate at their field maximum instead of failing.
     fn write_signals(&self, w: u64) -> Result<u64, CanError> {
         let dist = f64::from(self.dist_to_route_m);
         let dist = if dist.is_nan() {
-            655.35
+            DIST_TO_ROUTE.max
         } else {
-            dist.clamp(0.0, 655.35)
+            dist.clamp(DIST_TO_ROUTE.min, DIST_TO_ROUTE.max)
         };
-        let w = put(2, w, f64::from(self.fix_mode.min(3)))?;
-        let w = put(3, w, f64::from(self.fix_age_ms.min(65535)))?;
-        let w = put(4, w, dist)?;
-        let w = put(5, w, f64::from(u8::from(self.no_fix)))?;
-        let w = put(6, w, f64::from(u8::from(self.fix_stale)))?;
-        put(7, w, f64::from(u8::from(self.off_route)))
+        let w = self.fix_mode.write(&FIX_MODE, w)?;
+        let w = self.fix_age_ms.write(&FIX_AGE, w)?;
+        let w = DIST_TO_ROUTE.put(w, dist)?;
+        let w = self.no_fix.write(&NO_FIX, w)?;
+        let w = self.fix_stale.write(&FIX_STALE, w)?;
+        self.off_route.write(&OFF_ROUTE, w)
     }
     fn read_signals(w: u64) -> Result<Self, CanError> {
         Ok(Self {
-            fix_mode: get(2, w)? as u8,
-            fix_age_ms: get(3, w)? as u32,
-            dist_to_route_m: get(4, w)? as f32,
-            no_fix: get(5, w)? != 0.0,
-            fix_stale: get(6, w)? != 0.0,
-            off_route: get(7, w)? != 0.0,
+            fix_mode: Field::read(&FIX_MODE, w)?,
+            fix_age_ms: Field::read(&FIX_AGE, w)?,
+            dist_to_route_m: Field::read(&DIST_TO_ROUTE, w)?,
+            no_fix: Field::read(&NO_FIX, w)?,
+            fix_stale: Field::read(&FIX_STALE, w)?,
+            off_route: Field::read(&OFF_ROUTE, w)?,
         })
     }
 }

@@ -1,8 +1,9 @@
 //! The NEAT CAN bus contract, without I/O.
 //!
-//! `can/neat.dbc` is the single source of truth; [`spec`] mirrors it as
-//! constant tables (checked against the DBC by `neat-can`'s
-//! `tests/dbc_contract.rs`).
+//! `can/neat.dbc` is the single source of truth; [`spec`] holds its message
+//! and signal tables, generated from it (`neat-can`'s `tests/dbc_codegen.rs`
+//! regenerates and compares them, `tests/dbc_contract.rs` checks them against
+//! an independent parse of the DBC).
 //!
 //! | ID | message | sender | cycle | content |
 //! |---|---|---|---|---|
@@ -50,9 +51,13 @@ pub mod crc;
 pub mod e2e;
 pub mod error;
 pub mod frame;
+// Written by `neat-can`'s `tests/dbc_codegen.rs`, not by rustfmt.
+#[rustfmt::skip]
+mod generated;
 mod gnss_status;
 pub mod limits;
 pub mod spec;
+mod table;
 
 pub use camera_status::CameraStatus;
 pub use codec::{
@@ -65,4 +70,4 @@ pub use e2e::{
 pub use error::CanError;
 pub use frame::{BusErrorFrame, CanFrame, CanId, IdFilter, RxEvent};
 pub use limits::LimitError;
-pub use spec::{MessageSpec, Node, SignalSpec, MESSAGES};
+pub use spec::{MessageKind, MessageSpec, Node, SignalSpec, MESSAGES};

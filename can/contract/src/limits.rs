@@ -3,26 +3,27 @@
 //! (`neat_models::limits` re-exports this module).
 //!
 //! The speed and target limits are the DBC signal ranges of `can/neat.dbc`
-//! (`VSP_Speed`, `VSP_YawRate`, `RTG_TargetX`/`RTG_TargetY`): the
-//! [`crate::spec`] signal tables are built from these constants and the DBC
-//! test of `neat-can` proves they equal the DBC, so a value the CLI accepts
+//! (`VSP_Speed`, `VSP_YawRate`, `RTG_TargetX`/`RTG_TargetY`), read from the
+//! [`crate::spec`] tables generated from the DBC, so a value the CLI accepts
 //! is one the bus can carry. The checks format nothing and allocate nothing;
 //! the error carries the limit's name so that a refusal says which bound was
 //! broken.
 
+use crate::spec::{route_target, vehicle_speed};
+
 /// Lowest plausible ego speed, m/s (the DBC's `VSP_Speed` minimum: NEAT
 /// drives forward only, and the bus carries no reverse speed).
-pub const MIN_SPEED_MPS: f64 = 0.0;
+pub const MIN_SPEED_MPS: f64 = vehicle_speed::SPEED.min;
 
 /// Highest plausible ego speed, m/s (the DBC's `VSP_Speed` maximum).
-pub const MAX_SPEED_MPS: f64 = 100.0;
+pub const MAX_SPEED_MPS: f64 = vehicle_speed::SPEED.max;
 
 /// Largest yaw rate magnitude, rad/s (the DBC's `VSP_YawRate` range).
-pub const MAX_YAW_RATE_RADPS: f64 = 3.0;
+pub const MAX_YAW_RATE_RADPS: f64 = vehicle_speed::YAW_RATE.max;
 
 /// Largest route target coordinate magnitude, per axis, m (the DBC's
 /// `RTG_TargetX` / `RTG_TargetY` range).
-pub const MAX_TARGET_M: f64 = 300.0;
+pub const MAX_TARGET_M: f64 = route_target::TARGET_X.max;
 
 /// Farthest plausible waypoint from the ego, m: the default of the runtime's
 /// `control.max_waypoint_range_m` and the bound of `neat-rt control` input.
@@ -108,6 +109,14 @@ pub fn check_waypoints_m(waypoints_m: &[[f32; 2]]) -> Result<(), LimitError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_limits_are_the_dbc_ranges_on_both_sides() {
+        assert_eq!(vehicle_speed::YAW_RATE.min, -MAX_YAW_RATE_RADPS);
+        for s in [route_target::TARGET_X, route_target::TARGET_Y] {
+            assert_eq!((s.min, s.max), (-MAX_TARGET_M, MAX_TARGET_M), "{}", s.name);
+        }
+    }
 
     #[test]
     fn limits_name_the_bound() {

@@ -43,6 +43,15 @@ impl View {
     /// The three views: front, left, right.
     pub const ALL: [View; 3] = [View::Front, View::Left, View::Right];
 
+    /// The view's name in file names and logs: `front`, `left`, `right`.
+    pub fn name(self) -> &'static str {
+        match self {
+            View::Front => "front",
+            View::Left => "left",
+            View::Right => "right",
+        }
+    }
+
     /// Index into [`View::ALL`].
     pub fn index(self) -> usize {
         match self {

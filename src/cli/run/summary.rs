@@ -1,20 +1,20 @@
 //! `neat-rt run`: the run summary as text (perception age from exposure, deadlines, faults, recorder).
 
-#[allow(unused_imports)]
-use super::*;
+use neat_runtime::realtime::RunSummary;
+use std::path::PathBuf;
 
 /// The run summary as printed.
 pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
     use std::fmt::Write;
     let [min, p50, p99, p999, max] = s.wake_latency.percentiles();
-    let secs = s.elapsed_ns as f64 * 1e-9;
+    let secs = s.control.elapsed_ns as f64 * 1e-9;
     let mut o = String::new();
     let _ = writeln!(
         o,
         "ticks              {} in {:.2} s ({:.1} Hz; period {} ms)",
-        s.ticks,
+        s.control.ticks,
         secs,
-        s.ticks as f64 / secs.max(1e-9),
+        s.control.ticks as f64 / secs.max(1e-9),
         period_ns / 1_000_000
     );
     let _ = writeln!(
@@ -25,7 +25,7 @@ pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
     let _ = writeln!(
         o,
         "rx events          {} (dropped {})",
-        s.rx_events, s.rx_dropped
+        s.control.rx_events, s.rx_dropped
     );
     let _ = writeln!(
         o,
@@ -52,14 +52,14 @@ pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
         p999 as f64 / 1e3,
         max as f64 / 1e3
     );
-    let _ = writeln!(o, "overruns           {}", s.overruns);
+    let _ = writeln!(o, "overruns           {}", s.control.overruns);
     let _ = writeln!(o, "faults seen        {}", s.faults_seen);
     let _ = writeln!(
         o,
         "final state        {}",
         s.final_state.map(|x| x.name()).unwrap_or("none")
     );
-    match s.ended_in_fault {
+    match s.control.ended_in_fault {
         Some(f) => {
             let _ = writeln!(o, "ended in           safe stop for {f}");
         }
@@ -70,7 +70,7 @@ pub fn format_summary(s: &RunSummary, period_ns: u64) -> String {
     let _ = writeln!(
         o,
         "scheduling         fifo={} mlocked={} pinned={}",
-        s.granted.fifo, s.granted.mlocked, s.granted.pinned
+        s.control.granted.fifo, s.control.granted.mlocked, s.control.granted.pinned
     );
     let _ = match s.cpu_latency_held_us {
         Some(us) => writeln!(o, "cpu wake-up bound  {us} us (PM QoS request held)"),

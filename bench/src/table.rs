@@ -1,21 +1,35 @@
-//! `neat-rt bench`: the human-readable summary table.
+//! The human-readable summary table.
 
-#[allow(unused_imports)]
-use super::*;
+use crate::steps::RETIMES;
+use crate::LoadKind;
+use crate::Report;
+use std::fmt::Write;
 
-pub(super) fn print_table(report: &Report) {
-    println!(
-        "{} frames, {} thread(s), encoder {} ({} workers), {} (load {} -> {})",
+/// The human-readable summary of `report`: machine, kernels, one row of
+/// statistics per stage, the control phases' counts.
+pub fn table(report: &Report) -> String {
+    let mut out = String::new();
+    // Writing to a String cannot fail.
+    let _ = write_table(&mut out, report);
+    out
+}
+
+fn write_table(out: &mut String, report: &Report) -> std::fmt::Result {
+    writeln!(
+        out,
+        "{} frames, {} thread(s), encoder {} ({} workers), precision {}, {} (load {} -> {})",
         report.frames,
         report.threads,
         report.encoder_mode,
         report.encoder_workers,
+        report.precision,
         report.cpu,
         report.machine.load_average_start,
         report.machine.load_average_end
-    );
+    )?;
     let m = &report.machine;
-    println!(
+    writeln!(
+        out,
         "{} {} [{}]; tract {} isa {} tiers {}",
         m.arch,
         m.vendor,
@@ -23,20 +37,23 @@ pub(super) fn print_table(report: &Report) {
         m.tract.tract_version,
         m.tract.isa,
         m.tract.mmm_tiers.join(" > ")
-    );
+    )?;
+    writeln!(out, "tuning: {}", report.tuning.describe())?;
     for k in &report.kernels {
-        println!(
+        writeln!(
+            out,
             "  {:<28} {:<40} {:>3} products {:>8.3} GMAC",
             k.graph,
             k.kernel,
             k.products,
             k.macs as f64 / 1e9
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "{:<16} {:>10} {:>10} {:>10} {:>10} {:>10}",
         "stage", "min", "p50", "p99", "p99.9", "max"
-    );
+    )?;
     let mut rows = vec![
         ("frame ms", report.frame_ms),
         ("preprocess ms", report.preprocess_ms),
@@ -61,13 +78,15 @@ pub(super) fn print_table(report: &Report) {
         }
     }
     for (name, s) in rows {
-        println!(
+        writeln!(
+            out,
             "{name:<16} {:>10.3} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
             s.min, s.p50, s.p99, s.p999, s.max
-        );
+        )?;
     }
     if let Some(s) = &report.control_steps {
-        println!(
+        writeln!(
+        out,
             "control steps: {} over 5 us ({} with the fastest of {} runs; the {} slowest re-timed {}x: max {:.3} us), {} allocations, rt {:?}",
             s.steps_over_5us,
             s.steps_fastest_run_over_5us,
@@ -77,10 +96,11 @@ pub(super) fn print_table(report: &Report) {
             s.retimed_fastest_max_us,
             s.allocations,
             (s.rt.fifo, s.rt.mlocked, s.rt.pinned)
-        );
+        )?;
     }
     if let Some(l) = &report.control_loop {
-        println!(
+        writeln!(
+        out,
             "control loop: {} periods of {} us, {} overruns, {} allocations (max {} per tick), load {:?} ({} frames)",
             l.periods,
             l.period_us,
@@ -89,6 +109,7 @@ pub(super) fn print_table(report: &Report) {
             l.allocations_max_per_tick,
             l.load.kind,
             l.load.frames
-        );
+        )?;
     }
+    Ok(())
 }

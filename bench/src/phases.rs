@@ -1,51 +1,78 @@
-//! `neat-rt bench`: its phases in order, one report.
+//! The phases in order, one report.
 
-#[allow(unused_imports)]
-use super::*;
+use crate::control_loop::{on_control_thread, timed_loop};
+use crate::machine::{cpu_model, cpu_vector_flags, cpu_vendor, kernel, load_average, logical_cpus};
+use crate::stats::Stats;
+use crate::steps::{control_steps, input_sets};
+use crate::{Baseline, Machine, Report};
+use crate::{BenchError, Config, Result};
+use neat_control::{ControlInput, ControllerOptions, NeatController};
+use neat_perception::{
+    CameraFrame, FrameSource, Perception, PerceptionOptions, PlanStart, SyntheticSource,
+};
+use std::time::{Duration, Instant};
 
-/// The phases of `neat-rt bench` in order (frames, control steps, control
-/// loop), one report.
-pub(super) fn run_phases(args: Args) -> anyhow::Result<()> {
-    // Each count sizes a sample buffer allocated up front: bounded here.
-    for (option, n, max) in [
-        ("--frames", args.frames, 1_000_000),
-        ("--warmup", args.warmup, 1_000_000),
-        ("--control-steps", args.control_steps, 100_000_000),
-        ("--periods", args.periods, 100_000_000),
-    ] {
-        if n > max || (option == "--frames" && n == 0) {
-            bail!(
-                "{option} {n}: must be in {}..={max}",
-                usize::from(option == "--frames")
-            );
+impl Config {
+    /// Checks the counts, the period and the cores; returns the load core.
+    /// Each count sizes a sample buffer allocated up front: bounded here.
+    pub fn check(&self) -> Result<usize> {
+        for (option, n, max) in [
+            ("--frames", self.frames, 1_000_000),
+            ("--warmup", self.warmup, 1_000_000),
+            ("--control-steps", self.control_steps, 100_000_000),
+            ("--periods", self.periods, 100_000_000),
+        ] {
+            let min = usize::from(option == "--frames");
+            if n > max || n < min {
+                return Err(BenchError::OutOfRange {
+                    option,
+                    value: n as u64,
+                    range: format!("{min}..={max}"),
+                });
+            }
         }
+        if !(1..=1_000_000).contains(&self.period_us) {
+            return Err(BenchError::OutOfRange {
+                option: "--period-us",
+                value: self.period_us,
+                range: "1..=1000000 (1 s)".into(),
+            });
+        }
+        let cpus = logical_cpus();
+        let load_cpu = self.load_cpu.unwrap_or((self.control_cpu + 1) % cpus);
+        for (option, cpu) in [
+            ("--control-cpu", self.control_cpu),
+            ("--load-cpu", load_cpu),
+        ] {
+            if cpu >= cpus {
+                return Err(BenchError::NoSuchCpu { option, cpu, cpus });
+            }
+        }
+        Ok(load_cpu)
     }
-    if !(1..=1_000_000).contains(&args.period_us) {
-        bail!(
-            "--period-us {}: must be in 1..=1000000 (1 s)",
-            args.period_us
-        );
+}
+
+/// A finished bench: the report and the wake-up latencies it was made of.
+pub struct Outcome {
+    /// The report (`neat-rt bench --json` prints it).
+    pub report: Report,
+    /// Every control-loop wake-up latency, us, in period order (empty
+    /// without a control loop).
+    pub wakeup_us: Vec<f64>,
+}
+
+/// Runs the phases of `cfg` in order (frames, control steps, control loop).
+pub fn run(cfg: &Config) -> Result<Outcome> {
+    let load_cpu = cfg.check()?;
+    if (cfg.control_steps > 0 || cfg.periods > 0) && !neat_alloc_counter::is_installed() {
+        return Err(BenchError::NoAllocationCounter);
     }
     let cpus = logical_cpus();
-    if args.control_cpu >= cpus {
-        bail!(
-            "--control-cpu {} does not exist ({cpus} logical CPUs)",
-            args.control_cpu
-        );
-    }
-    let load_cpu = args.load_cpu.unwrap_or((args.control_cpu + 1) % cpus);
-    if load_cpu >= cpus {
-        bail!("--load-cpu {load_cpu} does not exist ({cpus} logical CPUs)");
-    }
-    if let Some(secs) = args.load_seconds {
-        let load_for = crate::cli::args::duration_s("--load-seconds", secs)?;
-        return load_only(&args.model, load_cpu, load_for);
-    }
     let load_start = load_average();
-    let mut perception = Perception::load(
-        &args.model,
+    let mut perception = Perception::load_tuned(
+        &cfg.model,
         PerceptionOptions {
-            threads: args.threads,
+            threads: cfg.threads,
             plan_start: PlanStart::Warm,
         },
     )?;
@@ -53,12 +80,12 @@ pub(super) fn run_phases(args: Args) -> anyhow::Result<()> {
     let mut controller = NeatController::new(&ctrl_cfg, ControllerOptions::default());
     let mut source = SyntheticSource::new(400, 300, None);
     let mut frame = CameraFrame::blank(400, 300);
-    let n = args.frames;
-    let mut base = match &args.baseline_model {
+    let n = cfg.frames;
+    let mut base = match &cfg.baseline_model {
         Some(dir) => Some(Perception::load(
             dir,
             PerceptionOptions {
-                threads: args.threads,
+                threads: cfg.threads,
                 plan_start: PlanStart::Warm,
             },
         )?),
@@ -66,7 +93,7 @@ pub(super) fn run_phases(args: Args) -> anyhow::Result<()> {
     };
     let mut cols: [Vec<f64>; 6] = std::array::from_fn(|_| Vec::with_capacity(n));
     let mut base_cols: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(n));
-    for i in 0..args.warmup + n {
+    for i in 0..cfg.warmup + n {
         source.next_frame(&mut frame)?;
         // Alternate which model runs first so neither always gets the warmer cache.
         let base_out = match base.as_mut() {
@@ -87,7 +114,7 @@ pub(super) fn run_phases(args: Args) -> anyhow::Result<()> {
             (Some(b), None) => Some(b.run(&frame)?.timings),
             (_, done) => done,
         };
-        if i < args.warmup {
+        if i < cfg.warmup {
             continue;
         }
         let t = out.timings;
@@ -106,26 +133,26 @@ pub(super) fn run_phases(args: Args) -> anyhow::Result<()> {
     }
 
     let sets = input_sets();
-    let steps = if args.control_steps > 0 {
+    let steps = if cfg.control_steps > 0 {
         let ctl = &mut controller;
         let sets = &sets;
-        let (n, cpu) = (args.control_steps, args.control_cpu);
-        Some(on_control_thread(&args, move |g| {
+        let (n, cpu) = (cfg.control_steps, cfg.control_cpu);
+        Some(on_control_thread(cfg, move |g| {
             control_steps(ctl, sets, n, cpu, g)
         })?)
     } else {
         None
     };
 
-    let (control_loop, wake_us) = if args.periods > 0 {
-        let (l, w) = timed_loop(&args, &mut controller, &sets, load_cpu)?;
+    let (control_loop, wake_us) = if cfg.periods > 0 {
+        let (l, w) = timed_loop(cfg, &mut controller, &sets, load_cpu)?;
         (Some(l), w)
     } else {
         (None, Vec::new())
     };
 
     let [mut f, mut p, mut e, mut fi, mut d, mut c] = cols;
-    let baseline = args.baseline_model.as_ref().map(|dir| {
+    let baseline = cfg.baseline_model.as_ref().map(|dir| {
         let [mut be, mut bf, mut bt] = base_cols;
         // The model's own perception frame (without the control step) for the ratio.
         let mut own: Vec<f64> = (0..p.len()).map(|k| p[k] + e[k] + fi[k] + d[k]).collect();
@@ -143,12 +170,14 @@ pub(super) fn run_phases(args: Args) -> anyhow::Result<()> {
     });
     let report = Report {
         frames: n,
-        threads: args.threads,
+        threads: cfg.threads,
         encoder_mode: format!("{:?}", perception.encoder_mode()).to_lowercase(),
         encoder_workers: perception.encoder_workers(),
+        precision: perception.manifest().precision.to_string(),
         kernels: perception.kernel_uses(),
+        tuning: perception.tuning().clone(),
         cpu: cpu_model(),
-        model: args.model.display().to_string(),
+        model: cfg.model.display().to_string(),
         machine: Machine {
             arch: std::env::consts::ARCH,
             vendor: cpu_vendor(),
@@ -170,13 +199,8 @@ pub(super) fn run_phases(args: Args) -> anyhow::Result<()> {
         control_steps: steps,
         control_loop,
     };
-    if let (Some(png), Some(cl)) = (&args.png, &report.control_loop) {
-        latency_png(&wake_us, cl, png)?;
-    }
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print_table(&report);
-    }
-    Ok(())
+    Ok(Outcome {
+        report,
+        wakeup_us: wake_us,
+    })
 }

@@ -1,8 +1,18 @@
-//! `neat-rt bench`: the timed control loop on the pinned control thread, and
+//! the timed control loop on the pinned control thread, and
 //! the control thread itself.
 
-#[allow(unused_imports)]
-use super::*;
+use crate::load::perception_load;
+use crate::machine::{cpu_interrupts, interrupt_delta, steal_ms};
+use crate::stats::{histogram_1us, Stats};
+use crate::steps::{step, InputSet};
+use crate::{BenchError, Config, LoadKind, Result};
+use crate::{ControlLoop, Granted, LoadReport};
+use neat_alloc_counter::{allocations_here, set_counting};
+use neat_control::NeatController;
+use neat_runtime::rt::{apply_realtime, CpuLatencyRequest, PeriodicTimer, RtPolicy};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 struct LoopSamples {
     wake_us: Vec<f64>,
@@ -17,11 +27,11 @@ struct LoopSamples {
 /// The timed control loop on the calling (already configured) thread.
 fn control_loop(
     ctl: &mut NeatController,
-    sets: &[(Waypoints, f32, [f32; 2], bool)],
+    sets: &[InputSet],
     periods: usize,
     period_us: u64,
     cpu: usize,
-) -> anyhow::Result<LoopSamples> {
+) -> Result<LoopSamples> {
     let mut s = LoopSamples {
         wake_us: Vec::with_capacity(periods),
         step_us: Vec::with_capacity(periods),
@@ -38,7 +48,7 @@ fn control_loop(
         step(ctl, set)?;
     }
     let irq0 = cpu_interrupts(cpu);
-    count_allocations(true);
+    set_counting(true);
     for k in 0..periods {
         let wake = timer.wait();
         let a0 = allocations_here();
@@ -53,19 +63,19 @@ fn control_loop(
         s.alloc_total += a;
         s.alloc_max = s.alloc_max.max(a);
     }
-    count_allocations(false);
+    set_counting(false);
     s.interrupts = interrupt_delta(&irq0, &cpu_interrupts(cpu));
     Ok(s)
 }
 
 /// Spawns the control thread (pinned, FIFO when permitted) and runs `f` on it.
-pub(super) fn on_control_thread<T: Send>(
-    args: &Args,
-    f: impl FnOnce(Granted) -> anyhow::Result<T> + Send,
-) -> anyhow::Result<T> {
+pub(crate) fn on_control_thread<T: Send>(
+    cfg: &Config,
+    f: impl FnOnce(Granted) -> Result<T> + Send,
+) -> Result<T> {
     let policy = RtPolicy {
-        fifo_priority: args.fifo_priority,
-        cpu: Some(args.control_cpu),
+        fifo_priority: cfg.fifo_priority,
+        cpu: Some(cfg.control_cpu),
         mlockall: true,
     };
     std::thread::scope(|sc| {
@@ -75,49 +85,53 @@ pub(super) fn on_control_thread<T: Send>(
                 let g = apply_realtime(&policy, "bench-control");
                 f(g.into())
             })
-            .context("spawning the control thread")?
+            .map_err(|source| BenchError::Spawn {
+                thread: "control",
+                source,
+            })?
             .join()
-            .map_err(|_| anyhow::anyhow!("control thread panicked"))?
+            .map_err(|_| BenchError::Panicked("control"))?
     })
 }
 
-pub(super) fn timed_loop(
-    args: &Args,
+pub(crate) fn timed_loop(
+    cfg: &Config,
     controller: &mut NeatController,
-    sets: &[(Waypoints, f32, [f32; 2], bool)],
+    sets: &[InputSet],
     load_cpu: usize,
-) -> anyhow::Result<(ControlLoop, Vec<f64>)> {
+) -> Result<(ControlLoop, Vec<f64>)> {
     let stop = AtomicBool::new(false);
     let ready = AtomicBool::new(false);
     let mut load_times: Vec<f64> = Vec::with_capacity(1 << 16);
     // The runtime's own request, at 0 us as cyclictest holds it.
     let dma = CpuLatencyRequest::hold(0).ok();
-    let steal0 = steal_ms(args.control_cpu);
-    let (periods, period_us, cpu) = (args.periods, args.period_us, args.control_cpu);
-    let (samples, granted, load_frames) = std::thread::scope(|sc| -> anyhow::Result<_> {
-        let loader = if args.load == LoadKind::Model {
+    let steal0 = steal_ms(cfg.control_cpu);
+    let (periods, period_us, cpu) = (cfg.periods, cfg.period_us, cfg.control_cpu);
+    let (samples, granted, load_frames) = std::thread::scope(|sc| -> Result<_> {
+        let loader = if cfg.load == LoadKind::Model {
             let (stop, ready, times) = (&stop, &ready, &mut load_times);
-            let model = args.model.as_path();
+            let model = cfg.model.as_path();
             let h = std::thread::Builder::new()
                 .name("neat-bench-load".into())
                 .spawn_scoped(sc, move || {
                     perception_load(model, Some(load_cpu), stop, ready, times)
                 })
-                .context("spawning the load thread")?;
+                .map_err(|source| BenchError::Spawn {
+                    thread: "load",
+                    source,
+                })?;
             // Let the load reach steady state (plans warm) before timing.
             wait_ready(ready, &h)?;
             Some(h)
         } else {
             None
         };
-        let res = on_control_thread(args, move |g| {
+        let res = on_control_thread(cfg, move |g| {
             control_loop(controller, sets, periods, period_us, cpu).map(|s| (s, g))
         });
         stop.store(true, Ordering::Relaxed);
         let frames = match loader {
-            Some(h) => h
-                .join()
-                .map_err(|_| anyhow::anyhow!("load thread panicked"))??,
+            Some(h) => h.join().map_err(|_| BenchError::Panicked("load"))??,
             None => 0,
         };
         let (s, g) = res?;
@@ -137,8 +151,8 @@ pub(super) fn timed_loop(
         periods,
         period_us,
         cpu_dma_latency_zero: dma.is_some(),
-        steal_ms: steal0.zip(steal_ms(args.control_cpu)).map(|(a, b)| b - a),
-        cpu: args.control_cpu,
+        steal_ms: steal0.zip(steal_ms(cfg.control_cpu)).map(|(a, b)| b - a),
+        cpu: cfg.control_cpu,
         rt: granted,
         wakeup_histogram_us: histogram_1us(&wake_us),
         wakeup_us: Stats::of(&mut wake_us),
@@ -149,8 +163,8 @@ pub(super) fn timed_loop(
         allocations_total: alloc_total,
         allocations_max_per_tick: alloc_max,
         load: LoadReport {
-            kind: args.load,
-            cpu: (args.load == LoadKind::Model).then_some(load_cpu),
+            kind: cfg.load,
+            cpu: (cfg.load == LoadKind::Model).then_some(load_cpu),
             frames: load_frames,
             frame_ms: Stats::of(&mut load_times),
         },
@@ -159,13 +173,13 @@ pub(super) fn timed_loop(
 }
 
 /// Waits until the load thread has run its first frame (or has ended).
-pub(super) fn wait_ready(
+pub(crate) fn wait_ready(
     ready: &AtomicBool,
-    h: &std::thread::ScopedJoinHandle<'_, anyhow::Result<usize>>,
-) -> anyhow::Result<()> {
+    h: &std::thread::ScopedJoinHandle<'_, Result<usize>>,
+) -> Result<()> {
     while !ready.load(Ordering::Relaxed) {
         if h.is_finished() {
-            bail!("the load thread ended before its first frame");
+            return Err(BenchError::LoadEnded);
         }
         std::thread::sleep(Duration::from_millis(20));
     }

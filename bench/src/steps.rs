@@ -1,13 +1,22 @@
-//! `neat-rt bench`: controller steps timed back to back (varied inputs, fastest of runs, re-timed slowest steps, allocation counts).
+//! Controller steps timed back to back (varied inputs, fastest of runs, re-timed slowest steps, allocation counts).
 
-#[allow(unused_imports)]
-use super::*;
+use crate::machine::{cpu_interrupts, interrupt_delta};
+use crate::stats::{quantile_sorted, Stats};
+use crate::Result;
+use crate::{ControlSteps, Granted, RetimedStep};
+use neat_alloc_counter::set_counting;
+use neat_control::{ControlInput, NeatController};
+use neat_models::Waypoints;
+use std::time::{Duration, Instant};
+
+/// One controller input: waypoints (m), speed (m/s), route target (m), red light.
+pub(crate) type InputSet = (Waypoints, f32, [f32; 2], bool);
 
 // ---- control inputs ------------------------------------------------------
 
 /// 1024 varied controller input sets (straight and curved paths, 4 or 8
 /// waypoints, red light now and then), built before any timing.
-pub(super) fn input_sets() -> Vec<(Waypoints, f32, [f32; 2], bool)> {
+pub(crate) fn input_sets() -> Vec<InputSet> {
     (0..1024)
         .map(|k| {
             let t = k as f32 * 0.37;
@@ -27,10 +36,7 @@ pub(super) fn input_sets() -> Vec<(Waypoints, f32, [f32; 2], bool)> {
         .collect()
 }
 
-pub(super) fn step(
-    ctl: &mut NeatController,
-    set: &(Waypoints, f32, [f32; 2], bool),
-) -> anyhow::Result<()> {
+pub(crate) fn step(ctl: &mut NeatController, set: &InputSet) -> Result<()> {
     let (w, s, t, r) = set;
     std::hint::black_box(ctl.step(std::hint::black_box(&ControlInput {
         waypoints_m: w,
@@ -44,30 +50,30 @@ pub(super) fn step(
 // ---- phases ---------------------------------------------------------------
 
 /// Back-to-back steps between two untimed pauses (about 30 ms of work).
-pub(super) const STEPS_PER_BURST: usize = 10_000;
+pub(crate) const STEPS_PER_BURST: usize = 10_000;
 
 /// Timed runs of each step from the same controller state (see
-/// [`ControlSteps::step_fastest_run_us`]).
-pub(super) const RUNS_PER_STEP: usize = 3;
+/// `ControlSteps::step_fastest_run_us`).
+pub(crate) const RUNS_PER_STEP: usize = 3;
 
 /// Steps with the slowest fastest-of-[`RUNS_PER_STEP`] run that are kept (their
 /// controller state and input) and timed again after the loop.
-pub(super) const RETIMED_STEPS: usize = 16;
+pub(crate) const RETIMED_STEPS: usize = 16;
 
 /// Later runs of each kept step, in rounds [`RETIME_GAP`] apart.
-pub(super) const RETIMES: usize = 100;
+pub(crate) const RETIMES: usize = 100;
 
 /// Pause between re-timing rounds: a platform slowdown that covered a step's
 /// three back-to-back runs does not cover runs milliseconds apart.
-pub(super) const RETIME_GAP: Duration = Duration::from_millis(5);
+pub(crate) const RETIME_GAP: Duration = Duration::from_millis(5);
 
-pub(super) fn control_steps(
+pub(crate) fn control_steps(
     ctl: &mut NeatController,
-    sets: &[(Waypoints, f32, [f32; 2], bool)],
+    sets: &[InputSet],
     n: usize,
     cpu: usize,
     rt: Granted,
-) -> anyhow::Result<ControlSteps> {
+) -> Result<ControlSteps> {
     let mut ns = vec![0u32; n];
     let mut fastest = vec![0u32; n];
     for set in sets.iter().cycle().take(10_000) {
@@ -80,7 +86,7 @@ pub(super) fn control_steps(
         (0..RETIMED_STEPS).map(|_| (0, 0, ctl.clone())).collect();
     let mut kept_min = 0usize;
     let irq0 = cpu_interrupts(cpu);
-    let a0 = count_allocations(true);
+    let a0 = set_counting(true);
     for (k, (slot, best)) in ns.iter_mut().zip(fastest.iter_mut()).enumerate() {
         if k % STEPS_PER_BURST == 0 && k > 0 {
             // Untimed pause: a SCHED_FIFO thread busy for longer than the
@@ -108,7 +114,7 @@ pub(super) fn control_steps(
         }
     }
     // The timed loop's allocations (the re-timing below sets up its buffers).
-    let allocations = count_allocations(false) - a0;
+    let allocations = set_counting(false) - a0;
     let control_cpu_interrupts = interrupt_delta(&irq0, &cpu_interrupts(cpu));
     // Re-time the kept steps, then leave the controller where the loop left it.
     let after = ctl.clone();
@@ -136,7 +142,7 @@ pub(super) fn control_steps(
                 first_run_us: ns[*k] as f64 / 1e3,
                 fastest_of_runs_us: *best as f64 / 1e3,
                 retimed_fastest_us: runs[0] as f64 / 1e3,
-                retimed_p50_us: runs[RETIMES / 2] as f64 / 1e3,
+                retimed_p50_us: quantile_sorted(&runs[..], 0.5) as f64 / 1e3,
             }
         })
         .collect();
@@ -156,7 +162,14 @@ pub(super) fn control_steps(
         .enumerate()
         .map(|(i, v)| {
             v.sort_unstable();
-            (i, v.get(v.len() / 2).copied().unwrap_or(0))
+            (
+                i,
+                if v.is_empty() {
+                    0
+                } else {
+                    quantile_sorted(&v[..], 0.5)
+                },
+            )
         })
         .max_by_key(|&(_, m)| m)
         .unwrap_or((0, 0));

@@ -1,20 +1,29 @@
-//! `neat-rt bench`: the network as background load on another core.
+//! The network as background load on another core.
 
-#[allow(unused_imports)]
-use super::*;
+use crate::control_loop::wait_ready;
+use crate::stats::Stats;
+use crate::LoadReport;
+use crate::{BenchError, Config, LoadKind, Result};
+use neat_perception::{
+    CameraFrame, FrameSource, Perception, PerceptionOptions, PlanStart, SyntheticSource,
+};
+use neat_runtime::rt::{apply_realtime, RtPolicy};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 /// Runs perception frame after frame until `stop`, recording frame times (ms)
 /// into `times` (preallocated; frames beyond its capacity are counted only).
 /// The network is loaded here, after pinning, so that every thread it starts
 /// (the split encoder's worker, tract's executor) inherits the pin and the
 /// load stays on `cpu`; `ready` is set after the first frame.
-pub(super) fn perception_load(
+pub(crate) fn perception_load(
     model: &Path,
     cpu: Option<usize>,
     stop: &AtomicBool,
     ready: &AtomicBool,
     times: &mut Vec<f64>,
-) -> anyhow::Result<usize> {
+) -> Result<usize> {
     if let Some(cpu) = cpu {
         apply_realtime(
             &RtPolicy {
@@ -25,7 +34,7 @@ pub(super) fn perception_load(
             "bench-load",
         );
     }
-    let mut perception = Perception::load(
+    let mut perception = Perception::load_tuned(
         model,
         PerceptionOptions {
             threads: 1,
@@ -48,11 +57,22 @@ pub(super) fn perception_load(
     Ok(n)
 }
 
-pub(super) fn load_only(model: &Path, cpu: usize, load_for: Duration) -> anyhow::Result<()> {
+/// Runs only the perception load of `cfg` (its model on its load core) for
+/// `load_for` and reports its frames; `running(cpu)` is called once the
+/// first frame has run, so a caller can announce the load to a script that
+/// times something else against it. The options of `cfg` are checked as by
+/// [`crate::run`].
+pub fn load_only(
+    cfg: &Config,
+    load_for: Duration,
+    running: impl FnOnce(usize),
+) -> Result<LoadReport> {
+    let cpu = cfg.check()?;
+    let model = cfg.model.as_path();
     let stop = AtomicBool::new(false);
     let ready = AtomicBool::new(false);
     let mut times = Vec::with_capacity(1 << 16);
-    let frames = std::thread::scope(|sc| -> anyhow::Result<usize> {
+    let frames = std::thread::scope(|sc| -> Result<usize> {
         let (stop_ref, ready_ref, t) = (&stop, &ready, &mut times);
         let h = sc.spawn(move || perception_load(model, Some(cpu), stop_ref, ready_ref, t));
         if let Err(e) = wait_ready(&ready, &h) {
@@ -61,20 +81,15 @@ pub(super) fn load_only(model: &Path, cpu: usize, load_for: Duration) -> anyhow:
                 _ => Err(e),
             };
         }
-        // Scripts wait for this line before timing anything against the load.
-        let secs = load_for.as_secs_f64();
-        eprintln!("neat-rt bench: load running on cpu {cpu} for {secs} s");
+        running(cpu);
         std::thread::sleep(load_for);
         stop.store(true, Ordering::Relaxed);
-        h.join()
-            .map_err(|_| anyhow::anyhow!("load thread panicked"))?
+        h.join().map_err(|_| BenchError::Panicked("load"))?
     })?;
-    let r = LoadReport {
+    Ok(LoadReport {
         kind: LoadKind::Model,
         cpu: Some(cpu),
         frames,
         frame_ms: Stats::of(&mut times),
-    };
-    println!("{}", serde_json::to_string(&r)?);
-    Ok(())
+    })
 }

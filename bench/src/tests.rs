@@ -1,6 +1,11 @@
-//! Unit tests of `neat-rt bench`.
+//! Unit tests of the bench harness.
 
-use super::*;
+use crate::machine::{interrupt_delta, parse_cpu_interrupts, vector_flags};
+use crate::stats::{histogram_1us, Stats};
+use crate::steps::{control_steps, input_sets, step, RETIMED_STEPS, RUNS_PER_STEP};
+use crate::Granted;
+use crate::{BenchError, Config};
+use neat_control::{ControlInput, ControllerOptions, NeatController};
 
 #[test]
 fn nearest_rank_percentiles() {
@@ -19,14 +24,57 @@ fn nearest_rank_percentiles() {
 }
 
 #[test]
-fn counting_allocator_counts_only_while_opted_in() {
-    let a0 = count_allocations(true);
-    let v: Vec<u8> = std::hint::black_box(Vec::with_capacity(64));
-    let a1 = count_allocations(false);
-    let w: Vec<u8> = std::hint::black_box(Vec::with_capacity(64));
-    assert_eq!(a1 - a0, 1, "one allocation while counting");
-    assert_eq!(allocations_here(), a1, "none counted after opting out");
-    drop((v, w));
+fn options_out_of_bounds_are_named() {
+    let ok = Config::new("none".into());
+    for (cfg, name) in [
+        (
+            Config {
+                frames: 0,
+                ..ok.clone()
+            },
+            "--frames 0: must be in 1..=1000000",
+        ),
+        (
+            Config {
+                periods: 100_000_001,
+                ..ok.clone()
+            },
+            "--periods 100000001",
+        ),
+        (
+            Config {
+                period_us: 0,
+                ..ok.clone()
+            },
+            "--period-us 0",
+        ),
+        (
+            Config {
+                control_cpu: 4096,
+                ..ok.clone()
+            },
+            "--control-cpu 4096 does not exist",
+        ),
+        (
+            Config {
+                load_cpu: Some(4096),
+                ..ok.clone()
+            },
+            "--load-cpu 4096 does not exist",
+        ),
+    ] {
+        let e = crate::run(&cfg).err().expect("accepted");
+        assert!(e.to_string().starts_with(name), "{e}");
+        assert!(matches!(
+            e,
+            BenchError::OutOfRange { .. } | BenchError::NoSuchCpu { .. }
+        ));
+    }
+    // Checked before anything loads: the model directory is never read.
+    assert!(matches!(
+        crate::run(&ok).err(),
+        Some(BenchError::Perception(_))
+    ));
 }
 
 #[test]
@@ -141,14 +189,6 @@ fn interrupts_of_one_cpu_by_row() {
 fn one_microsecond_buckets() {
     let h = histogram_1us(&[0.2, 12.9, 12.1, 13.0, 250.5]);
     assert_eq!(h, vec![[0, 1], [12, 2], [13, 1], [250, 1]]);
-}
-
-#[test]
-fn histogram_bins_cover_the_range() {
-    let c = histogram(&[0.0, 0.5, 1.0, 9.99, 10.0, 50.0], 10.0, 10);
-    assert_eq!(c.iter().sum::<u32>(), 6);
-    assert_eq!(c[0], 2);
-    assert_eq!(c[9], 3);
 }
 
 #[test]
