@@ -41,12 +41,9 @@ fn main() -> anyhow::Result<()> {
         r.render(&pose, &mut views)?;
         for view in View::ALL {
             let name = view.name();
-            let img = image::RgbImage::from_raw(
-                views.width_px,
-                views.height_px,
-                views.view(view).to_vec(),
-            )
-            .ok_or_else(|| anyhow::anyhow!("view buffer size"))?;
+            let img = views
+                .to_rgb_image(view)
+                .ok_or_else(|| anyhow::anyhow!("view buffer size"))?;
             img.save(dir.join(format!("{name}-f{i:04}.png")))?;
         }
     }

@@ -43,12 +43,7 @@ fn render_set(dir: &Path, ys_m: &[f64]) {
         r.render(&pose, &mut views).unwrap();
         for view in View::ALL {
             let name = view.name();
-            let img = image::RgbImage::from_raw(
-                views.width_px,
-                views.height_px,
-                views.view(view).to_vec(),
-            )
-            .unwrap();
+            let img = views.to_rgb_image(view).unwrap();
             img.save(dir.join(format!("{name}-t{:07.1}s.png", i as f64)))
                 .unwrap();
         }

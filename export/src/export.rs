@@ -2,7 +2,7 @@
 //! (`encoder_head.onnx`, `encoder_tail.onnx`, `encoder_fusion.onnx`) and
 //! `manifest.json`; on request also the trunk graphs in other convolution
 //! forms (`encoder_head.direct.onnx`, `encoder_tail.winograd4.onnx`, ...,
-//! [`export_model_with_trunk_forms`]), listed and hashed like the others, for
+//! [`ExportExtras::TrunkForms`]), listed and hashed like the others, for
 //! `neat-rt tune` to choose from on the machine that runs them.
 //!
 //! The files are assembled in a temporary sibling directory first, so a
@@ -297,7 +297,7 @@ fn update_in_place(tmp: &Path, dir: &Path, manifest: &Manifest) -> Result<(), Ex
 /// Every convolution form a trunk graph can be written in.
 pub const TRUNK_FORMS: [ConvForm; 3] = [ConvForm::Direct, ConvForm::Winograd, ConvForm::Winograd4];
 
-/// An int8 export ([`export_model_int8`]): the calibration's activation
+/// An int8 export ([`ExportExtras::Int8`]): the calibration's activation
 /// scales, where its frames came from, and the measurement of the written
 /// int8 model against fp32.
 pub struct Int8Export<'a> {
@@ -328,18 +328,48 @@ fn quantization_record(int8: &Int8Export<'_>, figures: AccuracyFigures) -> Quant
     }
 }
 
-/// Writes the graphs and the manifest of one export into `dir`; with
-/// `int8`, the trunks in int8, measured against fp32 and refused
-/// ([`ExportError::AccuracyContract`]) when they miss the contract.
-fn write_files(
-    weights: &WeightSet,
+/// What an export writes besides the model in `ExportOptions`' forms.
+#[derive(Default)]
+pub enum ExportExtras<'a> {
+    /// Only the model.
+    #[default]
+    None,
+    /// Also the split encoder's trunk graphs in each of these forms other
+    /// than `opts.conv_form`, as `encoder_head.<form>.onnx` and
+    /// `encoder_tail.<form>.onnx` ([`neat_models::manifest::trunk_form_file`]),
+    /// listed in the manifest with their SHA-256s. Every form computes the
+    /// same function (within f32 rounding); which is fastest depends on the
+    /// CPU, so `neat-rt tune` measures them where they run. The plain files
+    /// stay in `opts.conv_form`.
+    TrunkForms(&'a [ConvForm]),
+    /// The encoder trunks in int8: the graphs are written to the temporary
+    /// directory, `evaluate` measures them there against fp32, and only an
+    /// export within [`REDUCED_PRECISION_CONTRACT`] is committed, its figures
+    /// in the manifest; otherwise nothing is written and the error carries
+    /// the figures.
+    Int8(Int8Export<'a>),
+}
+
+/// One export's inputs: the weights, where they came from, the
+/// configuration, the forms and what else to write.
+struct Job<'w, 'x> {
+    weights: &'w WeightSet,
     source: WeightsSource,
-    cfg: &NeatConfig,
-    dir: &Path,
+    cfg: &'w NeatConfig,
     opts: ExportOptions,
-    trunk_forms: &[ConvForm],
-    mut int8: Option<Int8Export<'_>>,
-) -> Result<Manifest, ExportError> {
+    extras: ExportExtras<'x>,
+}
+
+/// Writes the graphs and the manifest of one export into `dir`; with
+/// int8 extras, the trunks in int8, measured against fp32 and refused
+/// ([`ExportError::AccuracyContract`]) when they miss the contract.
+fn write_files(job: Job<'_, '_>, dir: &Path) -> Result<Manifest, ExportError> {
+    let (weights, cfg, opts) = (job.weights, job.cfg, job.opts);
+    let (trunk_forms, mut int8): (&[ConvForm], Option<Int8Export<'_>>) = match job.extras {
+        ExportExtras::None => (&[], None),
+        ExportExtras::TrunkForms(forms) => (forms, None),
+        ExportExtras::Int8(q) => (&[], Some(q)),
+    };
     let trunk = TrunkForm {
         conv: opts.conv_form,
         quant: int8
@@ -419,7 +449,7 @@ fn write_files(
         exporter_id(opts.field_form, conv_form),
         cfg.clone(),
         graphs,
-        source,
+        job.source,
     );
     if let Some(q) = int8.as_mut() {
         // Provisional: the int8 graphs must load for their measurement; this
@@ -453,59 +483,15 @@ fn write_files(
 
 /// Exports `weights` for `cfg` into the model directory `out`: created, or
 /// updated in place when it holds a previous export (see the module docs for
-/// what is replaced and what is kept). Returns the manifest written.
+/// what is replaced and what is kept), with `extras` beside the model.
+/// Returns the manifest written.
 pub fn export_model(
     weights: &WeightSet,
     source: WeightsSource,
     cfg: &NeatConfig,
     out: &Path,
     opts: ExportOptions,
-) -> Result<Manifest, ExportError> {
-    export_into(weights, source, cfg, out, opts, &[], None)
-}
-
-/// As [`export_model`], and also writes the split encoder's trunk graphs in
-/// each form of `trunk_forms` other than `opts.conv_form`, as
-/// `encoder_head.<form>.onnx` and `encoder_tail.<form>.onnx`
-/// ([`neat_models::manifest::trunk_form_file`]), listed in the manifest with
-/// their SHA-256s. Every form computes the same function (within f32
-/// rounding); which is fastest depends on the CPU, so `neat-rt tune`
-/// measures them where they run. The plain files stay in `opts.conv_form`.
-pub fn export_model_with_trunk_forms(
-    weights: &WeightSet,
-    source: WeightsSource,
-    cfg: &NeatConfig,
-    out: &Path,
-    opts: ExportOptions,
-    trunk_forms: &[ConvForm],
-) -> Result<Manifest, ExportError> {
-    export_into(weights, source, cfg, out, opts, trunk_forms, None)
-}
-
-/// [`export_model`] with the encoder trunks in int8: the graphs are written
-/// to the temporary directory, `int8.evaluate` measures them there against
-/// fp32, and only an export within [`REDUCED_PRECISION_CONTRACT`] is
-/// committed, its figures in the manifest; otherwise nothing is written and
-/// the error carries the figures.
-pub fn export_model_int8(
-    weights: &WeightSet,
-    source: WeightsSource,
-    cfg: &NeatConfig,
-    out: &Path,
-    opts: ExportOptions,
-    int8: Int8Export<'_>,
-) -> Result<Manifest, ExportError> {
-    export_into(weights, source, cfg, out, opts, &[], Some(int8))
-}
-
-fn export_into(
-    weights: &WeightSet,
-    source: WeightsSource,
-    cfg: &NeatConfig,
-    out: &Path,
-    opts: ExportOptions,
-    trunk_forms: &[ConvForm],
-    int8: Option<Int8Export<'_>>,
+    extras: ExportExtras<'_>,
 ) -> Result<Manifest, ExportError> {
     cfg.validate()?;
     let target = resolve_target(out)?;
@@ -515,17 +501,23 @@ fn export_into(
         std::fs::remove_dir_all(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
     }
     std::fs::create_dir(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
-    let result =
-        write_files(weights, source, cfg, &tmp, opts, trunk_forms, int8).and_then(|manifest| {
-            if target.existing {
-                update_in_place(&tmp, &target.dir, &manifest)?;
-            } else {
-                std::fs::rename(&tmp, &target.dir).map_err(|e| ExportError::io(&target.dir, e))?;
-            }
-            let parent = target.dir.parent().unwrap_or(Path::new("."));
-            sync_dir(parent)?;
-            Ok(manifest)
-        });
+    let job = Job {
+        weights,
+        source,
+        cfg,
+        opts,
+        extras,
+    };
+    let result = write_files(job, &tmp).and_then(|manifest| {
+        if target.existing {
+            update_in_place(&tmp, &target.dir, &manifest)?;
+        } else {
+            std::fs::rename(&tmp, &target.dir).map_err(|e| ExportError::io(&target.dir, e))?;
+        }
+        let parent = target.dir.parent().unwrap_or(Path::new("."));
+        sync_dir(parent)?;
+        Ok(manifest)
+    });
     if result.is_err() && tmp.exists() {
         let _ = std::fs::remove_dir_all(&tmp);
     }
@@ -575,6 +567,6 @@ pub fn export_from(
     opts: ExportOptions,
 ) -> Result<(WeightSet, Manifest), ExportError> {
     let (w, source) = input.load(cfg)?;
-    let m = export_model(&w, source, cfg, out, opts)?;
+    let m = export_model(&w, source, cfg, out, opts, ExportExtras::None)?;
     Ok((w, m))
 }

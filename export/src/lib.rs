@@ -44,8 +44,6 @@ pub mod winograd4;
 
 pub use encoder::{ConvForm, TrunkForm};
 pub use error::ExportError;
-pub use export::{
-    export_model, export_model_int8, export_model_with_trunk_forms, ExportOptions, Int8Export,
-};
+pub use export::{export_model, ExportExtras, ExportOptions, Int8Export};
 pub use field::FieldForm;
 pub use weights::{WeightSet, WeightTensor};

@@ -6,7 +6,7 @@ mod common;
 use common::*;
 use neat_export::encoder::build_encoder;
 use neat_export::field::build_field;
-use neat_export::{export_model, ExportError, ExportOptions, FieldForm, WeightSet};
+use neat_export::{export_model, ExportError, ExportExtras, ExportOptions, FieldForm, WeightSet};
 use neat_models::contract::{ENCODER_FILE, FIELD_FILE, MANIFEST_FILE};
 use neat_models::manifest::WeightsSource;
 use neat_models::{Manifest, NeatConfig};
@@ -88,6 +88,7 @@ fn export_writes_verified_manifest_and_replaces_previous_export() {
         &cfg,
         &out,
         ExportOptions::default(),
+        ExportExtras::None,
     )
     .unwrap();
     let loaded = Manifest::load_verified(&out).unwrap();
@@ -102,7 +103,15 @@ fn export_writes_verified_manifest_and_replaces_previous_export() {
         verify_with_tract: false,
         ..Default::default()
     };
-    let m2 = export_model(&w, WeightsSource::Seed { seed: 7 }, &cfg, &out, opts).unwrap();
+    let m2 = export_model(
+        &w,
+        WeightsSource::Seed { seed: 7 },
+        &cfg,
+        &out,
+        opts,
+        ExportExtras::None,
+    )
+    .unwrap();
     assert_ne!(m2.graphs[1].sha256, m.graphs[1].sha256);
     assert_eq!(Manifest::load_verified(&out).unwrap(), m2);
     // Encoder bytes are identical: the export is deterministic.
@@ -127,6 +136,7 @@ fn failed_export_writes_nothing() {
         &cfg,
         &out,
         ExportOptions::default(),
+        ExportExtras::None,
     )
     .unwrap_err();
     assert!(matches!(e, ExportError::MissingKey { .. }), "{e}");
@@ -147,6 +157,7 @@ fn failed_export_writes_nothing() {
         &cfg,
         &out,
         ExportOptions::default(),
+        ExportExtras::None,
     )
     .unwrap_err();
     assert!(matches!(e, ExportError::Output { .. }), "{e}");

@@ -3,7 +3,7 @@
 //! stale temporaries of killed runs are removed, graphs the old manifest
 //! listed and the new export does not write are removed.
 
-use neat_export::{export_model, ExportError, ExportOptions, WeightSet};
+use neat_export::{export_model, ExportError, ExportExtras, ExportOptions, WeightSet};
 use neat_models::contract::{FIELD_FILE, MANIFEST_FILE};
 use neat_models::manifest::WeightsSource;
 use neat_models::{Manifest, NeatConfig};
@@ -25,7 +25,14 @@ fn export(out: &Path, seed: u64) -> Result<Manifest, ExportError> {
         verify_with_tract: false,
         ..ExportOptions::default()
     };
-    export_model(&w, WeightsSource::Seed { seed }, &cfg, out, opts)
+    export_model(
+        &w,
+        WeightsSource::Seed { seed },
+        &cfg,
+        out,
+        opts,
+        ExportExtras::None,
+    )
 }
 
 /// A process id that is not running (beyond the kernel's default pid_max).

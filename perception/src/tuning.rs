@@ -542,44 +542,37 @@ mod tests {
         let m = model(dir.path());
         let base = tuning(dir.path());
 
-        let mut t = base.clone();
-        t.cpu = CpuSignature::from_cpuinfo(
+        let foreign_cpu = CpuSignature::from_cpuinfo(
             "vendor_id : GenuineIntel\nmodel name : Intel Xeon\nflags : avx2 fma avx512f amx_bf16\n",
             "x86_64",
         );
-        t.save(dir.path()).unwrap();
-        let r = ignored(dir.path(), &m);
-        assert!(r.contains("another CPU") && r.contains("Intel Xeon"), "{r}");
-        assert!(r.contains("avx512f"), "{r}");
-
-        let mut t = base.clone();
-        t.tract_version = "0.21.0".into();
-        t.save(dir.path()).unwrap();
-        let r = ignored(dir.path(), &m);
-        assert!(
-            r.contains("tract 0.21.0") && r.contains(TRACT_VERSION),
-            "{r}"
-        );
-
-        let mut t = base.clone();
-        t.model_sha256 = "0".repeat(64);
-        t.save(dir.path()).unwrap();
-        let r = ignored(dir.path(), &m);
-        assert!(r.contains("another model"), "{r}");
-
-        let mut t = base.clone();
-        t.tail_form = "winograd4".into();
-        t.save(dir.path()).unwrap();
-        let r = ignored(dir.path(), &m);
-        assert!(
-            r.contains("encoder_tail.onnx") && r.contains("`winograd4`"),
-            "{r}"
-        );
-
-        let mut t = base.clone();
-        t.format = 99;
-        t.save(dir.path()).unwrap();
-        assert!(ignored(dir.path(), &m).contains("format 99"));
+        // What is changed, and the words the reason must hold.
+        type Edit<'a> = (&'a dyn Fn(&mut Tuning), &'a [&'a str]);
+        let edits: [Edit<'_>; 5] = [
+            (
+                &|t| t.cpu = foreign_cpu.clone(),
+                &["another CPU", "Intel Xeon", "avx512f"],
+            ),
+            (
+                &|t| t.tract_version = "0.21.0".into(),
+                &["tract 0.21.0", TRACT_VERSION],
+            ),
+            (&|t| t.model_sha256 = "0".repeat(64), &["another model"]),
+            (
+                &|t| t.tail_form = "winograd4".into(),
+                &["encoder_tail.onnx", "`winograd4`"],
+            ),
+            (&|t| t.format = 99, &["format 99"]),
+        ];
+        for (edit, words) in edits {
+            let mut t = base.clone();
+            edit(&mut t);
+            t.save(dir.path()).unwrap();
+            let r = ignored(dir.path(), &m);
+            for w in words {
+                assert!(r.contains(w), "{w:?} not in {r:?}");
+            }
+        }
 
         std::fs::write(tuning_path(dir.path()), b"{\"format\": 1, \"cpu\": ").unwrap();
         assert!(ignored(dir.path(), &m).starts_with("malformed"));

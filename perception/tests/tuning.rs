@@ -4,7 +4,7 @@
 //! tuning for another CPU is ignored with the reason and the export's own
 //! forms run.
 
-use neat_export::export::{export_model_with_trunk_forms, WeightsInput, TRUNK_FORMS};
+use neat_export::export::{export_model, ExportExtras, WeightsInput, TRUNK_FORMS};
 use neat_export::ExportOptions;
 use neat_models::contract::{ENCODER_HEAD_FILE, ENCODER_TAIL_FILE};
 use neat_models::manifest::trunk_form_file;
@@ -26,7 +26,15 @@ fn export_all_forms(dir: &Path) -> PathBuf {
         verify_with_tract: false,
         ..ExportOptions::default()
     };
-    export_model_with_trunk_forms(&w, source, &cfg, &out, opts, &TRUNK_FORMS).unwrap();
+    export_model(
+        &w,
+        source,
+        &cfg,
+        &out,
+        opts,
+        ExportExtras::TrunkForms(&TRUNK_FORMS),
+    )
+    .unwrap();
     out
 }
 

@@ -62,23 +62,29 @@ impl std::fmt::Display for Task {
 #[repr(u8)]
 pub enum TaskEnd {
     /// Still running.
-    Running = 0,
+    Running,
     /// Returned where it should (end of the run; an exhausted recording).
-    Finished = 1,
+    Finished,
     /// Panicked.
-    Panicked = 2,
+    Panicked,
     /// Returned while the run still needed it.
-    Exited = 3,
+    Exited,
 }
 
 impl TaskEnd {
+    /// Every end in discriminant order: the encoding in the supervisor's atomics.
+    const ALL: [TaskEnd; 4] = [
+        TaskEnd::Running,
+        TaskEnd::Finished,
+        TaskEnd::Panicked,
+        TaskEnd::Exited,
+    ];
+
     fn from_u8(v: u8) -> TaskEnd {
-        match v {
-            1 => TaskEnd::Finished,
-            2 => TaskEnd::Panicked,
-            3 => TaskEnd::Exited,
-            _ => TaskEnd::Running,
-        }
+        Self::ALL
+            .get(usize::from(v))
+            .copied()
+            .unwrap_or(TaskEnd::Running)
     }
 
     /// A panic or an unexpected exit.
@@ -496,6 +502,14 @@ impl Fallback {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn task_ends_survive_their_atomic_encoding() {
+        for end in TaskEnd::ALL {
+            assert_eq!(TaskEnd::from_u8(end as u8), end);
+        }
+        assert_eq!(TaskEnd::from_u8(200), TaskEnd::Running);
+    }
 
     #[test]
     fn injection_specs_parse_and_name_what_is_wrong() {

@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use neat_export::export::WeightsInput;
-use neat_export::{export_model_with_trunk_forms, ConvForm, ExportOptions, FieldForm};
+use neat_export::{export_model, ConvForm, ExportExtras, ExportOptions, FieldForm};
 use neat_models::{NeatConfig, Precision};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -148,8 +148,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
                 },
             ),
-            None => export_model_with_trunk_forms(&weights, source, &cfg, out, opts, &trunk_forms)
-                .map_err(Into::into),
+            None => {
+                let extras = ExportExtras::TrunkForms(&trunk_forms);
+                export_model(&weights, source, &cfg, out, opts, extras).map_err(Into::into)
+            }
         }
         .with_context(|| format!("exporting to {}", out.display()))?;
         for g in &manifest.graphs {

@@ -5,9 +5,7 @@
 
 use anyhow::Context;
 use neat_export::calibrate::calibrate_trunk;
-use neat_export::{
-    export_model, export_model_int8, ExportError, ExportOptions, Int8Export, WeightSet,
-};
+use neat_export::{export_model, ExportError, ExportExtras, ExportOptions, Int8Export, WeightSet};
 use neat_models::manifest::WeightsSource;
 use neat_models::precision::AccuracyFigures;
 use neat_models::{Manifest, NeatConfig};
@@ -103,8 +101,15 @@ pub fn export_int8(
         std::fs::remove_dir_all(&reference.0)
             .with_context(|| format!("removing {}", reference.0.display()))?;
     }
-    export_model(weights, source.clone(), cfg, &reference.0, opts)
-        .context("exporting the fp32 reference")?;
+    export_model(
+        weights,
+        source.clone(),
+        cfg,
+        &reference.0,
+        opts,
+        ExportExtras::None,
+    )
+    .context("exporting the fp32 reference")?;
     let options = PerceptionOptions {
         threads: sets.threads.max(1),
         ..Default::default()
@@ -118,19 +123,19 @@ pub fn export_int8(
         let mut int8 = Perception::load(dir, options).map_err(eval_err)?;
         compare_with_reference(&mut fp32, &mut int8, eval).map_err(eval_err)
     };
-    let manifest = export_model_int8(
+    let int8 = Int8Export {
+        scales: &scales,
+        calibration_source: cal_source,
+        calibration_frames: cal.len(),
+        evaluation_source: eval_source,
+        evaluate: &mut evaluate,
+    };
+    Ok(export_model(
         weights,
         source,
         cfg,
         out,
         opts,
-        Int8Export {
-            scales: &scales,
-            calibration_source: cal_source,
-            calibration_frames: cal.len(),
-            evaluation_source: eval_source,
-            evaluate: &mut evaluate,
-        },
-    )?;
-    Ok(manifest)
+        ExportExtras::Int8(int8),
+    )?)
 }

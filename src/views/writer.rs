@@ -174,12 +174,7 @@ fn write_jobs(
             None => {
                 for view in View::ALL {
                     let name = view.name();
-                    let img = image::RgbImage::from_raw(
-                        rig.width_px,
-                        rig.height_px,
-                        views.view(view).to_vec(),
-                    )
-                    .context("view buffer size")?;
+                    let img = views.to_rgb_image(view).context("view buffer size")?;
                     let png = dir.join(format!("{}.png", file_stem(name, job.seen.time_ns)));
                     save_png(&img, &png)?;
                     written.push(png);

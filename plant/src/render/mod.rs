@@ -119,6 +119,12 @@ impl CameraViews {
     pub fn view(&self, view: View) -> &[u8] {
         &self.rgb[view.index()]
     }
+
+    /// `view` as an image (a copy); `None` when its buffer does not hold
+    /// `width_px * height_px` RGB pixels.
+    pub fn to_rgb_image(&self, view: View) -> Option<image::RgbImage> {
+        image::RgbImage::from_raw(self.width_px, self.height_px, self.view(view).to_vec())
+    }
 }
 
 /// Renders the plant's world for a camera rig.
