@@ -3,6 +3,9 @@
 //! bit-identical run to run; older model directories without the split graphs
 //! fall back to `encoder.onnx`.
 
+mod common;
+
+use common::max_abs_diff;
 use neat_export::export::{export_from, WeightsInput};
 use neat_export::ExportOptions;
 use neat_models::contract::MANIFEST_FILE;
@@ -36,14 +39,6 @@ fn opts(threads: usize) -> PerceptionOptions {
         threads,
         plan_start: PlanStart::Fresh,
     }
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 /// Features and waypoints of every frame, as bits.

@@ -4,6 +4,9 @@
 //! tuning for another CPU is ignored with the reason and the export's own
 //! forms run.
 
+mod common;
+
+use common::max_abs_diff;
 use neat_export::export::{export_model, ExportExtras, WeightsInput, TRUNK_FORMS};
 use neat_export::ExportOptions;
 use neat_models::contract::{ENCODER_HEAD_FILE, ENCODER_TAIL_FILE};
@@ -51,14 +54,6 @@ fn tuning(dir: &Path, head: &str, tail: &str, cpu: CpuSignature) -> Tuning {
         tail_candidates: vec![],
         frames: vec![],
     }
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 #[test]
