@@ -48,7 +48,7 @@ enum Command {
     Cameras(cli::cameras::Args),
     /// Worst-case timing harness.
     Bench(cli::bench::Args),
-    /// Measure the fastest trunk conv forms on this machine (writes tuning.json).
+    /// Measure the fastest trunk conv forms and encoder layout on this machine (writes tuning.json).
     Tune(cli::tune::Args),
     /// Decode binary real-time logs, or export a run as MCAP, CSV or JSON.
     #[command(subcommand)]

@@ -57,7 +57,7 @@ fn tune_writes_a_valid_file_that_bench_applies_and_a_stale_one_is_ignored() {
     let text = std::fs::read_to_string(model.join("tuning.json")).unwrap();
     let file: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(printed, file);
-    assert_eq!(file["format"], 1);
+    assert_eq!(file["format"], 2);
     assert_eq!(
         file["model_sha256"],
         neat_models::manifest::sha256_file(&model.join("manifest.json")).unwrap()
@@ -83,11 +83,26 @@ fn tune_writes_a_valid_file_that_bench_applies_and_a_stale_one_is_ignored() {
     }
     assert_eq!(file["frames"].as_array().unwrap().len(), 1);
     assert_eq!(file["threads"], 1);
+    let frame = &file["frames"][0];
+    for layout in ["tuned", "default", "whole"] {
+        assert_eq!(frame[layout]["runs"], 2, "{frame}");
+    }
 
+    // `bench` runs at one thread, the count measured: the split encoder in
+    // the chosen forms, or the one graph (the export's own form) where that
+    // measured faster.
     let (applied, _) = bench_tuning(&model);
     assert_eq!(applied["status"], "applied", "{applied}");
-    assert_eq!(applied["head_form"], file["head_form"]);
-    assert_eq!(applied["tail_form"], file["tail_form"]);
+    let whole = frame["whole"]["median_ms"].as_f64() < frame["tuned"]["median_ms"].as_f64();
+    if whole {
+        assert_eq!(applied["encoder"], "whole", "{applied}");
+        assert_eq!(applied["head_form"], "winograd");
+        assert_eq!(applied["tail_form"], "winograd");
+    } else {
+        assert_eq!(applied["encoder"], "split", "{applied}");
+        assert_eq!(applied["head_form"], file["head_form"]);
+        assert_eq!(applied["tail_form"], file["tail_form"]);
+    }
 
     // Measured with another tract: ignored with the reason, a warning logged.
     let mut stale = file.clone();

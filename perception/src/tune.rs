@@ -6,8 +6,11 @@
 //! run on the same input, the candidates interleaved run by run so that a
 //! burst of background load hits them all alike; the fastest median wins
 //! per stage. Then whole frames (synthetic camera views) run at each thread
-//! count in the chosen forms and in the export's own, interleaved frame by
-//! frame, for the thread advice and the comparison the report shows.
+//! count in the chosen forms, in the export's own, and with the encoder as
+//! one graph (`encoder.onnx`) instead of split, interleaved frame by frame:
+//! the one-graph encoder runs at a thread count where it was the faster
+//! ([`Tuning::whole_encoder_at`]); the thread advice and the report come
+//! from the same frames.
 //! Nothing here asserts a time; the result is a [`Tuning`] for
 //! [`Tuning::save`].
 
@@ -238,9 +241,12 @@ pub fn measure(
             threads,
             plan_start: PlanStart::Warm,
         };
-        let mut engines = vec![Perception::load_with_trunk_forms(
-            dir, options, &head_form, &tail_form,
-        )?];
+        // Tuned split, the one-graph encoder, and (where it differs) the
+        // export's own split forms.
+        let mut engines = vec![
+            Perception::load_with_trunk_forms(dir, options, &head_form, &tail_form)?,
+            Perception::load_with_encoder(dir, options, EncoderMode::Whole)?,
+        ];
         if !same_as_own {
             engines.push(Perception::load_with_encoder(
                 dir,
@@ -249,23 +255,24 @@ pub fn measure(
             )?);
         }
         let timings = time_frames(&mut engines, opts.runs)?;
-        let (Some(tuned), default) = (timings.first().copied(), timings.get(1).copied()) else {
+        let (Some(&tuned), Some(&whole)) = (timings.first(), timings.get(1)) else {
             continue;
         };
-        let default = default.unwrap_or(tuned);
+        let default = timings.get(2).copied().unwrap_or(tuned);
         progress(format!(
-            "frame at {threads} thread(s): tuned median {:.1} ms, export's own forms {:.1} ms",
-            tuned.median_ms, default.median_ms
+            "frame at {threads} thread(s): tuned median {:.1} ms, export's own forms {:.1} ms, encoder as one graph {:.1} ms",
+            tuned.median_ms, default.median_ms, whole.median_ms
         ));
         frames.push(FrameCandidate {
             threads,
             tuned,
             default,
+            whole,
         });
     }
     let threads = frames
         .iter()
-        .min_by(|a, b| a.tuned.median_ms.total_cmp(&b.tuned.median_ms))
+        .min_by(|a, b| a.best().median_ms.total_cmp(&b.best().median_ms))
         .map_or(1, |f| f.threads);
     Ok(Tuning {
         format: TUNING_FORMAT,

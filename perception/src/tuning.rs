@@ -1,5 +1,6 @@
 //! The tuning file `tuning.json` next to a model: which convolution form
-//! each split-encoder trunk stage runs in, chosen by `neat-rt tune` from
+//! each split-encoder trunk stage runs in, and at which thread counts the
+//! encoder runs as one graph instead, chosen by `neat-rt tune` from
 //! measurements on the machine that runs it ([`crate::tune`]).
 //!
 //! The fastest form depends on the CPU (its vector extensions decide tract's
@@ -24,7 +25,7 @@ use std::path::{Path, PathBuf};
 /// File name of the tuning file inside a model directory.
 pub const TUNING_FILE: &str = "tuning.json";
 /// Format version of the tuning file this crate reads and writes.
-pub const TUNING_FORMAT: u32 = 1;
+pub const TUNING_FORMAT: u32 = 2;
 /// Largest tuning file read, bytes (a real one is a few KiB).
 pub const MAX_TUNING_BYTES: u64 = 64 * 1024;
 
@@ -162,17 +163,40 @@ pub struct StageCandidate {
     pub max_abs_diff: f32,
 }
 
-/// Frame times at one thread count, in the chosen forms and in the export's own.
+/// Frame times at one thread count: the split encoder in the chosen forms
+/// and in the export's own, and the encoder as one graph.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FrameCandidate {
     /// `threads` of [`crate::PerceptionOptions`].
     pub threads: usize,
-    /// Whole frames (preprocess, encoder, field, decode) in the chosen forms.
+    /// Whole frames (preprocess, encoder, field, decode), the split encoder
+    /// in the chosen forms.
     pub tuned: Timing,
     /// The same frames in the export's own forms, interleaved with `tuned`
     /// (the same figures when the chosen forms are the export's own).
     pub default: Timing,
+    /// The same frames with the encoder as one graph (`encoder.onnx`, all
+    /// cameras as one batch on the `threads`-thread executor), interleaved
+    /// with the others.
+    pub whole: Timing,
+}
+
+impl FrameCandidate {
+    /// Whether the one-graph encoder's median frame beat the tuned split
+    /// encoder's at this thread count.
+    pub fn whole_is_faster(&self) -> bool {
+        self.whole.median_ms < self.tuned.median_ms
+    }
+
+    /// The faster of the tuned split and the one-graph encoder's frames.
+    pub fn best(&self) -> Timing {
+        if self.whole_is_faster() {
+            self.whole
+        } else {
+            self.tuned
+        }
+    }
 }
 
 /// The contents of `tuning.json`.
@@ -191,8 +215,8 @@ pub struct Tuning {
     pub head_form: String,
     /// Conv form of the trunk tail (`encoder_tail.onnx`: `layer3`, `layer4`, pool).
     pub tail_form: String,
-    /// The thread count with the fastest frame in the chosen forms (advice:
-    /// the callers' own thread setting stays in force).
+    /// The thread count with the fastest frame in the chosen forms, either
+    /// encoder layout (advice: the callers' own thread setting stays in force).
     pub threads: usize,
     /// The measured head forms, fastest median first.
     pub head_candidates: Vec<StageCandidate>,
@@ -278,14 +302,22 @@ pub struct TuningReport {
     /// The thread count the tuning measured fastest (applied only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tuned_threads: Option<usize>,
+    /// How the encoder runs: `split` (per-camera trunks on workers, in
+    /// `head_form` / `tail_form`) or `whole` (`encoder.onnx` as one graph, in
+    /// the export's own form; chosen where the tuning measured it faster at
+    /// the engine's thread count, or asked for).
+    pub encoder: &'static str,
 }
 
 impl TuningReport {
-    /// One line for a start-up log: `applied FILE: trunk head F, tail F`,
-    /// `ignored FILE (reason): ...`, `none at FILE: ...` (or the status when
-    /// no tuning was asked for).
+    /// One line for a start-up log: `applied FILE: encoder split, trunk head
+    /// F, tail F`, `ignored FILE (reason): ...`, `none at FILE: ...` (or the
+    /// status when no tuning was asked for).
     pub fn describe(&self) -> String {
-        let forms = format!("trunk head {}, tail {}", self.head_form, self.tail_form);
+        let forms = format!(
+            "encoder {}, trunk head {}, tail {}",
+            self.encoder, self.head_form, self.tail_form
+        );
         match (self.status, &self.reason) {
             ("applied", _) => format!("applied {}: {forms}", self.file),
             (_, Some(reason)) => format!("ignored {} ({reason}): {forms}", self.file),
@@ -306,6 +338,16 @@ pub fn tuning_path(dir: &Path) -> PathBuf {
 }
 
 impl Tuning {
+    /// Whether the encoder should run as one graph at `threads` threads: only
+    /// where that thread count was measured and the one-graph encoder's
+    /// median frame was the faster; the split encoder otherwise.
+    pub fn whole_encoder_at(&self, threads: usize) -> bool {
+        self.frames
+            .iter()
+            .find(|f| f.threads == threads)
+            .is_some_and(FrameCandidate::whole_is_faster)
+    }
+
     /// Pretty JSON.
     pub fn to_json(&self) -> String {
         // Plain data with string keys: serialising cannot fail.
@@ -466,6 +508,7 @@ mod tests {
                 threads: 2,
                 tuned: timing(),
                 default: timing(),
+                whole: Timing::of(&mut [4.0]).unwrap(),
             }],
         }
     }
@@ -486,6 +529,25 @@ mod tests {
         );
         assert_eq!(timing().median_ms, 2.0);
         assert!(Timing::of(&mut []).is_none());
+    }
+
+    #[test]
+    fn the_whole_encoder_only_where_it_was_measured_faster() {
+        let dir = tempfile::tempdir().unwrap();
+        model(dir.path());
+        let mut t = tuning(dir.path());
+        // At 2 threads the split frames (median 2 ms) beat the whole (4 ms).
+        assert!(!t.whole_encoder_at(2));
+        assert_eq!(t.frames[0].best(), timing());
+        t.frames[0].whole = Timing::of(&mut [1.5]).unwrap();
+        assert!(t.whole_encoder_at(2));
+        assert_eq!(t.frames[0].best().median_ms, 1.5);
+        // A tie keeps the split encoder; an unmeasured thread count too.
+        t.frames[0].whole = timing();
+        assert!(!t.whole_encoder_at(2));
+        t.frames[0].whole = Timing::of(&mut [0.5]).unwrap();
+        assert!(!t.whole_encoder_at(1));
+        assert!(!t.whole_encoder_at(3));
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //! export's own: the engine runs those graphs and its outputs stay within
 //! the golden tolerance of the export's own forms on the same frames; a
 //! tuning for another CPU is ignored with the reason and the export's own
-//! forms run.
+//! forms run; a tuning that measured the one-graph encoder faster at the
+//! engine's thread count runs it, the same function again.
 
 mod common;
 
@@ -13,9 +14,11 @@ use neat_models::contract::{ENCODER_HEAD_FILE, ENCODER_TAIL_FILE};
 use neat_models::manifest::trunk_form_file;
 use neat_models::{Manifest, NeatConfig};
 use neat_perception::kernels::TRACT_VERSION;
-use neat_perception::tuning::{model_sha256, TUNING_FORMAT};
+use neat_perception::tuning::{model_sha256, FrameCandidate, Timing, TUNING_FORMAT};
 use neat_perception::Tuning;
-use neat_perception::{CpuSignature, Perception, PerceptionOptions, PlanStart, SyntheticSource};
+use neat_perception::{
+    CpuSignature, EncoderMode, Perception, PerceptionOptions, PlanStart, SyntheticSource,
+};
 use std::path::{Path, PathBuf};
 
 /// The golden tolerance (`export/tests/golden.rs`).
@@ -124,6 +127,38 @@ fn tuned_forms_load_and_keep_the_outputs_a_foreign_tuning_is_ignored() {
         ("winograd", "winograd")
     );
     assert_eq!(p.kernel_uses(), own.kernel_uses());
+
+    // The one-graph encoder measured faster at one thread: it runs there (in
+    // the export's own form), not at a thread count the tuning did not measure.
+    let ms = |v: f64| Timing::of(&mut [v]).unwrap();
+    let mut whole_faster = tuning(&model, "direct", "winograd4", CpuSignature::detect());
+    whole_faster.frames = vec![FrameCandidate {
+        threads: 1,
+        tuned: ms(2.0),
+        default: ms(2.0),
+        whole: ms(1.0),
+    }];
+    whole_faster.save(&model).unwrap();
+    let mut whole = Perception::load_tuned(&model, opts).unwrap();
+    assert_eq!(whole.encoder_mode(), EncoderMode::Whole);
+    let t = whole.tuning();
+    assert_eq!((t.status, t.encoder), ("applied", "whole"), "{t:?}");
+    assert_eq!(
+        (t.head_form.as_str(), t.tail_form.as_str()),
+        ("winograd", "winograd")
+    );
+    assert!(t.describe().contains("encoder whole"), "{}", t.describe());
+    let frame = &SyntheticSource::collect(400, 300, 1)[0];
+    let a = own.run(frame).unwrap();
+    let b = whole.run(frame).unwrap();
+    let wa: Vec<f32> = a.waypoints_m.iter().flatten().copied().collect();
+    let wb: Vec<f32> = b.waypoints_m.iter().flatten().copied().collect();
+    let d = max_abs_diff(&wa, &wb);
+    assert!(d <= TOL, "waypoints differ by {d} m");
+    let two = PerceptionOptions { threads: 2, ..opts };
+    let split = Perception::load_tuned(&model, two).unwrap();
+    assert_eq!(split.encoder_mode(), EncoderMode::Split);
+    assert_eq!(split.tuning().encoder, "split");
 
     // Asking for a form the model does not list names the forms it has.
     let e = Perception::load_with_trunk_forms(&model, opts, "winograd", "fft")

@@ -1,5 +1,6 @@
 //! `neat-rt tune --model DIR`: measures which conv form of each split-encoder
-//! trunk stage (and which perception thread count) is fastest on this
+//! trunk stage, whether the encoder runs split or as one graph at each
+//! thread count (and which perception thread count) is fastest on this
 //! machine and writes the choice to `DIR/tuning.json` (atomically), keyed by
 //! the CPU signature, the tract release and the model's manifest hash.
 //! `run`, `demo` and `bench` then build perception from those forms; a file
@@ -58,16 +59,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
     }
+    let ms = |t: &neat_perception::tuning::Timing| {
+        format!(
+            "min {:.1} / median {:.1} / max {:.1} ms",
+            t.min_ms, t.median_ms, t.max_ms
+        )
+    };
     for f in &tuning.frames {
         println!(
-            "frame, {} thread(s): tuned min {:.1} / median {:.1} / max {:.1} ms; export's own forms min {:.1} / median {:.1} / max {:.1} ms",
+            "frame, {} thread(s): tuned {}; export's own forms {}; encoder as one graph {} (runs: {})",
             f.threads,
-            f.tuned.min_ms,
-            f.tuned.median_ms,
-            f.tuned.max_ms,
-            f.default.min_ms,
-            f.default.median_ms,
-            f.default.max_ms
+            ms(&f.tuned),
+            ms(&f.default),
+            ms(&f.whole),
+            if f.whole_is_faster() { "whole" } else { "split" }
         );
     }
     println!(

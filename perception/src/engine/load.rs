@@ -14,12 +14,23 @@ enum Trunks {
     Forms(String, String),
 }
 
-/// The trunk files to run and the report of how they were chosen.
+/// What the load asked for and the tuning chose: the trunk files to run, the
+/// report of how they were chosen, and whether a valid tuning measured the
+/// one-graph encoder faster at the engine's thread count.
+struct TrunkPlan {
+    choice: TrunkChoice,
+    report: TuningReport,
+    tuned_whole: bool,
+}
+
+/// The trunk files to run and the report of how they were chosen (the
+/// report's `encoder` is settled by the caller).
 fn choose_trunks(
     dir: &Path,
     manifest: &Manifest,
     trunks: Trunks,
-) -> Result<(TrunkChoice, TuningReport), PerceptionError> {
+    threads: usize,
+) -> Result<TrunkPlan, PerceptionError> {
     let file = tuning::tuning_path(dir).display().to_string();
     let report = |status, reason, choice: &TrunkChoice, tuned_threads| TuningReport {
         status,
@@ -28,9 +39,11 @@ fn choose_trunks(
         head_form: choice.head_form.clone(),
         tail_form: choice.tail_form.clone(),
         tuned_threads,
+        encoder: "split",
     };
     let default = TrunkChoice::export_default(manifest);
-    Ok(match trunks {
+    let mut tuned_whole = false;
+    let (choice, report) = match trunks {
         Trunks::ExportDefault => {
             let r = report("not_asked", None, &default, None);
             (default, r)
@@ -47,6 +60,7 @@ fn choose_trunks(
         }
         Trunks::Tuned => match tuning::lookup(dir, manifest) {
             TuningLookup::Valid(t, choice) => {
+                tuned_whole = t.whole_encoder_at(threads);
                 let r = report("applied", None, &choice, Some(t.threads));
                 (choice, r)
             }
@@ -60,6 +74,11 @@ fn choose_trunks(
                 (default, r)
             }
         },
+    };
+    Ok(TrunkPlan {
+        choice,
+        report,
+        tuned_whole,
     })
 }
 
@@ -100,10 +119,11 @@ impl Perception {
 
     /// As [`Perception::load`], with the trunk forms of the model's
     /// `tuning.json` ([`crate::tuning`]) when it is valid for this machine,
-    /// this tract and this model; otherwise (none, stale, foreign or
-    /// malformed, the reason in a `tracing` warning) the export's own forms.
-    /// [`Perception::tuning`] says which applied. Outputs are the same
-    /// function either way, within f32 rounding.
+    /// this tract and this model, and the encoder as one graph where that
+    /// tuning measured it faster at `options.threads`; otherwise (none,
+    /// stale, foreign or malformed, the reason in a `tracing` warning) the
+    /// export's own forms, split. [`Perception::tuning`] says which applied.
+    /// Outputs are the same function either way, within f32 rounding.
     pub fn load_tuned(dir: &Path, options: PerceptionOptions) -> Result<Self, PerceptionError> {
         Self::load_inner(dir, options, EncoderMode::Auto, Trunks::Tuned)
     }
@@ -146,8 +166,13 @@ impl Perception {
         }
         // The contract comes from the config; the manifest's copy only has to agree.
         let contract = checked_contract(dir, &manifest)?;
+        let TrunkPlan {
+            choice: trunks,
+            report: mut tuning,
+            tuned_whole,
+        } = choose_trunks(dir, &manifest, trunks, options.threads)?;
         let split = match mode {
-            EncoderMode::Auto => manifest.has_split_encoder(),
+            EncoderMode::Auto => manifest.has_split_encoder() && !tuned_whole,
             EncoderMode::Whole => false,
             EncoderMode::Split => true,
         };
@@ -158,7 +183,13 @@ impl Perception {
                 reason: "the model directory has no split encoder graphs (re-export it)",
             });
         }
-        let (trunks, tuning) = choose_trunks(dir, &manifest, trunks)?;
+        if !split {
+            // `encoder.onnx` is in the export's own conv form.
+            let own = &manifest.exporter.conv_form;
+            tuning.encoder = "whole";
+            tuning.head_form.clone_from(own);
+            tuning.tail_form.clone_from(own);
+        }
         // Every listed graph is verified, also those this mode does not run;
         // the ones it runs are parsed from the bytes that were hashed.
         let mut graphs = VerifiedGraphs::read(dir, &manifest, |f| {
