@@ -23,7 +23,16 @@ mkdir -p "$work"
 [ -x "$bin" ] || { echo "no neat-rt binary at $bin (cargo build --release)" >&2; exit 2; }
 
 rm -rf "$work/fact" "$work/naive" "$work/direct" "$work/fact-before" "$work/naive-before"
-"$bin" export --seed 1 --out "$work/fact" --save-weights "$work/seed1.safetensors" >/dev/null
+# The product as deployed: every trunk form exported, then `neat-rt tune` picks the fastest
+# per stage on this machine (fact/tuning.json; bench and the peers' neat-rt rows use it).
+# TUNE=0 measures the export's own forms instead.
+tune=${TUNE:-1}
+if [ "$tune" = 1 ]; then
+  "$bin" export --seed 1 --trunk-forms all --out "$work/fact" --save-weights "$work/seed1.safetensors" >/dev/null
+  "$bin" tune --model "$work/fact" --frames "${TUNE_FRAMES:-10}" --max-threads 2 > "$work/tune.txt"
+else
+  "$bin" export --seed 1 --out "$work/fact" --save-weights "$work/seed1.safetensors" >/dev/null
+fi
 "$bin" export --seed 1 --field-form naive --out "$work/naive" >/dev/null
 # The same network with every convolution direct (no Winograd), for the conv-form rows.
 "$bin" export --seed 1 --conv-form direct --out "$work/direct" >/dev/null
@@ -77,6 +86,8 @@ for key, stem in (("conv_forms", "conv-forms"), ("before", "before")):
             for t in (1, 2) if (work / f"{stem}-{t}.json").exists()}
     if rows:
         res[key] = rows
+if (work / "fact" / "tuning.json").exists():
+    res["tuning"] = json.loads((work / "fact" / "tuning.json").read_text())
 if (work / "jitter-product.json").exists():
     res["jitter_product_period"] = json.loads((work / "jitter-product.json").read_text())["jitter"]
 def cmd(*a):
@@ -89,9 +100,15 @@ v["rustc"] = cmd("rustc", "--version")
 v["rt_tests"] = cmd("dpkg-query", "-W", "rt-tests")
 v["tract_onnx"] = cmd("sh", "-c", f"grep -A1 'name = \"tract-onnx\"' {Path(os.environ['ROOT']) / 'Cargo.lock'} | tail -1")
 v["neat_rt_bin"] = bin_
-res["machine"]["cpu_flags"] = " ".join(sorted({f for l in Path("/proc/cpuinfo").read_text().splitlines()
+cpuinfo = Path("/proc/cpuinfo").read_text().splitlines()
+res["machine"]["cpu_flags"] = " ".join(sorted({f for l in cpuinfo
                                               if l.startswith("flags") for f in l.split(":")[1].split()
-                                              if f.startswith(("avx", "fma", "sse4"))}))
+                                              if f.startswith(("avx", "fma", "sse4", "f16c", "amx"))}))
+# Which CPU exactly: the model name alone ("AMD EPYC") does not tell generations apart.
+for key, field in (("vendor_id", "cpu_vendor"), ("cpu family", "cpu_family"),
+                   ("model", "cpu_model_number"), ("stepping", "cpu_stepping")):
+    res["machine"][field] = next((l.split(":", 1)[1].strip() for l in cpuinfo
+                                  if ":" in l and l.split(":", 1)[0].strip() == key), "unknown")
 out.parent.mkdir(parents=True, exist_ok=True)
 tmp = out.with_name(out.name + ".tmp")
 tmp.write_text(json.dumps(res, indent=1) + "\n")
