@@ -66,6 +66,24 @@ pub fn coded(code: u8, message: impl std::fmt::Display) -> anyhow::Error {
     })
 }
 
+/// The error as one line, "what: why: cause", from the outermost layer in.
+/// A cause whose text the line already ends with is left out: the library
+/// errors that name their cause in their own message also expose it as
+/// their `source`, and the line would say it twice.
+pub fn message_of(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.ends_with(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
+}
+
 /// The exit code of an error.
 pub fn code_of(e: &anyhow::Error) -> u8 {
     e.chain().find_map(code_of_cause).unwrap_or(INPUT)
@@ -169,6 +187,29 @@ mod tests {
         let e = coded(FAULT_STOP, "stopped").context("run");
         assert_eq!(code_of(&e), FAULT_STOP);
         assert_eq!(code_of(&anyhow::anyhow!("other")), INPUT);
+    }
+
+    #[test]
+    fn a_cause_is_printed_once_and_every_context_layer_kept() {
+        // `ConfigError::Io` names its cause in its message and as its source.
+        let dir = tempfile::tempdir().unwrap();
+        let read = neat_models::NeatConfig::from_file(dir.path()).unwrap_err();
+        let cause = match &read {
+            neat_models::ConfigError::Io { source, .. } => source.to_string(),
+            other => panic!("expected an I/O error, got {other:?}"),
+        };
+        let e = anyhow::Error::new(read).context("loading the model");
+        let line = message_of(&e);
+        assert_eq!(line.matches(cause.as_str()).count(), 1, "{line}");
+        assert!(
+            line.starts_with("loading the model: cannot read config "),
+            "{line}"
+        );
+        assert!(line.ends_with(&cause), "{line}");
+        // Layers that do not repeat each other are all there, in order.
+        let e = anyhow::anyhow!("inner").context("middle").context("outer");
+        assert_eq!(message_of(&e), "outer: middle: inner");
+        assert_eq!(message_of(&anyhow::anyhow!("alone")), "alone");
     }
 
     #[test]

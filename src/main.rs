@@ -84,8 +84,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::from(exit::OK),
         Err(e) => {
-            // `{:#}` keeps the whole chain on one line: "what: why: cause".
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", exit::message_of(&e));
             ExitCode::from(exit::code_of(&e))
         }
     }
