@@ -765,6 +765,21 @@ fn configs() -> Vec<Row> {
             "scripted_red_to_s",
         ),
         run(
+            "run scripted red window from NaN",
+            "[perception]\nscripted_red_from_s = nan\nscripted_red_to_s = 1.0\n",
+            "perception.scripted_red_from_s",
+        ),
+        run(
+            "run scripted red window without its end",
+            "[perception]\nscripted_red_from_s = 2.0\n",
+            "perception.scripted_red_to_s",
+        ),
+        run(
+            "run scripted red window before start",
+            "[perception]\nscripted_red_from_s = -1.0\nscripted_red_to_s = 1.0\n",
+            "perception.scripted_red_from_s",
+        ),
+        run(
             "run FIFO priority 200",
             "[realtime.control]\nfifo_priority = 200\n",
             "realtime.control.fifo_priority",

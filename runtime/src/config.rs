@@ -307,6 +307,9 @@ pub(crate) fn f32_shortest<S: serde::Serializer>(v: &f32, s: S) -> Result<S::Ok,
     s.serialize_f64(v.to_string().parse().unwrap_or(widened))
 }
 
+/// Latest end of the scripted red-light window, s after start (30 days).
+const MAX_SCRIPTED_TIME_S: f64 = 30.0 * 24.0 * 3600.0;
+
 fn invalid(field: &str, value: impl ToString, reason: &'static str) -> RuntimeConfigError {
     RuntimeConfigError::Invalid {
         field: field.to_string(),
@@ -551,13 +554,47 @@ impl RuntimeConfig {
                 "must be in [0, 30] m/s",
             ));
         }
-        if let (Some(a), Some(b)) = (p.scripted_red_from_s, p.scripted_red_to_s) {
-            if !(a.is_finite() && b.is_finite() && a <= b) {
+        // The scripted red window: both ends or neither, each a time after
+        // start, the end not before the start.
+        let window_reason = "must be in [0, 2592000] s (30 days after start)";
+        match (p.scripted_red_from_s, p.scripted_red_to_s) {
+            (None, None) => {}
+            (Some(from), Some(to)) => {
+                in_range(
+                    "perception.scripted_red_from_s",
+                    from,
+                    0.0,
+                    MAX_SCRIPTED_TIME_S,
+                    window_reason,
+                )?;
+                in_range(
+                    "perception.scripted_red_to_s",
+                    to,
+                    0.0,
+                    MAX_SCRIPTED_TIME_S,
+                    window_reason,
+                )?;
+                if to < from {
+                    return Err(invalid(
+                        "perception.scripted_red_to_s",
+                        to,
+                        "must be >= scripted_red_from_s",
+                    ));
+                }
+            }
+            (Some(_), None) => {
                 return Err(invalid(
                     "perception.scripted_red_to_s",
-                    b,
-                    "must be >= scripted_red_from_s",
-                ));
+                    "(unset)",
+                    "must be set with scripted_red_from_s",
+                ))
+            }
+            (None, Some(_)) => {
+                return Err(invalid(
+                    "perception.scripted_red_from_s",
+                    "(unset)",
+                    "must be set with scripted_red_to_s",
+                ))
             }
         }
         for (field, pol) in [
