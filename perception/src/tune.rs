@@ -156,8 +156,12 @@ fn measure_stage(
 }
 
 /// Times whole frames of `engines` interleaved (the order rotating frame by
-/// frame) after one untimed warm-up frame each.
-fn time_frames(engines: &mut [Perception], runs: usize) -> Result<Vec<Timing>, PerceptionError> {
+/// frame) after one untimed warm-up frame each; one entry per engine, in
+/// their order (`None` only when `runs` is 0).
+fn time_frames(
+    engines: &mut [Perception],
+    runs: usize,
+) -> Result<Vec<Option<Timing>>, PerceptionError> {
     let mut source = SyntheticSource::new(400, 300, None);
     let mut frame = CameraFrame::blank(400, 300);
     let mut ms: Vec<Vec<f64>> = vec![Vec::with_capacity(runs); engines.len()];
@@ -173,7 +177,7 @@ fn time_frames(engines: &mut [Perception], runs: usize) -> Result<Vec<Timing>, P
             }
         }
     }
-    Ok(ms.iter_mut().filter_map(|m| Timing::of(m)).collect())
+    Ok(ms.iter_mut().map(|m| Timing::of(m)).collect())
 }
 
 /// Measures the trunk forms and thread counts for the model in `dir` on
@@ -255,10 +259,10 @@ pub fn measure(
             )?);
         }
         let timings = time_frames(&mut engines, opts.runs)?;
-        let (Some(&tuned), Some(&whole)) = (timings.first(), timings.get(1)) else {
+        let (Some(tuned), Some(whole)) = (timings[0], timings[1]) else {
             continue;
         };
-        let default = timings.get(2).copied().unwrap_or(tuned);
+        let default = timings.get(2).copied().flatten().unwrap_or(tuned);
         progress(format!(
             "frame at {threads} thread(s): tuned median {:.1} ms, export's own forms {:.1} ms, encoder as one graph {:.1} ms",
             tuned.median_ms, default.median_ms, whole.median_ms
