@@ -44,8 +44,21 @@ fn check_strip(png: &Path, info: &serde_json::Value) -> f64 {
     let img = image::open(png).unwrap().to_rgb8();
     assert_eq!(img.dimensions(), (3 * W, H), "{}", png.display());
     let time_s = info["time_s"].as_f64().unwrap();
+    // Named for its plant time at 0.1 s resolution. The name is compared as a
+    // number: `time_s` comes back through JSON, whose float parsing may land one
+    // ulp off, and a time on a rounding boundary (1.15 s) then formats to the
+    // neighbouring tenth.
     let name = png.file_name().unwrap().to_string_lossy().into_owned();
-    assert_eq!(name, format!("strip-t{time_s:07.1}s.png"));
+    let named_s: f64 = name
+        .strip_prefix("strip-t")
+        .and_then(|n| n.strip_suffix("s.png"))
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("{name}: not strip-t<seconds>s.png"));
+    assert_eq!(name, format!("strip-t{named_s:07.1}s.png"));
+    assert!(
+        (named_s - time_s).abs() <= 0.05 + 1e-9,
+        "{name} is not named for plant time {time_s} s"
+    );
     let route = Route::from_arg(info["route"].as_str().unwrap()).unwrap();
     let light = info["light"]
         .as_str()
